@@ -1,0 +1,410 @@
+"""Typed, validated configuration: the one place every knob of byot_ray lives.
+
+A config is a tree of dataclasses. YAML files (read with ``yaml.safe_load``) and
+``key=value`` command-line overrides are merged onto the defaults; any unknown key,
+wrong type or out-of-range value raises :class:`ConfigError` naming the dotted key and
+the expected form, before any work starts.
+
+Defaults are the paper's Table I (hyperparameters) and Table III (Atari wrappers).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A config value or key that cannot be used; the message names the dotted key."""
+
+
+# --------------------------------------------------------------------------- sections
+
+
+@dataclass
+class AtariSettings:
+    """EnvPool Atari wrappers (paper Table III). Names are EnvPool's own keyword names."""
+
+    max_episode_steps: int = 27000
+    img_height: int = 84
+    img_width: int = 84
+    stack_num: int = 4
+    gray_scale: bool = True
+    frame_skip: int = 4
+    noop_max: int = 30
+    episodic_life: bool = True
+    zero_discount_on_life_loss: bool = False
+    reward_clip: bool = True
+    repeat_action_probability: float = 0.0
+    use_inter_area_resize: bool = True
+    use_fire_reset: bool = True
+    full_action_space: bool = True
+
+
+def _atari_eval() -> AtariSettings:
+    return AtariSettings(episodic_life=False, reward_clip=False)
+
+
+@dataclass
+class MinAtarSettings:
+    """MinAtar (Young & Tian 2019). Observations are padded to ``channels`` channels."""
+
+    sticky_action_prob: float = 0.1
+    difficulty_ramping: bool = True
+    max_episode_steps: int = 10000
+    channels: int = 10
+
+
+@dataclass
+class EnvsConfig:
+    num_envs: int = 128  # training envs per game (Table III)
+    eval_num_envs: int = 32  # evaluation envs per game (Table III)
+    atari_train: AtariSettings = field(default_factory=AtariSettings)
+    atari_eval: AtariSettings = field(default_factory=_atari_eval)
+    minatar: MinAtarSettings = field(default_factory=MinAtarSettings)
+    minatar_eval_sticky_action_prob: float = 0.1
+
+
+@dataclass
+class ModelConfig:
+    """Actor-critic network. ``kind``: see ``byot_ray.models``."""
+
+    kind: Literal["auto", "nature_cnn", "resnet", "shared_decoder", "minatar_cnn"] = "auto"
+    game_conditioning: bool = False  # one-hot game id concatenated after the encoder
+
+
+@dataclass
+class PPOConfig:
+    horizon: int = 128
+    epochs: int = 4
+    minibatches: int = 4
+    clip: float = 0.1
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    norm_adv: bool = True
+    clip_vloss: bool = False
+    target_kl: float | None = None
+
+
+@dataclass
+class FinetuneConfig:
+    updates: int = 100  # N_F: PPO updates per fine-tuning phase
+    lr: float = 2.5e-4
+    adam_eps: float = 1e-5
+    max_grad_norm: float = 0.5
+    buffer_rollouts: int = 1  # rollouts of the phase kept as the final batch B_i
+    keep_optimizer_state: bool = False  # paper: fresh Adam at every spawn
+
+
+@dataclass
+class DistillConfig:
+    steps: int = 100  # N_D
+    minibatches: int = 64  # B split into this many game-balanced minibatches
+    lr: float = 5e-4
+    adam_eps: float = 1e-5
+    max_grad_norm: float | None = None
+    value_coef: float = 1.0
+    loader: Literal["arrow", "ray_data"] = "arrow"
+
+
+@dataclass
+class EvalConfig:
+    every_iterations: int = 1
+    episodes: int = 256  # per game (paper Appendix B)
+    greedy: bool = True
+    max_steps: int = 27000  # per env, a bound on one evaluation's length
+    overlap: bool = True  # evaluate while the next fine-tuning phase runs
+
+
+@dataclass
+class CheckpointConfig:
+    every_iterations: int = 1
+    dir: str = "checkpoints"
+    resume: bool = True  # continue from <dir>/<run_name>/latest.pt when it exists
+
+
+@dataclass
+class RuntimeConfig:
+    """How actors are placed. 0 / ``auto`` values are planned from the cluster."""
+
+    ray_address: str | None = None  # else $RAY_ADDRESS, else a local Ray
+    num_cpus: int | None = None  # for a local Ray; default: all cores
+    teacher_cpus: float = 0.0  # 0: planned from the cluster
+    distiller_cpus: float = 0.0
+    distiller_gpus: float = -1.0  # -1: one GPU if the cluster has one, else CPU
+    evaluator_cpus: float = 0.0
+    torch_threads: int = 0  # 0: one per reserved CPU
+    placement_timeout_s: float = 60.0
+    dashboard_host: str = "127.0.0.1"
+    include_dashboard: bool = False
+
+
+@dataclass
+class MLflowConfig:
+    tracking_uri: str | None = None  # else $MLFLOW_TRACKING_URI, else sqlite:///mlruns/mlflow.db
+    experiment: str = "byot_ray"
+    run_name: str | None = None
+
+
+@dataclass
+class Config:
+    algo: Literal["byot", "offline", "multitask_ppo", "pcgrad", "centroid", "ppo_experts"] = "byot"
+    suite: str = "minatar5"
+    games: list[str] = field(default_factory=list)  # overrides ``suite`` when non-empty
+    seed: int = 0
+    env_steps_per_game: int = 200_000_000  # budget; one step = one step in each game
+    max_iterations: int | None = None  # an extra bound on BYOT iterations
+    envs: EnvsConfig = field(default_factory=EnvsConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    mlflow: MLflowConfig = field(default_factory=MLflowConfig)
+    expert_checkpoints: dict[str, str] = field(default_factory=dict)  # offline: game -> .pt
+    output_dir: str = "runs"
+
+    def validate(self) -> "Config":
+        _check_ranges(self)
+        return self
+
+
+# --------------------------------------------------------------------------- checks
+
+_POSITIVE_INT = [
+    "env_steps_per_game", "envs.num_envs", "envs.eval_num_envs", "ppo.horizon", "ppo.epochs",
+    "ppo.minibatches", "finetune.updates", "finetune.buffer_rollouts", "distill.steps",
+    "distill.minibatches", "eval.every_iterations", "eval.episodes", "eval.max_steps",
+    "checkpoint.every_iterations", "envs.atari_train.max_episode_steps",
+    "envs.atari_eval.max_episode_steps", "envs.minatar.max_episode_steps",
+    "envs.atari_train.stack_num", "envs.atari_eval.stack_num",
+]
+_POSITIVE_FLOAT = ["finetune.lr", "distill.lr", "ppo.clip", "finetune.max_grad_norm",
+                   "runtime.placement_timeout_s", "finetune.adam_eps", "distill.adam_eps"]
+_NON_NEGATIVE = ["ppo.ent_coef", "ppo.vf_coef", "distill.value_coef", "runtime.teacher_cpus",
+                 "runtime.distiller_cpus", "runtime.evaluator_cpus", "runtime.torch_threads"]
+_UNIT_INTERVAL = ["ppo.gamma", "ppo.gae_lambda", "envs.minatar.sticky_action_prob",
+                  "envs.minatar_eval_sticky_action_prob",
+                  "envs.atari_train.repeat_action_probability",
+                  "envs.atari_eval.repeat_action_probability"]
+
+
+def get_dotted(cfg: Any, key: str) -> Any:
+    for part in key.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def _check_ranges(cfg: Config) -> None:
+    for key in _POSITIVE_INT + _POSITIVE_FLOAT:
+        if get_dotted(cfg, key) <= 0:
+            raise ConfigError(f"{key}: expected a value > 0, got {get_dotted(cfg, key)!r}")
+    for key in _NON_NEGATIVE:
+        if get_dotted(cfg, key) < 0:
+            raise ConfigError(f"{key}: expected a value >= 0, got {get_dotted(cfg, key)!r}")
+    for key in _UNIT_INTERVAL:
+        if not 0.0 <= get_dotted(cfg, key) <= 1.0:
+            raise ConfigError(f"{key}: expected a value in [0, 1], got {get_dotted(cfg, key)!r}")
+    if cfg.finetune.buffer_rollouts > cfg.finetune.updates and cfg.algo != "offline":
+        raise ConfigError(
+            f"finetune.buffer_rollouts: expected at most finetune.updates "
+            f"({cfg.finetune.updates}), got {cfg.finetune.buffer_rollouts}")
+    batch = cfg.envs.num_envs * cfg.ppo.horizon
+    if batch % cfg.ppo.minibatches:
+        raise ConfigError(
+            f"ppo.minibatches: envs.num_envs x ppo.horizon = {batch} is not divisible by "
+            f"{cfg.ppo.minibatches}")
+    if cfg.max_iterations is not None and cfg.max_iterations <= 0:
+        raise ConfigError(f"max_iterations: expected a value > 0 or null, got {cfg.max_iterations}")
+    if cfg.runtime.distiller_gpus < 0 and cfg.runtime.distiller_gpus != -1:
+        raise ConfigError("runtime.distiller_gpus: expected -1 (auto) or a value >= 0, "
+                          f"got {cfg.runtime.distiller_gpus}")
+    if cfg.algo == "offline" and not cfg.expert_checkpoints:
+        raise ConfigError("expert_checkpoints: algo=offline needs a mapping game -> checkpoint path")
+
+
+# --------------------------------------------------------------------------- building
+
+
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(tp))
+    if origin is list:
+        return f"a list of {_type_name(get_args(tp)[0])}"
+    if origin is dict:
+        k, v = get_args(tp)
+        return f"a mapping of {_type_name(k)} to {_type_name(v)}"
+    if tp is type(None):
+        return "null"
+    return {int: "an integer", float: "a number", bool: "true/false", str: "a string"}.get(
+        tp, getattr(tp, "__name__", str(tp)))
+
+
+def _coerce(value: Any, tp: Any, key: str, default: Any = None) -> Any:
+    """Check ``value`` against the annotation ``tp``; ints are accepted where floats are."""
+    origin = get_origin(tp)
+    bad = ConfigError(f"{key}: expected {_type_name(tp)}, got {value!r}")
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a mapping of the section's keys, got {value!r}")
+        return _build(tp, value, key, default)
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise bad
+        return value
+    if origin in (typing.Union, types.UnionType):
+        for arg in get_args(tp):
+            if arg is type(None):
+                if value is None:
+                    return None
+                continue
+            try:
+                return _coerce(value, arg, key)
+            except ConfigError:
+                pass
+        raise bad
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise bad
+        return [_coerce(v, get_args(tp)[0], f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise bad
+        kt, vt = get_args(tp)
+        return {_coerce(k, kt, key): _coerce(v, vt, f"{key}.{k}") for k, v in value.items()}
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():  # 2e8 in YAML
+                return int(value)
+            raise bad
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad
+        return value
+    raise bad
+
+
+def _build(cls: type, data: dict, prefix: str = "", base: Any = None) -> Any:
+    """A ``cls`` instance: ``base`` (default: ``cls()``) with the keys of ``data`` replaced."""
+    base = cls() if base is None else base
+    hints = get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for k, v in data.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if k not in names:
+            close = difflib.get_close_matches(str(k), names, n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else f"; valid keys: {', '.join(names)}"
+            raise ConfigError(f"{key}: unknown key{hint}")
+        kwargs[k] = _coerce(v, hints[k], key, getattr(base, k))
+    return dataclasses.replace(base, **kwargs)
+
+
+def _merge(base: dict, update: dict) -> dict:
+    out = dict(base)
+    for k, v in update.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and out.get(k):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def to_dict(cfg: Any) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """``{"ppo": {"clip": 0.1}}`` -> ``{"ppo.clip": 0.1}`` (for MLflow params)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict) and v:
+            out.update(flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``ppo.clip=0.2`` -> ``("ppo.clip", 0.2)``; the value is read as YAML."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r}: expected key=value, e.g. ppo.clip=0.2")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ConfigError(f"override {text!r}: empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{key}: value {raw!r} is not valid YAML ({exc})") from None
+    return key, value
+
+
+def _nest(key: str, value: Any) -> dict:
+    out: dict = {}
+    cur = out
+    parts = key.split(".")
+    for p in parts[:-1]:
+        cur = cur.setdefault(p, {})
+    cur[parts[-1]] = value
+    return out
+
+
+def read_yaml(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {str(path)!r}: expected a mapping at the top level")
+    base = data.pop("base", None)  # a config may extend another one, relative to itself
+    if base is not None:
+        data = _merge(read_yaml(path.parent / base), data)
+    return data
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
+                data: dict | None = None) -> Config:
+    """Defaults <- YAML file <- ``data`` <- ``key=value`` overrides, then validate."""
+    merged: dict = {}
+    if path is not None:
+        merged = _merge(merged, read_yaml(path))
+    if data:
+        merged = _merge(merged, data)
+    for text in overrides:
+        key, value = parse_override(text)
+        merged = _merge(merged, _nest(key, value))
+    return _build(Config, merged).validate()
+
+
+def config_from_dict(data: dict) -> Config:
+    return _build(Config, data).validate()
