@@ -114,6 +114,8 @@ class DistillConfig:
     max_grad_norm: float | None = None
     value_coef: float = 1.0
     loader: Literal["arrow", "ray_data"] = "arrow"
+    # Final batches as compressed Arrow IPC (for slow links between nodes); arrow loader only
+    ship_compression: Literal["none", "lz4", "zstd"] = "none"
 
 
 @dataclass
@@ -128,8 +130,7 @@ class EvalConfig:
 @dataclass
 class CheckpointConfig:
     every_iterations: int = 1
-    dir: str = "checkpoints"
-    resume: bool = True  # continue from <dir>/<run_name>/latest.pt when it exists
+    resume: bool = True  # continue the last unfinished run of the same name, if any
 
 
 @dataclass
@@ -173,7 +174,7 @@ class Config:
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     mlflow: MLflowConfig = field(default_factory=MLflowConfig)
     expert_checkpoints: dict[str, str] = field(default_factory=dict)  # offline: game -> .pt
-    output_dir: str = "runs"
+    output_dir: str = "runs"  # <output_dir>/<run name>/<stamp>/: checkpoints, results
 
     def validate(self) -> "Config":
         _check_ranges(self)
@@ -230,6 +231,13 @@ def _check_ranges(cfg: Config) -> None:
     if cfg.runtime.distiller_gpus < 0 and cfg.runtime.distiller_gpus != -1:
         raise ConfigError("runtime.distiller_gpus: expected -1 (auto) or a value >= 0, "
                           f"got {cfg.runtime.distiller_gpus}")
+    if cfg.distill.ship_compression != "none" and cfg.distill.loader != "arrow":
+        raise ConfigError("distill.ship_compression: compressed final batches need "
+                          f"distill.loader=arrow, got loader={cfg.distill.loader!r}")
+    for key in ("episodic_life", "reward_clip"):
+        if getattr(cfg.envs.atari_eval, key):
+            raise ConfigError(f"envs.atari_eval.{key}: evaluation reports whole-game, unclipped "
+                              "scores (paper Table III), so it must be false")
     if cfg.algo == "offline" and not cfg.expert_checkpoints:
         raise ConfigError("expert_checkpoints: algo=offline needs a mapping game -> checkpoint path")
 

@@ -1,0 +1,124 @@
+"""Gradient-space multi-game baselines the paper compares BYOT against.
+
+* ``multitask_ppo``: one shared network, each update's loss is the sum of the per-game
+  PPO losses on that update's rollouts of every game.
+* ``pcgrad``: the same, but each game's gradient is projected onto the normal plane of
+  every other game's gradient it conflicts with before they are summed (Yu et al. 2020,
+  "Gradient Surgery for Multi-Task Learning", Alg. 1). The paper's re-implementation
+  used A2C; ours uses the same PPO objective as BYOT's teachers so only the multi-game
+  mechanism differs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from byot_ray.config import FinetuneConfig, PPOConfig
+from byot_ray.ppo import ppo_loss
+
+# --------------------------------------------------------------------------- pure functions
+
+
+def pcgrad_combine(grads: list[torch.Tensor], generator: torch.Generator | None = None,
+                   eps: float = 1e-12) -> torch.Tensor:
+    """PCGrad on flat per-task gradients: for each task i and each other task j in a random
+    order, if ``g_i . g_j < 0`` remove from ``g_i`` its component along ``g_j`` (the
+    original ``g_j``); return the sum of the projected gradients."""
+    out = torch.zeros_like(grads[0])
+    for i, g in enumerate(grads):
+        g = g.clone()
+        for j in torch.randperm(len(grads), generator=generator).tolist():
+            if j == i:
+                continue
+            dot = torch.dot(g, grads[j])
+            if dot < 0:
+                g -= dot / (grads[j].dot(grads[j]) + eps) * grads[j]
+        out += g
+    return out
+
+
+# --------------------------------------------------------------------------- learner
+
+
+@dataclass
+class GameRollout:
+    """One game's rollout of one update, flattened ``[T*N]``, with GAE already applied."""
+
+    game_id: int
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    values: torch.Tensor
+    advantages: torch.Tensor
+    returns: torch.Tensor
+    valid: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+
+class MultiTaskPPOLearner:
+    """PPO epochs over all games' rollouts at once; ``method`` is "sum" or "pcgrad"."""
+
+    def __init__(self, model: nn.Module, ppo: PPOConfig, finetune: FinetuneConfig, method: str,
+                 device: str | torch.device = "cpu", seed: int = 0):
+        if method not in ("sum", "pcgrad"):
+            raise ValueError(f"method: expected 'sum' or 'pcgrad', got {method!r}")
+        self.model = model.to(device)
+        self.ppo, self.cfg, self.method = ppo, finetune, method
+        self.device = torch.device(device)
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=finetune.lr, eps=finetune.adam_eps)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.params = [p for p in model.parameters() if p.requires_grad]
+
+    def _game_loss(self, r: GameRollout, idx: torch.Tensor):
+        mb = {k: getattr(r, k)[idx].to(self.device) for k in
+              ("obs", "actions", "logprobs", "values", "advantages", "returns", "valid")}
+        ids = torch.full((len(idx),), r.game_id, dtype=torch.long, device=self.device)
+        logits, values = self.model(mb["obs"], ids)
+        return ppo_loss(logits, values, mb["actions"], mb["logprobs"], mb["values"],
+                        mb["advantages"], mb["returns"], mb["valid"], self.ppo)
+
+    def update(self, rollouts: list[GameRollout]) -> dict[str, float]:
+        """``epochs`` x ``minibatches`` steps; each step holds a 1/minibatches slice of
+        every game's rollout, and its loss is the sum of the per-game PPO losses."""
+        stats: dict[str, list[float]] = {}
+        conflicts = []
+        for _ in range(self.ppo.epochs):
+            perms = [torch.randperm(len(r), generator=self.generator) for r in rollouts]
+            for j in range(self.ppo.minibatches):
+                per_game = []
+                for r, perm in zip(rollouts, perms):
+                    m = len(r) // self.ppo.minibatches
+                    loss, info = self._game_loss(r, perm[j * m:(j + 1) * m])
+                    per_game.append(loss)
+                    for k, v in info.items():
+                        stats.setdefault(k, []).append(v)
+                self.optimizer.zero_grad(set_to_none=True)
+                if self.method == "sum":
+                    torch.stack(per_game).sum().backward()
+                else:
+                    flat = []
+                    for loss in per_game:
+                        g = torch.autograd.grad(loss, self.params, retain_graph=False, allow_unused=True)
+                        flat.append(torch.cat([(x if x is not None else torch.zeros_like(p)).reshape(-1)
+                                               for x, p in zip(g, self.params)]))
+                    G = torch.stack(flat)
+                    dots = G @ G.T
+                    conflicts.append(float((dots < 0).float().sum() / max(1, len(flat) * (len(flat) - 1))))
+                    combined = pcgrad_combine(flat, self.generator)
+                    offset = 0
+                    for p in self.params:
+                        n = p.numel()
+                        p.grad = combined[offset:offset + n].view_as(p).clone()
+                        offset += n
+                nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.max_grad_norm)
+                self.optimizer.step()
+        out = {k: float(np.mean(v)) for k, v in stats.items()}
+        if conflicts:
+            out["conflict_fraction"] = float(np.mean(conflicts))
+        return out

@@ -1,0 +1,82 @@
+"""Normalised scores and the end-of-run results table.
+
+Atari scores are human-normalised (HNS). MinAtar has no human scores, so its scores are
+expert-normalised (ENS): 0 = the uniform-random policy, 1 = our single-game PPO expert
+at the budget stated in ``byot_ray/data/minatar_reference.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Callable
+
+from byot_ray import metrics
+from byot_ray.envs import game_kind
+
+
+def norm_name(games: list[str]) -> str:
+    return "hns" if game_kind(games[0]) == "atari" else "ens"
+
+
+def normalizer(games: list[str], expert: dict[str, float] | None = None,
+               random: dict[str, float] | None = None) -> Callable[[str, float], float]:
+    """``(game, score) -> normalised score`` for the suite of ``games``.
+
+    For MinAtar, ``expert``/``random`` default to the stored references; pass the experts
+    of the same run to get the ENS of a learning benchmark.
+    """
+    if norm_name(games) == "hns":
+        return metrics.human_normalized
+    ref = metrics.minatar_reference()
+    random = random or metrics.minatar_reference_scores("random")
+    expert = expert or metrics.minatar_reference_scores("expert")
+    missing = [g for g in games if g not in random or g not in expert]
+    if missing:
+        raise KeyError(f"no MinAtar random/expert reference for {missing}; run "
+                       f"benchmarks/minatar_random.py and benchmarks/minatar_experts.py "
+                       f"(have: {sorted(ref)})")
+    return lambda game, score: metrics.expert_normalized(game, score, random, expert)
+
+
+def results_rows(games: list[str], eval_scores: dict[str, float],
+                 train_returns: dict[str, float]) -> tuple[list[dict], dict[str, float]]:
+    """Per-game rows (score, normalised score, teacher training return) and aggregates."""
+    name = norm_name(games)
+    norm = normalizer(games)
+    rows, normed = [], {}
+    for g in games:
+        score = eval_scores.get(g, math.nan)
+        n = norm(g, score) if not math.isnan(score) else math.nan
+        if not math.isnan(n):
+            normed[g] = n
+        rows.append({"game": g, "eval_score": score, name: n,
+                     "train_return": train_returns.get(g, math.nan)})
+    agg = metrics.aggregate(normed) if normed else {}
+    return rows, {f"{name}_{k}": v for k, v in agg.items()}
+
+
+def format_table(rows: list[dict], aggregates: dict[str, float]) -> str:
+    if not rows:
+        return "(no results)"
+    name = [k for k in rows[0] if k in ("hns", "ens")][0]
+    lines = [f"{'game':<16} {'eval score':>12} {name.upper():>9} {'teacher train return':>21}",
+             "-" * 61]
+    for r in rows:
+        lines.append(f"{r['game']:<16} {r['eval_score']:>12.2f} {100 * r[name]:>8.1f}% "
+                     f"{r['train_return']:>21.2f}")
+    lines.append("-" * 61)
+    for k, v in aggregates.items():
+        lines.append(f"{k.upper():<16} {100 * v:>21.1f}%")
+    return "\n".join(lines)
+
+
+def write_csv(path: str | Path, rows: list[dict]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path

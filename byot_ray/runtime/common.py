@@ -1,0 +1,57 @@
+"""What every actor does first: a config object, torch threads, the shared model shape."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from byot_ray.config import Config, config_from_dict
+from byot_ray.envs import EnvSpec, env_spec, game_kind
+from byot_ray.models import ActorCritic, build_model
+
+
+def settings_for(cfg: Config, game: str, train: bool):
+    """The env settings a game is played with: training or evaluation (paper Table III)."""
+    if game_kind(game) == "atari":
+        return cfg.envs.atari_train if train else cfg.envs.atari_eval
+    if train:
+        return cfg.envs.minatar
+    from dataclasses import replace
+    return replace(cfg.envs.minatar, sticky_action_prob=cfg.envs.minatar_eval_sticky_action_prob)
+
+
+@dataclass(frozen=True)
+class ModelShape:
+    """What fixes the student's architecture; identical for every game of a suite."""
+
+    obs_shape: tuple[int, int, int]
+    num_actions: int
+    num_games: int
+
+    @classmethod
+    def for_games(cls, cfg: Config, games: list[str]) -> "ModelShape":
+        specs = [env_spec(g, settings_for(cfg, g, train=True)) for g in games]
+        shapes = {(s.obs_shape, s.num_actions) for s in specs}
+        if len(shapes) != 1:
+            raise ValueError(f"games {games} do not share one observation/action space: {shapes}; "
+                             "a single multi-game network needs them equal")
+        (obs_shape, num_actions), = shapes
+        return cls(tuple(obs_shape), int(num_actions), len(games))
+
+
+def make_model(cfg: Config, shape: ModelShape) -> ActorCritic:
+    return build_model(cfg.model.kind, shape.obs_shape, shape.num_actions,
+                       num_games=shape.num_games, game_conditioning=cfg.model.game_conditioning)
+
+
+def actor_setup(cfg_dict: dict, torch_threads: int) -> Config:
+    torch.set_num_threads(max(1, int(torch_threads)))
+    return config_from_dict(cfg_dict)
+
+
+def state_dict_cpu(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+
+
+__all__ = ["settings_for", "ModelShape", "make_model", "actor_setup", "state_dict_cpu", "EnvSpec"]

@@ -1,0 +1,120 @@
+"""Distiller actor: holds the student, consumes the teachers' final batches, runs N_D
+game-balanced distillation steps and hands back the new weights.
+
+On a cluster with a GPU it is placed there (the planner gives it one); otherwise it
+runs on CPU with the threads the teachers leave idle while they wait. Final batches
+arrive as Arrow tables in the object store and are read either straight from Arrow or
+through Ray Data (``distill.loader``); both paths rebuild the frame stacks here, on the
+receiving side.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pyarrow as pa
+import ray
+import torch
+
+from byot_ray.distill import GameData, PolicyDistiller
+from byot_ray.runtime.codec import decode_states, deserialize_table
+from byot_ray.runtime.common import ModelShape, actor_setup, make_model, state_dict_cpu
+
+
+def load_arrow(table_refs: list) -> list:
+    """Final batches straight from the object store: one ``ray.get``, then decode
+    (a compressed IPC buffer, see ``distill.ship_compression``, is unpacked first)."""
+    return [decode_states(deserialize_table(t) if isinstance(t, pa.Buffer) else t)
+            for t in ray.get(list(table_refs))]
+
+
+def load_ray_data(table_refs: list) -> list:
+    """Final batches through Ray Data: ``from_arrow_refs`` keeps each table as one block,
+    and ``iter_batches(batch_size=None)`` yields blocks whole, so each one's stacks
+    rebuild like a table (a re-sliced block is refused by the codec, never misread)."""
+    import ray.data
+
+    ds = ray.data.from_arrow_refs(list(table_refs))
+    decoded = [decode_states(block) for block in
+               ds.iter_batches(batch_size=None, batch_format="pyarrow", prefetch_batches=1)]
+    return sorted(decoded, key=lambda d: d.game_id)  # Ray Data need not keep block order
+
+
+class Distiller:
+    def __init__(self, cfg_dict: dict, shape: ModelShape, seed: int, torch_threads: int = 1,
+                 device: str | None = None):
+        cfg = actor_setup(cfg_dict, torch_threads)
+        self.cfg = cfg
+        if device is None:
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        self.device = torch.device(device)
+        torch.manual_seed(seed)
+        self.model = make_model(cfg, shape)
+        self.core = PolicyDistiller(self.model, cfg.distill, self.device, seed=seed)
+
+    # ----------------------------------------------------------------- weights and state
+
+    def weights(self) -> dict[str, torch.Tensor]:
+        return state_dict_cpu(self.model)
+
+    def get_state(self) -> dict:
+        """Student weights and the student optimizer, for checkpoints."""
+        return {"student": self.weights(),
+                "optimizer": _to_cpu(self.core.optimizer.state_dict()),
+                "distill_rng": self.core.generator.get_state()}
+
+    def set_state(self, state: dict) -> None:
+        self.model.load_state_dict(state["student"])
+        self.core.optimizer.load_state_dict(state["optimizer"])
+        if "distill_rng" in state:
+            self.core.generator.set_state(state["distill_rng"])
+
+    # ----------------------------------------------------------------- the two phase-2 variants
+
+    def _load(self, table_refs: list) -> tuple[list[GameData], float]:
+        t = time.perf_counter()
+        loader = self.cfg.distill.loader
+        decoded = load_arrow(table_refs) if loader == "arrow" else load_ray_data(table_refs)
+        data = [GameData(d.game, d.game_id, torch.from_numpy(d.obs), torch.from_numpy(d.logits),
+                         torch.from_numpy(d.values)) for d in decoded]
+        return data, time.perf_counter() - t
+
+    def distill(self, table_refs: list, steps: int | None = None):
+        """BYOT phase 2. Returns ``(new_weights, metrics)``; call with num_returns=2 so the
+        weights stay in the object store for the next spawn."""
+        data, load_s = self._load(table_refs)
+        out = self.core.distill(data, steps)
+        metrics = {"load_s": load_s, "distill_s": out["distill_s"],
+                   "samples_per_s": out["samples_per_s"], "samples": out["samples"],
+                   "transitions": int(sum(len(d) for d in data))}
+        for g, game in enumerate(out["games"]):
+            metrics[f"kl/{game}"] = float(out["kl"][g])
+            metrics[f"kl_before/{game}"] = float(out["kl_before"][g])
+            metrics[f"value_loss/{game}"] = float(out["value_loss"][g])
+        return self.weights(), metrics
+
+    def centroid(self, *teacher_weights: dict[str, torch.Tensor]):
+        """Ablation (paper Appendix G): the student becomes the mean of the teachers'
+        parameters instead of being distilled. Returns ``(new_weights, metrics)``."""
+        t = time.perf_counter()
+        mean = {}
+        for k, v in teacher_weights[0].items():
+            if v.is_floating_point():
+                mean[k] = torch.stack([w[k] for w in teacher_weights]).mean(0)
+            else:
+                mean[k] = v.clone()
+        self.model.load_state_dict(mean)
+        return self.weights(), {"distill_s": time.perf_counter() - t}
+
+
+def _to_cpu(obj):
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_to_cpu(v) for v in obj]
+    return obj
+
+
+__all__ = ["Distiller", "load_arrow", "load_ray_data"]

@@ -1,0 +1,145 @@
+"""Plan each actor's CPUs, GPUs and torch threads from the cluster we are on.
+
+Ray reserves logical resources: a plan that does not fit leaves actors pending for
+ever. So the plan is checked against every node's resources first (first-fit
+bin packing), and then reserved as one placement group with a deadline; either
+failure raises :class:`PlacementError` saying what is short, within seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from byot_ray.config import RuntimeConfig
+
+
+class PlacementError(RuntimeError):
+    """The cluster cannot hold the plan; the message names what is short."""
+
+
+@dataclass(frozen=True)
+class ActorResources:
+    num_cpus: float
+    num_gpus: float
+    torch_threads: int
+
+    def bundle(self) -> dict[str, float]:
+        b = {"CPU": self.num_cpus}
+        if self.num_gpus:
+            b["GPU"] = self.num_gpus
+        return b
+
+
+@dataclass
+class Plan:
+    teacher: ActorResources
+    distiller: ActorResources
+    evaluator: ActorResources
+    num_teachers: int
+    cluster_cpus: float
+    cluster_gpus: float
+    notes: list[str] = field(default_factory=list)
+
+    def bundles(self) -> list[dict[str, float]]:
+        """Teachers first, then the distiller, then the evaluator."""
+        return ([self.teacher.bundle()] * self.num_teachers
+                + [self.distiller.bundle(), self.evaluator.bundle()])
+
+    def describe(self) -> str:
+        t, d, e = self.teacher, self.distiller, self.evaluator
+        return (f"{self.num_teachers} teachers x {t.num_cpus:g} CPU ({t.torch_threads} torch thread"
+                f"{'s' if t.torch_threads > 1 else ''}), distiller {d.num_cpus:g} CPU + {d.num_gpus:g} GPU "
+                f"({d.torch_threads} threads), evaluator {e.num_cpus:g} CPU; cluster "
+                f"{self.cluster_cpus:g} CPU, {self.cluster_gpus:g} GPU")
+
+
+def _round_down(x: float, step: float = 0.01) -> float:
+    return math.floor(x / step + 1e-9) * step
+
+
+def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
+                   rt: RuntimeConfig) -> Plan:
+    """A plan for ``num_teachers`` TeacherWorkers, one Distiller and one Evaluator.
+
+    Auto values (0, or -1 for GPUs) share the cluster: on a large cluster every teacher
+    gets a whole CPU (a machine's worth of envs per game); on a small one the CPUs are
+    split into fractions. Fine-tuning and distillation alternate, so the distiller's
+    torch threads may use the CPUs the teachers reserve while they wait.
+    """
+    if not node_resources:
+        raise PlacementError("the Ray cluster has no alive nodes")
+    cpus = sum(n.get("CPU", 0.0) for n in node_resources)
+    gpus = sum(n.get("GPU", 0.0) for n in node_resources)
+    max_node_cpus = max(n.get("CPU", 0.0) for n in node_resources)
+    notes: list[str] = []
+
+    d_gpus = rt.distiller_gpus if rt.distiller_gpus >= 0 else (1.0 if gpus >= 1 else 0.0)
+    small = cpus < num_teachers + 2
+    d_cpus = rt.distiller_cpus or (1.0 if not small else _round_down(min(1.0, 0.25 * cpus)))
+    e_cpus = rt.evaluator_cpus or (1.0 if not small else _round_down(min(1.0, 0.25 * cpus)))
+    if rt.teacher_cpus:
+        t_cpus = rt.teacher_cpus
+    else:
+        share = (cpus - d_cpus - e_cpus) / max(num_teachers, 1)
+        t_cpus = _round_down(min(max(share, 0.0), max(1.0, math.floor(share))))
+        if t_cpus < 0.01:
+            raise PlacementError(
+                f"cluster too small: {cpus:g} CPUs cannot hold {num_teachers} teachers plus a "
+                f"distiller ({d_cpus:g} CPU) and an evaluator ({e_cpus:g} CPU); add CPUs or "
+                f"run fewer games")
+        if t_cpus < 1:
+            notes.append(f"{cpus:g} CPUs for {num_teachers} teachers: each reserves {t_cpus:g} CPU")
+    threads = rt.torch_threads
+    teacher = ActorResources(t_cpus, 0.0, threads or max(1, math.floor(t_cpus)))
+    d_threads = threads or max(1, math.floor(min(max_node_cpus,
+                                                 d_cpus + (t_cpus * num_teachers if small else 0))))
+    distiller = ActorResources(d_cpus, d_gpus, d_threads)
+    evaluator = ActorResources(e_cpus, 0.0, threads or max(1, math.floor(e_cpus)))
+    plan = Plan(teacher, distiller, evaluator, num_teachers, cpus, gpus, notes)
+    check_fits(plan, node_resources)
+    return plan
+
+
+def check_fits(plan: Plan, node_resources: list[dict[str, float]]) -> None:
+    """First-fit-decreasing packing of the plan's bundles onto the nodes; raises if any
+    bundle finds no node, naming the resource that is short."""
+    free = [{"CPU": n.get("CPU", 0.0), "GPU": n.get("GPU", 0.0)} for n in node_resources]
+    need_cpu = sum(b.get("CPU", 0.0) for b in plan.bundles())
+    need_gpu = sum(b.get("GPU", 0.0) for b in plan.bundles())
+    if need_cpu > plan.cluster_cpus + 1e-6 or need_gpu > plan.cluster_gpus + 1e-6:
+        short = []
+        if need_cpu > plan.cluster_cpus + 1e-6:
+            short.append(f"{need_cpu:g} CPUs but the cluster has {plan.cluster_cpus:g} "
+                         f"(short by {need_cpu - plan.cluster_cpus:g})")
+        if need_gpu > plan.cluster_gpus + 1e-6:
+            short.append(f"{need_gpu:g} GPUs but the cluster has {plan.cluster_gpus:g}")
+        raise PlacementError(f"the plan ({plan.describe()}) needs " + " and ".join(short)
+                             + "; lower runtime.teacher_cpus / distiller_cpus / evaluator_cpus "
+                               "(0 = plan from the cluster), set runtime.distiller_gpus=0, or add nodes")
+    order = sorted(enumerate(plan.bundles()), key=lambda kv: (-kv[1].get("GPU", 0), -kv[1]["CPU"]))
+    for i, bundle in order:
+        for node in free:
+            if all(node.get(k, 0.0) + 1e-9 >= v for k, v in bundle.items()):
+                for k, v in bundle.items():
+                    node[k] -= v
+                break
+        else:
+            role = "teacher" if i < plan.num_teachers else ("distiller" if i == plan.num_teachers else "evaluator")
+            raise PlacementError(
+                f"no node can hold the {role} ({bundle}); the plan ({plan.describe()}) does not "
+                f"fit the nodes {[{k: v for k, v in n.items() if k in ('CPU', 'GPU')} for n in node_resources]}")
+
+
+def reserve(plan: Plan, timeout_s: float):
+    """Reserve the plan as a placement group, or raise PlacementError after ``timeout_s``."""
+    import ray
+    from ray.util.placement_group import placement_group, remove_placement_group
+
+    pg = placement_group(plan.bundles(), strategy="PACK", name="byot_ray")
+    ready, _ = ray.wait([pg.ready()], timeout=timeout_s)
+    if not ready:
+        remove_placement_group(pg)
+        raise PlacementError(f"the plan ({plan.describe()}) was not placed within {timeout_s:g} s: "
+                             f"the cluster's free resources are {ray.available_resources()}")
+    return pg

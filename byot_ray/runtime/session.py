@@ -1,0 +1,290 @@
+"""Everything around a training loop: run folder, Ray, the resource plan, MLflow, actors,
+evaluation logging, checkpoints and the final results table.
+
+The loops themselves (``byot_ray.main`` for BYOT, ``byot_ray.baselines`` for the others)
+only decide what the actors do each iteration.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import yaml
+
+from byot_ray.config import Config, to_dict
+
+
+@dataclass
+class RunState:
+    """What survives a crash: counters and the last results (saved in every checkpoint)."""
+
+    iteration: int = 0
+    env_steps_per_game: int = 0
+    mlflow_run_id: str | None = None
+    train_returns: dict[str, float] = field(default_factory=dict)
+    eval_scores: dict[str, float] = field(default_factory=dict)
+    eval_step: int = -1
+
+    def done(self, cfg: Config) -> bool:
+        return (self.env_steps_per_game >= cfg.env_steps_per_game
+                or (cfg.max_iterations is not None and self.iteration >= cfg.max_iterations))
+
+
+def run_base_name(cfg: Config, config_path: str | None) -> str:
+    if cfg.mlflow.run_name:
+        return cfg.mlflow.run_name
+    stem = Path(config_path).stem if config_path else "config"
+    return f"{stem}-{cfg.algo}-seed{cfg.seed}"
+
+
+def open_run_dir(cfg: Config, base: str) -> tuple[Path, Path | None]:
+    """The run's folder and, when an unfinished run of that name exists, its checkpoint.
+
+    ``<output_dir>/<base>/CURRENT`` names the active run; a finished run (``DONE``) is
+    never resumed, so re-running a command after success starts a new run.
+    """
+    from byot_ray.runtime.checkpoint import find_latest
+
+    root = Path(cfg.output_dir) / base
+    current = root / "CURRENT"
+    if cfg.checkpoint.resume and current.exists():
+        run_dir = root / current.read_text().strip()
+        ckpt = find_latest(run_dir)
+        if run_dir.is_dir() and not (run_dir / "DONE").exists() and ckpt is not None:
+            return run_dir, ckpt
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S-%f")
+    run_dir = root / stamp
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = root / f".CURRENT.{os.getpid()}.tmp"
+    tmp.write_text(stamp)
+    os.replace(tmp, current)
+    return run_dir, None
+
+
+def connect_ray(cfg: Config) -> bool:
+    """Join ``runtime.ray_address`` / ``$RAY_ADDRESS`` if given, else start a local Ray.
+    Returns True when this process started Ray (and so must shut it down)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    address = cfg.runtime.ray_address or os.environ.get("RAY_ADDRESS")
+    env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
+    if address:
+        ray.init(address=address, runtime_env=env)
+        return False
+    ray.init(num_cpus=cfg.runtime.num_cpus, include_dashboard=cfg.runtime.include_dashboard,
+             dashboard_host=cfg.runtime.dashboard_host, runtime_env=env,
+             logging_level="WARNING")
+    return True
+
+
+def alive_nodes() -> list[dict[str, float]]:
+    import ray
+
+    return [n["Resources"] for n in ray.nodes() if n.get("Alive")]
+
+
+class Actors:
+    """Creates the run's actors inside its placement group: one TeacherWorker per game
+    (bundle g), a central actor (the Distiller, or the multi-game learner) and the
+    Evaluator. Teachers and the evaluator are restarted by Ray on a crash and their
+    task retried; the central actor holds the student, so the loop restores it."""
+
+    def __init__(self, cfg: Config, games: list[str], shape, plan, pg, tag: str, central_cls=None):
+        import ray
+        from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
+
+        from byot_ray.runtime.distiller import Distiller
+        from byot_ray.runtime.evaluator import Evaluator
+        from byot_ray.runtime.teacher import TeacherWorker
+
+        self.ray, self.cfg, self.games, self.shape, self.plan = ray, cfg, games, shape, plan
+        strategy = lambda i: PlacementGroupSchedulingStrategy(pg, placement_group_bundle_index=i)  # noqa: E731
+        cfg_ref = ray.put(to_dict(cfg))
+        t = plan.teacher
+        self.teachers = [
+            ray.remote(TeacherWorker).options(
+                name=f"teacher:{g}", namespace=tag, num_cpus=t.num_cpus, num_gpus=t.num_gpus,
+                max_restarts=3, max_task_retries=3, scheduling_strategy=strategy(i),
+            ).remote(g, i, cfg_ref, shape, cfg.seed * 1000 + i, t.torch_threads)
+            for i, g in enumerate(games)]
+        d = plan.distiller
+        central_cls = central_cls or Distiller
+        self.central = ray.remote(central_cls).options(
+            name=f"{central_cls.__name__.lower()}", namespace=tag, num_cpus=d.num_cpus,
+            num_gpus=d.num_gpus, max_restarts=3, max_task_retries=0,
+            scheduling_strategy=strategy(plan.num_teachers),
+        ).remote(cfg_ref, shape, cfg.seed, d.torch_threads, "cuda" if d.num_gpus else "cpu")
+        e = plan.evaluator
+        self.evaluator = ray.remote(Evaluator).options(
+            name="evaluator", namespace=tag, num_cpus=e.num_cpus, max_restarts=3, max_task_retries=3,
+            scheduling_strategy=strategy(plan.num_teachers + 1),
+        ).remote(games, cfg_ref, shape, cfg.seed, e.torch_threads)
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Actor constructors build envs and models; surface their errors at once."""
+        refs = [t.ping.remote() for t in self.teachers] + [self.central.weights.remote()]
+        ready, pending = self.ray.wait(refs, num_returns=len(refs), timeout=timeout_s)
+        self.ray.get(ready)
+        if pending:
+            raise RuntimeError(f"{len(pending)} actors did not start within {timeout_s:g} s")
+
+
+class RunSession:
+    """``with RunSession(cfg, path) as s:`` sets up a run (or resumes it), and ``s.finish()``
+    prints and stores the results."""
+
+    def __init__(self, cfg: Config, config_path: str | None = None, central_cls=None):
+        self.cfg, self.config_path, self.central_cls = cfg, config_path, central_cls
+        self.tracker = None
+        self.started_ray = False
+
+    def __enter__(self) -> "RunSession":
+        import ray
+        import torch
+
+        from byot_ray.envs import resolve_games
+        from byot_ray.report import norm_name, normalizer
+        from byot_ray.runtime.checkpoint import load_checkpoint, set_rng_state
+        from byot_ray.runtime.common import ModelShape
+        from byot_ray.runtime.planner import plan_resources, reserve
+        from byot_ray.runtime.tracking import Tracker
+
+        cfg = self.cfg
+        self.games = resolve_games(cfg.suite, cfg.games)
+        self.norm = norm_name(self.games)
+        normalizer(self.games)  # fail now, not after training, if a reference score is missing
+        self.shape = ModelShape.for_games(cfg, self.games)
+        torch.manual_seed(cfg.seed)
+        self.base = run_base_name(cfg, self.config_path)
+        self.run_dir, ckpt_path = open_run_dir(cfg, self.base)
+        self.state, self.ckpt = RunState(), None
+        if ckpt_path is not None:
+            self.ckpt = load_checkpoint(ckpt_path)
+            self.state = RunState(**json.loads(self.ckpt["run_state"]))
+            set_rng_state(self.ckpt["rng"])
+        self.started_ray = connect_ray(cfg)
+        try:
+            self.plan = plan_resources(alive_nodes(), len(self.games), cfg.runtime)
+            self.pg = reserve(self.plan, cfg.runtime.placement_timeout_s)
+            self.say(f"{cfg.algo} on {len(self.games)} games ({', '.join(self.games)}); "
+                     f"plan: {self.plan.describe()}")
+            for note in self.plan.notes:
+                self.say(f"note: {note}")
+            self.tracker = Tracker(cfg, run_id=self.state.mlflow_run_id,
+                                   run_name=f"{self.base}/{self.run_dir.name}")
+            self.state.mlflow_run_id = self.tracker.run_id
+            if self.tracker.resumed:
+                self.say(f"resuming {self.run_dir} at iteration {self.state.iteration} "
+                         f"({self.state.env_steps_per_game:,} steps/game), MLflow run {self.tracker.run_id}")
+            (self.run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+            self.tracker.set_tags({"run_dir": str(self.run_dir), "games": " ".join(self.games),
+                                   "plan": self.plan.describe(), "algo": cfg.algo})
+            self.actors = Actors(cfg, self.games, self.shape, self.plan, self.pg,
+                                 tag=f"byot_ray-{self.run_dir.name}", central_cls=self.central_cls)
+            self.actors.wait_ready(cfg.runtime.placement_timeout_s + 120)
+            if self.ckpt is not None:
+                ray.get(self.actors.central.set_state.remote(self.ckpt))
+        except BaseException:
+            self.__exit__(*sys.exc_info())
+            raise
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        import ray
+
+        if self.tracker is not None and exc_type is not None:
+            self.tracker.finish(status="FAILED")  # a resume re-opens it
+            self.tracker = None
+        if self.started_ray:
+            ray.shutdown()
+            self.started_ray = False
+
+    @staticmethod
+    def say(text: str) -> None:
+        print(f"[byot_ray] {text}", flush=True)
+
+    # ----------------------------------------------------------------- logging
+
+    def log_eval(self, result: dict, step: int) -> None:
+        """``eval/score/<game>``, ``eval/<norm>/<game>`` and the aggregates at ``step``."""
+        from byot_ray.report import results_rows
+
+        scores = {g: r["score"] for g, r in result.items()}
+        rows, agg = results_rows(self.games, scores, self.state.train_returns)
+        m = {f"eval/score/{g}": s for g, s in scores.items()}
+        m.update({f"eval/{self.norm}/{r['game']}": r[self.norm] for r in rows})
+        m.update({f"eval/{k}": v for k, v in agg.items()})
+        m["perf/eval_s"] = sum(r["eval_s"] for r in result.values())
+        self.tracker.log_metrics(m, step)
+        self.state.eval_scores, self.state.eval_step = scores, step
+
+    def eval_iqm(self) -> float:
+        from byot_ray.report import results_rows
+
+        _, agg = results_rows(self.games, self.state.eval_scores, self.state.train_returns)
+        return agg.get(f"{self.norm}_iqm", math.nan)
+
+    def record_train_returns(self, teacher_metrics: list[dict]) -> dict[str, float]:
+        for g, m in zip(self.games, teacher_metrics):
+            if "train_return" in m:
+                self.state.train_returns[g] = m["train_return"]
+        return {f"train/return/{g}": v for g, v in self.state.train_returns.items()}
+
+    def checkpoint(self, extra: dict | None = None) -> None:
+        """The central actor's state (student + optimizer) plus counters, atomically."""
+        import ray
+
+        from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
+
+        central = ray.get(self.actors.central.get_state.remote())
+        save_checkpoint(self.run_dir, {**central, **(extra or {}), "iteration": self.state.iteration,
+                                       "env_steps_per_game": self.state.env_steps_per_game,
+                                       "rng": rng_state(), "mlflow_run_id": self.state.mlflow_run_id,
+                                       "run_state": json.dumps(self.state.__dict__)})
+
+    def restore_central(self, exc: Exception):
+        """The central actor died mid-phase: Ray restarted it empty, so reload the last
+        checkpoint into it and roll the counters back to that checkpoint. Returns the
+        restored student's weights (an object reference)."""
+        import ray
+
+        from byot_ray.runtime.checkpoint import find_latest, load_checkpoint
+
+        self.say(f"the central actor failed ({type(exc).__name__}); restoring the last checkpoint")
+        path = find_latest(self.run_dir)
+        if path is None:
+            raise RuntimeError("the central actor failed before the first checkpoint") from exc
+        ckpt = load_checkpoint(path)
+        ray.get(self.actors.central.set_state.remote(ckpt))
+        saved = json.loads(ckpt["run_state"])
+        self.state.iteration, self.state.env_steps_per_game = saved["iteration"], saved["env_steps_per_game"]
+        return self.actors.central.weights.remote()
+
+    # ----------------------------------------------------------------- the end
+
+    def finish(self) -> dict:
+        from byot_ray.report import format_table, results_rows, write_csv
+
+        rows, agg = results_rows(self.games, self.state.eval_scores, self.state.train_returns)
+        self.say(f"results after {self.state.env_steps_per_game:,} env steps per game "
+                 f"({self.state.iteration} iterations):\n{format_table(rows, agg)}\n")
+        csv_path = write_csv(self.run_dir / "results.csv", rows)
+        for p in (self.run_dir / "config.yaml", csv_path, self.run_dir / "latest.pt"):
+            if p.exists():
+                self.tracker.log_artifact(p)
+        (self.run_dir / "DONE").write_text(datetime.now(timezone.utc).isoformat())
+        self.tracker.finish()
+        self.say(f"run folder {self.run_dir}; MLflow run {self.tracker.run_id} at {self.tracker.uri}")
+        out = {"rows": rows, "aggregates": agg, "run_dir": str(self.run_dir),
+               "mlflow_run_id": self.tracker.run_id, "iterations": self.state.iteration,
+               "env_steps_per_game": self.state.env_steps_per_game, "tracking_uri": self.tracker.uri}
+        self.tracker = None
+        return out

@@ -1,0 +1,76 @@
+"""MLflow: one run per training run, params = the flattened resolved config.
+
+Tracking URI: ``mlflow.tracking_uri`` in the config, else ``$MLFLOW_TRACKING_URI``, else
+a local SQLite store ``sqlite:///mlruns/mlflow.db`` with artifacts under ``mlruns/artifacts``.
+A resumed run re-opens the same MLflow run id, so its curves continue.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from byot_ray.config import Config, flatten, to_dict
+
+DEFAULT_STORE = Path("mlruns")
+
+
+def tracking_uri(cfg: Config) -> str:
+    if cfg.mlflow.tracking_uri:
+        return cfg.mlflow.tracking_uri
+    if os.environ.get("MLFLOW_TRACKING_URI"):
+        return os.environ["MLFLOW_TRACKING_URI"]
+    DEFAULT_STORE.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{DEFAULT_STORE.resolve() / 'mlflow.db'}"
+
+
+class Tracker:
+    """A thin wrapper that keeps MLflow calls in one place (and out of the BYOT loop)."""
+
+    def __init__(self, cfg: Config, run_id: str | None = None, run_name: str | None = None):
+        import mlflow
+
+        self.mlflow = mlflow
+        self.uri = tracking_uri(cfg)
+        mlflow.set_tracking_uri(self.uri)
+        exp = mlflow.get_experiment_by_name(cfg.mlflow.experiment)
+        if exp is None:
+            artifact_location = None
+            if self.uri.startswith("sqlite:///") and not os.environ.get("MLFLOW_TRACKING_URI"):
+                artifact_location = (Path(self.uri[len("sqlite:///"):]).parent / "artifacts").as_uri()
+            exp_id = mlflow.create_experiment(cfg.mlflow.experiment, artifact_location=artifact_location)
+        else:
+            exp_id = exp.experiment_id
+        if run_id is not None:
+            self.run = mlflow.start_run(run_id=run_id)
+            self.resumed = True
+        else:
+            self.run = mlflow.start_run(experiment_id=exp_id, run_name=run_name)
+            self.resumed = False
+            params = {k: _param(v) for k, v in flatten(to_dict(cfg)).items()}
+            items = list(params.items())
+            for i in range(0, len(items), 100):  # MLflow's batch limit
+                mlflow.log_params(dict(items[i:i + 100]))
+        self.run_id = self.run.info.run_id
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None:
+        clean = {k: float(v) for k, v in metrics.items()
+                 if v is not None and not (isinstance(v, float) and math.isnan(v))}
+        if clean:
+            self.mlflow.log_metrics(clean, step=int(step))
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        self.mlflow.log_artifact(str(path), artifact_path=artifact_path)
+
+    def set_tags(self, tags: dict[str, Any]) -> None:
+        self.mlflow.set_tags({k: str(v) for k, v in tags.items()})
+
+    def finish(self, status: str = "FINISHED") -> None:
+        self.mlflow.end_run(status=status)
+
+
+def _param(v: Any) -> str:
+    s = str(v)
+    return s if len(s) <= 6000 else s[:5997] + "..."

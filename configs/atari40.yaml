@@ -1,0 +1,79 @@
+# Online BYOT on Atari-40: the paper's Table I (hyperparameters) and Table III (wrappers).
+# Our reading where the paper is ambiguous (see ../shared/SPEC.md and docs/configs.md):
+# * "Fine-tuning steps 100" = 100 PPO updates per fine-tuning phase (N_F). One update is a
+#   rollout of 128 steps on each of 128 envs, so one iteration is 1,638,400 env steps per
+#   game and the 2e8 budget is ~122 iterations. (Table I's "n-iterations 2e6" cannot be
+#   reconciled with 2e8 steps; we count env steps explicitly instead.)
+# * "PPO epochs" is garbled ("2.0 x 10 4"); we read 4 epochs x 4 minibatches.
+# * "Distillation minibatches 64": B (all games' final batches) is split into 64
+#   game-balanced minibatches; N_D = 100 gradient steps cycle through them.
+# * Teachers start every phase with a fresh Adam (the paper copies parameters only).
+algo: byot
+suite: atari40
+seed: 0
+env_steps_per_game: 200000000      # Table I "Training steps" (per game)
+envs:
+  num_envs: 128                     # Table III training
+  eval_num_envs: 32                 # Table III evaluation
+  atari_train:                      # Table III, training column
+    max_episode_steps: 27000
+    img_height: 84
+    img_width: 84
+    stack_num: 4
+    gray_scale: true
+    frame_skip: 4
+    noop_max: 30
+    episodic_life: true
+    zero_discount_on_life_loss: false
+    reward_clip: true
+    repeat_action_probability: 0.0
+    use_inter_area_resize: true
+    use_fire_reset: true
+    full_action_space: true
+  atari_eval:                       # Table III, evaluation column
+    max_episode_steps: 27000
+    img_height: 84
+    img_width: 84
+    stack_num: 4
+    gray_scale: true
+    frame_skip: 4
+    noop_max: 30
+    episodic_life: false
+    zero_discount_on_life_loss: false
+    reward_clip: false
+    repeat_action_probability: 0.0
+    use_inter_area_resize: true
+    use_fire_reset: true
+    full_action_space: true
+model:
+  kind: nature_cnn                  # paper Fig. 6 left, ~4.88M parameters
+  game_conditioning: false
+ppo:
+  horizon: 128
+  epochs: 4
+  minibatches: 4
+  clip: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  gamma: 0.99
+  gae_lambda: 0.95
+  norm_adv: true
+finetune:
+  updates: 100                      # N_F
+  lr: 2.5e-4
+  max_grad_norm: 0.5
+  buffer_rollouts: 1                # Table I "Fine-tuning steps used for buffer"
+  keep_optimizer_state: false
+distill:
+  steps: 100                        # N_D
+  minibatches: 64
+  lr: 5.0e-4
+  loader: arrow
+eval:
+  every_iterations: 5
+  episodes: 256                     # Appendix B
+  greedy: true
+  max_steps: 27000
+  overlap: true
+checkpoint:
+  every_iterations: 1

@@ -1,0 +1,333 @@
+"""The final-batch Arrow codec (byot_ray.runtime.codec) on real EnvPool and MinAtar frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import yaml
+
+from byot_ray.batch import FinalBatch
+from byot_ray.runtime.codec import (
+    COLUMNS,
+    bytes_per_transition,
+    decode_final_batch,
+    decode_states,
+    deserialize_table,
+    encode_final_batch,
+    ipc_bytes_per_transition,
+    serialize_table,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+ATARI_ACTIONS = 18
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def _atari_batch(num_envs: int, steps: int, *, max_episode_steps: int = 27000,
+                 game: str = "Breakout-v5", seed: int = 0) -> FinalBatch:
+    """A real EnvPool Atari rollout with random actions (paper's training settings)."""
+    envpool = pytest.importorskip("envpool")
+    env = envpool.make(
+        game, env_type="gymnasium", num_envs=num_envs, seed=seed, full_action_space=True,
+        episodic_life=True, reward_clip=True, stack_num=4, img_height=84, img_width=84,
+        gray_scale=True, frame_skip=4, noop_max=30, use_fire_reset=True,
+        repeat_action_probability=0.0, use_inter_area_resize=True,
+        max_episode_steps=max_episode_steps)
+    rng = np.random.default_rng(seed)
+    o, _ = env.reset()
+    obs = np.empty((steps, num_envs) + o.shape[1:], np.uint8)
+    actions = rng.integers(0, ATARI_ACTIONS, (steps, num_envs))
+    rewards = np.empty((steps, num_envs), np.float32)
+    term = np.empty((steps, num_envs), bool)
+    trunc = np.empty((steps, num_envs), bool)
+    for t in range(steps):
+        obs[t] = o  # the state the action is taken in; EnvPool autoresets on the next step
+        o, r, term[t], trunc[t], _ = env.step(actions[t])
+        rewards[t] = r
+    env.close()
+    return FinalBatch(game, 3, obs, actions, rewards, term, trunc,
+                      rng.standard_normal((steps, num_envs, ATARI_ACTIONS)).astype(np.float32),
+                      rng.standard_normal((steps, num_envs)).astype(np.float32))
+
+
+def _minatar_frames(num_envs: int, steps: int, game: str = "breakout", channels: int = 10,
+                    seed: int = 0):
+    """Real MinAtar states [T, N, channels, 10, 10] (padded), actions, rewards, dones."""
+    minatar = pytest.importorskip("minatar")
+    rng = np.random.default_rng(seed)
+    envs = [minatar.Environment(game, sticky_action_prob=0.1) for _ in range(num_envs)]
+    for i, env in enumerate(envs):
+        env.seed(seed + i)
+        env.reset()
+    num_actions = envs[0].num_actions()
+    obs = np.zeros((steps, num_envs, channels, 10, 10), np.uint8)
+    actions = rng.integers(0, num_actions, (steps, num_envs))
+    rewards = np.zeros((steps, num_envs), np.float32)
+    term = np.zeros((steps, num_envs), bool)
+    for t in range(steps):
+        for n, env in enumerate(envs):
+            state = env.state()  # bool [10, 10, C]
+            obs[t, n, : state.shape[2]] = state.transpose(2, 0, 1)
+            rewards[t, n], term[t, n] = env.act(int(actions[t, n]))
+            if term[t, n]:
+                env.reset()
+    return obs, actions, rewards, term, num_actions
+
+
+def _minatar_batch(num_envs: int, steps: int, seed: int = 0) -> FinalBatch:
+    obs, actions, rewards, term, A = _minatar_frames(num_envs, steps, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    return FinalBatch("breakout", 0, obs, actions, rewards, term, np.zeros_like(term),
+                      rng.standard_normal((steps, num_envs, A)).astype(np.float32),
+                      rng.standard_normal((steps, num_envs)).astype(np.float32))
+
+
+def _env_major(obs: np.ndarray) -> np.ndarray:
+    T, N = obs.shape[:2]
+    return obs.transpose(1, 0, 2, 3, 4).reshape(T * N, *obs.shape[2:])
+
+
+def _num_heads(table: pa.Table) -> int:
+    return table.num_rows - table.column("stack_head").null_count
+
+
+@pytest.fixture(scope="module")
+def atari_resets() -> FinalBatch:
+    # max_episode_steps=16 forces truncation resets inside the batch.
+    return _atari_batch(8, 64, max_episode_steps=16, seed=1)
+
+
+@pytest.fixture(scope="module")
+def atari_big() -> FinalBatch:
+    return _atari_batch(32, 128, seed=2)
+
+
+@pytest.fixture(scope="module")
+def minatar_batch() -> FinalBatch:
+    return _minatar_batch(16, 96)
+
+
+# ----------------------------------------------------------------------------- round trip
+
+
+def test_atari_round_trip_with_resets(atari_resets: FinalBatch) -> None:
+    b = atari_resets
+    T, N = b.actions.shape
+    assert b.truncated.any(), "the batch should contain resets"
+    table = encode_final_batch(b, frame_stack=4)
+    assert table.column_names == list(COLUMNS)
+    assert table.num_rows == T * N
+    # Heads at t == 0 plus one after each reset (EnvPool refills the stack on reset).
+    assert _num_heads(table) > N
+    heads = ~np.asarray(table.column("stack_head").is_null()).reshape(N, T)
+    assert heads[:, 0].all()
+    # The codec's continuation test agrees with the data: no head where the stack goes on.
+    cont = (b.obs[1:, :, :-1] == b.obs[:-1, :, 1:]).reshape(T - 1, N, -1).all(-1)
+    assert np.array_equal(heads[:, 1:], ~cont.T)
+
+    out = decode_final_batch(table)
+    assert out.equals(b)
+    assert out.obs.flags.c_contiguous and out.obs.flags.writeable
+
+    states = decode_states(table)
+    assert np.array_equal(states.obs, _env_major(b.obs))
+    assert np.array_equal(states.logits, b.logits.transpose(1, 0, 2).reshape(T * N, -1))
+    assert np.array_equal(states.values, b.values.T.reshape(-1))
+    assert np.array_equal(states.actions, b.actions.T.reshape(-1))
+    assert (states.game, states.game_id) == (b.game, b.game_id)
+    buf = np.empty(b.obs.size, np.uint8)
+    assert np.array_equal(decode_states(table, out=buf).obs, states.obs)
+    assert np.array_equal(buf.reshape(states.obs.shape), states.obs)
+
+
+def test_atari_bytes_per_transition(atari_big: FinalBatch) -> None:
+    b = atari_big
+    table = encode_final_batch(b, frame_stack=4)
+    assert decode_final_batch(table).equals(b)
+    bpt = bytes_per_transition(table)
+    assert bpt <= 7200, bpt
+    assert ipc_bytes_per_transition(table) <= 7200
+    assert bpt < b.obs[0, 0].nbytes / 3  # vs 28,224 B for a stacked state alone
+    assert table.schema.field("action").type == pa.uint8()
+    # Optional wire compression: much smaller and still lossless.
+    for comp in ("zstd", "lz4", None):
+        buf = serialize_table(table, compression=comp)
+        back = deserialize_table(buf)
+        assert back.equals(table) and decode_final_batch(back).equals(b)
+        if comp:
+            assert buf.size < table.nbytes / 4
+    assert decode_final_batch(deserialize_table(
+        np.frombuffer(serialize_table(table), np.uint8))).equals(b)
+
+
+def test_zstd_heads(atari_resets: FinalBatch) -> None:
+    table = encode_final_batch(atari_resets, frame_stack=4, head_codec="zstd")
+    assert table.schema.metadata[b"head_codec"] == b"zstd"
+    assert decode_final_batch(table).equals(atari_resets)
+
+
+def test_minatar_frame_stack_1(minatar_batch: FinalBatch) -> None:
+    b = minatar_batch
+    assert b.terminated.any(), "the batch should contain episode ends"
+    table = encode_final_batch(b, frame_stack=1)
+    assert _num_heads(table) == 0
+    assert decode_final_batch(table).equals(b)
+    assert np.array_equal(decode_states(table).obs, _env_major(b.obs))
+    # 1,000 B of frame + 6 logits + value + reward + action + dones + null head offsets.
+    assert bytes_per_transition(table) < 1100
+
+
+def test_multichannel_frames_stacked_with_resets() -> None:
+    """frame_stack=3 of 10-channel MinAtar frames, stacks restarted at episode ends."""
+    frames, actions, rewards, term, A = _minatar_frames(6, 40, seed=5)
+    T, N, c = frames.shape[:3]
+    k = 3
+    obs = np.empty((T, N, k * c, 10, 10), np.uint8)
+    for n in range(N):
+        stack = [frames[0, n]] * k
+        for t in range(T):
+            if t > 0 and term[t - 1, n]:
+                stack = [frames[t, n]] * k  # reset: stack refilled with the first frame
+            else:
+                stack = stack[1:] + [frames[t, n]]
+            obs[t, n] = np.concatenate(stack)
+    assert term.any()
+    rng = np.random.default_rng(0)
+    b = FinalBatch("breakout", 1, obs, actions, rewards, term, np.zeros_like(term),
+                   rng.standard_normal((T, N, A)).astype(np.float32),
+                   rng.standard_normal((T, N)).astype(np.float32))
+    table = encode_final_batch(b, frame_stack=k)
+    assert _num_heads(table) == N + int(term[:-1].sum())
+    assert decode_final_batch(table).equals(b)
+    assert np.array_equal(decode_states(table).obs, _env_major(obs))
+
+
+def test_random_obs_never_continue(atari_resets: FinalBatch) -> None:
+    """Stacks that never continue: every row carries its own head, still lossless."""
+    rng = np.random.default_rng(3)
+    b = atari_resets
+    obs = rng.integers(0, 256, size=b.obs[:8, :4].shape, dtype=np.uint8)
+    rb = FinalBatch(b.game, b.game_id, obs, b.actions[:8, :4], b.rewards[:8, :4],
+                    b.terminated[:8, :4], b.truncated[:8, :4], b.logits[:8, :4],
+                    b.values[:8, :4])
+    table = encode_final_batch(rb, frame_stack=4)
+    assert _num_heads(table) == table.num_rows
+    assert decode_final_batch(table).equals(rb)
+
+
+def test_edge_shapes(atari_resets: FinalBatch) -> None:
+    b = atari_resets
+    # Fewer steps than stacked frames, and a single env.
+    for T, N in ((2, 3), (1, 1), (5, 1)):
+        sb = FinalBatch(b.game, b.game_id, b.obs[:T, :N], b.actions[:T, :N],
+                        b.rewards[:T, :N], b.terminated[:T, :N], b.truncated[:T, :N],
+                        b.logits[:T, :N], b.values[:T, :N])
+        assert decode_final_batch(encode_final_batch(sb, 4)).equals(sb)
+    # Actions that do not fit uint8 keep their dtype.
+    odd = b.actions[:4, :2].copy()
+    odd[0, 0] = -1
+    wide = FinalBatch(b.game, b.game_id, b.obs[:4, :2], odd,
+                      b.rewards[:4, :2], b.terminated[:4, :2], b.truncated[:4, :2],
+                      b.logits[:4, :2], b.values[:4, :2])
+    table = encode_final_batch(wide, 4)
+    assert table.schema.field("action").type == pa.int64()
+    assert decode_final_batch(table).equals(wide)
+
+
+def test_errors(atari_resets: FinalBatch) -> None:
+    with pytest.raises(ValueError, match="frame_stack"):
+        encode_final_batch(atari_resets, frame_stack=3)
+    table = encode_final_batch(atari_resets, frame_stack=4)
+    with pytest.raises(ValueError, match="metadata"):
+        decode_final_batch(table.replace_schema_metadata(None))
+    with pytest.raises(ValueError, match="rows"):
+        decode_final_batch(table.slice(0, 10))
+
+
+# ----------------------------------------------------------------------------- Ray
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    yield ray
+    if started:
+        ray.shutdown()
+
+
+def test_ray_object_store_and_ray_data(local_ray, atari_resets: FinalBatch) -> None:
+    ray = local_ray
+    b = atari_resets
+    table = encode_final_batch(b, frame_stack=4)
+
+    @ray.remote(num_cpus=0)
+    class Receiver:
+        def receive(self, refs):
+            t = ray.get(refs[0])
+            return t, decode_final_batch(t)
+
+    ref = ray.put(table)
+    receiver = Receiver.remote()
+    got, decoded = ray.get(receiver.receive.remote([ref]))
+    assert got.equals(table)
+    assert got.schema.equals(table.schema, check_metadata=True)
+    assert decoded.equals(b)
+    # The compressed wire form travels as well.
+    wire_ref = ray.put(serialize_table(table))
+    assert decode_final_batch(deserialize_table(ray.get(wire_ref))).equals(b)
+
+    ds = ray.data.from_arrow_refs([ref])
+    assert ds.count() == table.num_rows
+    # Ray Data keeps the table (metadata included) when it is not transformed.
+    back = pa.concat_tables([ray.get(r) for r in ds.to_arrow_refs()])
+    assert decode_final_batch(back).equals(b)
+    # Whole blocks (batch_size=None), one per table, in order: each decodes.
+    other = _minatar_batch(2, 8)
+    ds2 = ray.data.from_arrow_refs([ref, ray.put(encode_final_batch(other, 1))])
+    blocks = list(ds2.iter_batches(batch_size=None, batch_format="pyarrow"))
+    assert [blk.num_rows for blk in blocks] == [table.num_rows, 16]
+    assert np.array_equal(decode_states(blocks[0]).obs, _env_major(b.obs))
+    assert np.array_equal(decode_states(blocks[1]).obs, _env_major(other.obs))
+    with pytest.raises(ValueError):
+        decode_states(pa.concat_tables([blocks[0].slice(0, 8)]))
+    # Tensor columns read as tensors; the nullable binary stack_head cannot become a
+    # tensor, so select columns first.
+    batch = next(iter(ds.select_columns(["frame", "logits", "value"])
+                      .iter_torch_batches(batch_size=32)))
+    assert tuple(batch["frame"].shape) == (32, 1, 84, 84)
+    assert tuple(batch["logits"].shape) == (32, ATARI_ACTIONS)
+    assert tuple(batch["value"].shape) == (32,)
+    # Rows are env-major: the first 32 rows are env 0 at t = 0..31 (newest frames only).
+    assert np.array_equal(batch["frame"].numpy()[:, 0], b.obs[:32, 0, -1])
+
+
+# ----------------------------------------------------------------------------- cluster/
+
+
+def test_cluster_yamls_parse() -> None:
+    launcher = yaml.safe_load((ROOT / "cluster" / "ray-cluster.yaml").read_text())
+    assert launcher["provider"]["type"] == "aws"
+    types = launcher["available_node_types"]
+    assert launcher["head_node_type"] in types
+    assert any(t.get("resources", {}).get("GPU") for t in types.values())
+    assert "--dashboard-host=127.0.0.1" in " ".join(launcher["head_start_ray_commands"])
+    assert any("pip install" in c for c in launcher["setup_commands"])
+
+    job = yaml.safe_load((ROOT / "cluster" / "rayjob.yaml").read_text())
+    assert job["kind"] == "RayJob" and job["apiVersion"].startswith("ray.io/")
+    assert "python -m byot_ray.main --config configs/atari40.yaml" in job["spec"]["entrypoint"]
+    runtime_env = yaml.safe_load(job["spec"]["runtimeEnvYAML"])
+    assert "working_dir" in runtime_env
+    assert "MLFLOW_TRACKING_URI" in runtime_env["env_vars"]
+    groups = job["spec"]["rayClusterSpec"]["workerGroupSpecs"]
+    limits = [g["template"]["spec"]["containers"][0]["resources"]["limits"] for g in groups]
+    assert any("nvidia.com/gpu" in lim for lim in limits)
+    assert any("nvidia.com/gpu" not in lim for lim in limits)

@@ -1,0 +1,105 @@
+"""Distillation loss against hand values; distilling a fixed teacher into a fresh student."""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from byot_ray.config import DistillConfig, MinAtarSettings
+from byot_ray.distill import BalancedMinibatches, GameData, PolicyDistiller, distill_loss, kl_teacher_student
+from byot_ray.envs import make_vec_env
+from byot_ray.models import build_model
+
+
+def test_kl_matches_hand_computation():
+    teacher = torch.tensor([[0.0, 0.0]])  # [0.5, 0.5]
+    student = torch.log(torch.tensor([[0.25, 0.75]]))
+    expected = 0.5 * math.log(0.5 / 0.25) + 0.5 * math.log(0.5 / 0.75)
+    assert kl_teacher_student(teacher, student).item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_loss_is_zero_when_student_equals_teacher():
+    logits = torch.randn(6, 18)
+    values = torch.randn(6)
+    loss, kl, v = distill_loss(logits, values, logits.clone(), values.clone(),
+                               torch.tensor([0, 0, 1, 1, 2, 2]), 3)
+    assert loss.item() == pytest.approx(0.0, abs=1e-6)
+    assert torch.allclose(kl, torch.zeros(3), atol=1e-6)
+
+
+def test_no_gradient_reaches_the_teacher():
+    t_logits = torch.randn(4, 6, requires_grad=True)
+    t_values = torch.randn(4, requires_grad=True)
+    s_logits = torch.randn(4, 6, requires_grad=True)
+    s_values = torch.randn(4, requires_grad=True)
+    loss, _, _ = distill_loss(s_logits, s_values, t_logits, t_values, torch.tensor([0, 0, 1, 1]), 2)
+    loss.backward()
+    assert t_logits.grad is None and t_values.grad is None
+    assert s_logits.grad is not None and s_values.grad is not None
+
+
+def test_each_game_weighs_the_same_whatever_its_sample_count():
+    s_logits = torch.zeros(4, 2)
+    t_logits = torch.zeros(4, 2)
+    s_values = torch.tensor([0.0, 0.0, 0.0, 0.0])
+    t_values = torch.tensor([2.0, 1.0, 1.0, 1.0])  # game 0: one sample err 4; game 1: three err 1
+    loss, _, v = distill_loss(s_logits, s_values, t_logits, t_values, torch.tensor([0, 1, 1, 1]), 2)
+    assert v.tolist() == pytest.approx([4.0, 1.0])
+    assert loss.item() == pytest.approx((4.0 + 1.0) / 2)  # not (4 + 3) / 4
+
+
+def test_balanced_minibatches_hold_every_game_equally():
+    data = [GameData(f"g{i}", i, torch.zeros(n, 1, 1, 1, dtype=torch.uint8), torch.zeros(n, 2), torch.zeros(n))
+            for i, n in enumerate([64, 128])]
+    batches = BalancedMinibatches(data, minibatches=8, generator=torch.Generator().manual_seed(0))
+    seen = [set(), set()]
+    for _ in range(8):  # one pass covers every sample once
+        idx, _ = next(batches)
+        assert [len(i) for i in idx] == [8, 16]
+        for s, i in zip(seen, idx):
+            s.update(i.tolist())
+    assert [len(s) for s in seen] == [64, 128]
+
+
+def _real_states(game, n, seed):
+    env = make_vec_env(game, 16, MinAtarSettings(), seed=seed)
+    obs, out = env.reset(), []
+    rng = np.random.default_rng(seed)
+    while sum(len(o) for o in out) < n:
+        obs, *_ = env.step(rng.integers(0, 6, 16))
+        out.append(obs)
+    return torch.from_numpy(np.concatenate(out)[:n])
+
+
+def test_distilling_a_fixed_teacher_cuts_the_kl_by_90_percent():
+    torch.manual_seed(0)
+    games = ["breakout", "space_invaders"]
+    teacher = build_model("minatar_cnn", (10, 10, 10), 6)
+    with torch.no_grad():  # a peaked, state-dependent teacher policy: a large-gain policy head
+        heads = [m for m in teacher.modules() if isinstance(m, torch.nn.Linear) and m.out_features == 6]
+        assert heads
+        for m in heads:
+            torch.nn.init.normal_(m.weight, std=1.0)
+    data = []
+    for g, game in enumerate(games):
+        obs = _real_states(game, 1024, seed=g)
+        with torch.no_grad():
+            logits, values = teacher(obs)
+        data.append(GameData(game, g, obs, logits, values))
+    student = build_model("minatar_cnn", (10, 10, 10), 6)
+    distiller = PolicyDistiller(student, DistillConfig(steps=300, minibatches=8, lr=1e-3), seed=0)
+    out = distiller.distill(data)
+    assert np.all(out["kl_before"] > 0.05)
+    assert np.all(out["kl"] <= 0.1 * out["kl_before"]), (out["kl_before"], out["kl"])
+
+
+def test_student_optimizer_state_is_kept_across_calls():
+    data = [GameData("breakout", 0, _real_states("breakout", 64, 0), torch.randn(64, 6), torch.randn(64))]
+    distiller = PolicyDistiller(build_model("minatar_cnn", (10, 10, 10), 6),
+                                DistillConfig(steps=3, minibatches=4), seed=0)
+    distiller.distill(data)
+    step_after_first = next(iter(distiller.optimizer.state.values()))["step"].item()
+    distiller.distill(data)
+    assert next(iter(distiller.optimizer.state.values()))["step"].item() == step_after_first + 3

@@ -1,0 +1,115 @@
+"""The Ray runtime end to end: real local Ray, real MinAtar / EnvPool, real MLflow store."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mlflow
+import pytest
+import ray
+
+from byot_ray.config import load_config
+from byot_ray.main import train
+from byot_ray.runtime.planner import PlacementError
+
+ROOT = Path(__file__).resolve().parent.parent
+MINATAR = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
+
+
+def _cfg(tmp_path, config="configs/smoke.yaml", *overrides):
+    return load_config(ROOT / config, [f"output_dir={tmp_path / 'runs'}",
+                                       f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+                                       "runtime.num_cpus=2", *overrides])
+
+
+def _metric_keys(uri, run_id):
+    client = mlflow.tracking.MlflowClient(tracking_uri=uri)
+    return client, set(client.get_run(run_id).data.metrics)
+
+
+def test_smoke_run_logs_every_key_for_every_game(tmp_path):
+    out = train(_cfg(tmp_path), progress=False)
+    client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])
+    for g in MINATAR:
+        for key in (f"eval/score/{g}", f"eval/ens/{g}", f"train/return/{g}", f"distill/kl/{g}",
+                    f"distill/value_loss/{g}"):
+            assert key in keys, key
+    for key in ("eval/ens_iqm", "eval/ens_median", "eval/ens_mean", "eval/ens_capped_mean",
+                "perf/env_steps_per_s", "perf/finetune_s", "perf/distill_s", "perf/ship_s",
+                "perf/bytes_per_transition"):
+        assert key in keys, key
+    run = client.get_run(out["mlflow_run_id"])
+    assert run.info.status == "FINISHED"
+    assert run.data.params["ppo.clip"] == "0.1" and run.data.params["suite"] == "minatar5"
+    history = client.get_metric_history(out["mlflow_run_id"], "eval/score/breakout")
+    assert [m.step for m in history] == [256, 512]  # step = env steps per game
+    artifacts = {a.path for a in client.list_artifacts(out["mlflow_run_id"])}
+    assert {"config.yaml", "results.csv", "latest.pt"} <= artifacts
+    assert out["iterations"] == 2 and out["env_steps_per_game"] == 512
+    assert [r["game"] for r in out["rows"]] == MINATAR
+    assert set(out["aggregates"]) == {"ens_iqm", "ens_median", "ens_mean", "ens_capped_mean"}
+    assert not ray.is_initialized()
+
+
+def test_tiny_atari_run_end_to_end(tmp_path):
+    cfg = _cfg(tmp_path, "configs/atari40.yaml", "games=[Pong, Breakout]", "env_steps_per_game=128",
+               "envs.num_envs=4", "envs.eval_num_envs=2", "ppo.horizon=16", "finetune.updates=2",
+               "distill.steps=2", "distill.minibatches=4", "eval.episodes=2", "eval.max_steps=50",
+               "eval.every_iterations=1")
+    out = train(cfg, progress=False)
+    client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])
+    for g in ("Pong", "Breakout"):
+        # (no Atari game ends within 128 steps, so there is no train/return to log yet)
+        assert {f"eval/score/{g}", f"eval/hns/{g}", f"distill/kl/{g}", f"distill/value_loss/{g}"} <= keys
+    assert "eval/hns_iqm" in keys
+    bpt = client.get_metric_history(out["mlflow_run_id"], "perf/bytes_per_transition")[-1].value
+    assert bpt < 28_224  # frames shipped once, not as 4-frame stacks
+    assert out["env_steps_per_game"] == 128
+
+
+def test_a_plan_larger_than_the_cluster_fails_fast(tmp_path):
+    cfg = _cfg(tmp_path, "configs/smoke.yaml", "runtime.teacher_cpus=4")
+    t = time.perf_counter()
+    with pytest.raises(PlacementError, match=r"needs 2[0-9.]* CPUs but the cluster has 2"):
+        train(cfg, progress=False)
+    assert time.perf_counter() - t < 30
+    assert not ray.is_initialized()
+
+
+def test_cli_reports_a_bad_config_value():
+    r = subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml",
+                        "ppo.clip=-1"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "ppo.clip" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml",
+                        "games=[brekout]"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "breakout" in r.stderr
+
+
+def test_a_killed_driver_resumes_into_the_same_mlflow_run(tmp_path):
+    args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
+            f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+            "runtime.num_cpus=2", "env_steps_per_game=1536", "eval.every_iterations=3"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    deadline = time.time() + 240
+    ckpts = []
+    while time.time() < deadline and not ckpts:
+        ckpts = list((tmp_path / "runs").glob("*/*/latest.pt"))
+        time.sleep(0.2)
+    assert ckpts, "no checkpoint appeared"
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started
+    proc.wait(timeout=30)
+    run_dir = ckpts[0].parent
+    assert not (run_dir / "DONE").exists()
+    r = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "resuming" in r.stdout
+    assert (run_dir / "DONE").exists()  # the same run folder was continued
+    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"
+    steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "train/return/breakout")]
+    assert max(steps) == 1536
