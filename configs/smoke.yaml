@@ -4,6 +4,8 @@ env_steps_per_game: 512             # 2 iterations x (2 updates x 16 steps x 8 e
 envs:
   num_envs: 8
   eval_num_envs: 4
+  minatar:
+    max_episode_steps: 24           # so even freeway ends episodes within the smoke budget
 ppo:
   horizon: 16
 finetune:

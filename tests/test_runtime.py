@@ -58,12 +58,13 @@ def test_tiny_atari_run_end_to_end(tmp_path):
     cfg = _cfg(tmp_path, "configs/atari40.yaml", "games=[Pong, Breakout]", "env_steps_per_game=128",
                "envs.num_envs=4", "envs.eval_num_envs=2", "ppo.horizon=16", "finetune.updates=2",
                "distill.steps=2", "distill.minibatches=4", "eval.episodes=2", "eval.max_steps=50",
-               "eval.every_iterations=1")
+               "eval.every_iterations=1",
+               "envs.atari_train.max_episode_steps=20")  # so training episodes end (truncated)
     out = train(cfg, progress=False)
     client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])
     for g in ("Pong", "Breakout"):
-        # (no Atari game ends within 128 steps, so there is no train/return to log yet)
-        assert {f"eval/score/{g}", f"eval/hns/{g}", f"distill/kl/{g}", f"distill/value_loss/{g}"} <= keys
+        assert {f"eval/score/{g}", f"eval/hns/{g}", f"train/return/{g}", f"distill/kl/{g}",
+                f"distill/value_loss/{g}"} <= keys
     assert "eval/hns_iqm" in keys
     bpt = client.get_metric_history(out["mlflow_run_id"], "perf/bytes_per_transition")[-1].value
     assert bpt < 28_224  # frames shipped once, not as 4-frame stacks

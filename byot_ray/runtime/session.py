@@ -107,13 +107,13 @@ class Actors:
 
         self.ray, self.cfg, self.games, self.shape, self.plan = ray, cfg, games, shape, plan
         strategy = lambda i: PlacementGroupSchedulingStrategy(pg, placement_group_bundle_index=i)  # noqa: E731
-        cfg_ref = ray.put(to_dict(cfg))
+        cfg_dict = to_dict(cfg)  # small: passed by value, so a restarted actor can rebuild
         t = plan.teacher
         self.teachers = [
             ray.remote(TeacherWorker).options(
                 name=f"teacher:{g}", namespace=tag, num_cpus=t.num_cpus, num_gpus=t.num_gpus,
                 max_restarts=3, max_task_retries=3, scheduling_strategy=strategy(i),
-            ).remote(g, i, cfg_ref, shape, cfg.seed * 1000 + i, t.torch_threads)
+            ).remote(g, i, cfg_dict, shape, cfg.seed * 1000 + i, t.torch_threads)
             for i, g in enumerate(games)]
         d = plan.distiller
         central_cls = central_cls or Distiller
@@ -121,12 +121,12 @@ class Actors:
             name=f"{central_cls.__name__.lower()}", namespace=tag, num_cpus=d.num_cpus,
             num_gpus=d.num_gpus, max_restarts=3, max_task_retries=0,
             scheduling_strategy=strategy(plan.num_teachers),
-        ).remote(cfg_ref, shape, cfg.seed, d.torch_threads, "cuda" if d.num_gpus else "cpu")
+        ).remote(cfg_dict, shape, cfg.seed, d.torch_threads, "cuda" if d.num_gpus else "cpu")
         e = plan.evaluator
         self.evaluator = ray.remote(Evaluator).options(
             name="evaluator", namespace=tag, num_cpus=e.num_cpus, max_restarts=3, max_task_retries=3,
             scheduling_strategy=strategy(plan.num_teachers + 1),
-        ).remote(games, cfg_ref, shape, cfg.seed, e.torch_threads)
+        ).remote(games, cfg_dict, shape, cfg.seed, e.torch_threads)
 
     def wait_ready(self, timeout_s: float) -> None:
         """Actor constructors build envs and models; surface their errors at once."""

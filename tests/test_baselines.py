@@ -1,0 +1,56 @@
+"""The baselines at tiny budgets on a real local Ray, and PCGrad against hand values."""
+
+from pathlib import Path
+
+import mlflow
+import pytest
+import torch
+
+from byot_ray.config import load_config
+from byot_ray.main import train
+from byot_ray.multitask import pcgrad_combine
+
+ROOT = Path(__file__).resolve().parent.parent
+GAMES = "games=[breakout, space_invaders]"
+
+
+def _cfg(tmp_path, *overrides):
+    return load_config(ROOT / "configs/smoke.yaml", [
+        f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+        "runtime.num_cpus=2", GAMES, *overrides])
+
+
+def _keys(out):
+    client = mlflow.tracking.MlflowClient(tracking_uri=out["tracking_uri"])
+    return set(client.get_run(out["mlflow_run_id"]).data.metrics)
+
+
+def test_pcgrad_projects_conflicting_gradients():
+    g1, g2 = torch.tensor([1.0, 0.0]), torch.tensor([-1.0, 1.0])
+    # g1 . g2 = -1 < 0: g1' = g1 - (-1/2) g2 = [.5, .5]; g2' = g2 - (-1/1) g1 = [0, 1]
+    assert pcgrad_combine([g1, g2]).tolist() == pytest.approx([0.5, 1.5])
+    g3 = torch.tensor([1.0, 1.0])  # no conflict with g1: plain sum
+    assert pcgrad_combine([g1, g3]).tolist() == pytest.approx([2.0, 1.0])
+
+
+@pytest.mark.parametrize("algo", ["multitask_ppo", "pcgrad", "centroid"])
+def test_shared_network_baselines_run_and_log(tmp_path, algo):
+    out = train(_cfg(tmp_path, f"algo={algo}"), progress=False)
+    keys = _keys(out)
+    for g in ("breakout", "space_invaders"):
+        assert {f"eval/score/{g}", f"eval/ens/{g}", f"train/return/{g}"} <= keys
+    assert "eval/ens_iqm" in keys and out["env_steps_per_game"] == 512
+    if algo == "pcgrad":
+        assert "learner/conflict_fraction" in keys
+
+
+def test_ppo_experts_feed_offline_byot(tmp_path):
+    experts = train(_cfg(tmp_path, "algo=ppo_experts"), progress=False)
+    exported = {g: Path(experts["run_dir"]) / "experts" / g / "latest.pt" for g in ("breakout", "space_invaders")}
+    assert all(p.exists() for p in exported.values())
+    ckpts = "{" + ", ".join(f"{g}: {p}" for g, p in exported.items()) + "}"
+    out = train(_cfg(tmp_path, "algo=offline", f"expert_checkpoints={ckpts}"), progress=False)
+    keys = _keys(out)
+    assert {"distill/kl/breakout", "eval/score/space_invaders", "eval/ens_iqm"} <= keys
+    # offline teachers only collect: buffer_rollouts x horizon x envs = 1 x 16 x 8 per iteration
+    assert out["iterations"] == 4
