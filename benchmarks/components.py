@@ -4,8 +4,9 @@
 
 Environment throughput, random actions, one process: MinAtar (every game, N=1 and
 N=64) and EnvPool Atari (Breakout and Pong, N=8/32, 1/2 EnvPool threads). One "step" is
-one env step (an Atari step is ``frame_skip`` emulator frames). Other sections (e.g.
-"ppo") written by other benchmarks are kept: each run replaces only its own keys.
+one env step (an Atari step is ``frame_skip`` emulator frames). PPO fine-tuner
+throughput ("ppo"): rollout env steps/s and update samples/s for the MinAtar CNN and
+the paper's main Atari model on one CPU thread. Each run replaces only its own sections.
 """
 
 from __future__ import annotations
@@ -61,6 +62,41 @@ def bench_envs(seconds_per_case: float = 2.0) -> dict:
     return out
 
 
+def bench_ppo(updates: int = 3) -> dict:
+    """PPO fine-tuner throughput on CPU, one torch thread: env steps/s while collecting
+    rollouts (with inference) and samples/s of the update (epochs x batch / update time),
+    for the MinAtar CNN and the paper's main Atari model."""
+    import torch
+
+    from byot_ray.config import FinetuneConfig, PPOConfig
+    from byot_ray.models import build_model, count_parameters
+    from byot_ray.ppo import PPOFineTuner
+
+    torch.set_num_threads(1)
+    cases = [("minatar", "breakout", MinAtarSettings(), "minatar_cnn", 64, 128),
+             ("atari", "Breakout", AtariSettings(), "nature_cnn", 8, 128)]
+    out = {}
+    for suite, game, settings, kind, n, horizon in cases:
+        env = make_vec_env(game, n, settings, seed=0)
+        model = build_model(kind, env.spec.obs_shape, env.spec.num_actions)
+        ppo = PPOConfig(horizon=horizon)
+        tuner = PPOFineTuner(model, env, ppo, FinetuneConfig(updates=updates), game, 0)
+        tuner.run(updates=1)  # warm-up
+        m = tuner.run(updates=updates).metrics
+        batch = n * horizon
+        name = f"{suite}/{kind}"
+        out[name] = {"game": game, "model": kind, "params": count_parameters(model), "num_envs": n,
+                     "horizon": horizon, "epochs": ppo.epochs, "minibatches": ppo.minibatches,
+                     "torch_threads": 1, "updates": updates,
+                     "rollout_env_steps_per_s": round(updates * batch / m["rollout_s"], 1),
+                     "update_samples_per_s": round(updates * batch * ppo.epochs / m["update_s"], 1),
+                     "finetune_env_steps_per_s": round(updates * batch / m["finetune_s"], 1)}
+        env.close()
+        print(f"{name:32s} rollout {out[name]['rollout_env_steps_per_s']:10,.0f} steps/s   "
+              f"update {out[name]['update_samples_per_s']:10,.0f} samples/s", flush=True)
+    return out
+
+
 def machine_info() -> dict:
     cpu = platform.processor() or "unknown"
     try:
@@ -95,8 +131,12 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="timed seconds per case")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--only", choices=["envs", "ppo"], help="run one section")
     args = parser.parse_args(argv)
-    write_results("envs", bench_envs(args.seconds), args.out)
+    if args.only in (None, "envs"):
+        write_results("envs", bench_envs(args.seconds), args.out)
+    if args.only in (None, "ppo"):
+        write_results("ppo", bench_ppo(), args.out)
     print(f"wrote {args.out}")
 
 

@@ -298,9 +298,14 @@ def _coerce(value: Any, tp: Any, key: str, default: Any = None) -> Any:
         if not isinstance(value, bool):
             raise bad
         return value
+    if tp in (int, float) and isinstance(value, str):
+        try:  # YAML 1.1 reads 2e8 and 5e-4 as strings
+            value = float(value)
+        except ValueError:
+            raise bad from None
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():  # 2e8 in YAML
+            if isinstance(value, float) and value.is_integer():
                 return int(value)
             raise bad
         return value

@@ -144,6 +144,7 @@ class PolicyDistiller:
         steps = self.cfg.steps if steps is None else steps
         t0 = time.perf_counter()
         kl_before, _ = self.measure(data)
+        t_steps = time.perf_counter()
         batches = BalancedMinibatches(data, self.cfg.minibatches, self.generator)
         self.model.train()
         samples = 0
@@ -159,11 +160,12 @@ class PolicyDistiller:
                 nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.max_grad_norm)
             self.optimizer.step()
             samples += obs.shape[0]
-        step_s = time.perf_counter() - t0
+        step_s = time.perf_counter() - t_steps
         kl_after, v_after = self.measure(data)
+        total_s = time.perf_counter() - t0
         return {
             "games": [d.game for d in data],
             "kl_before": kl_before, "kl": kl_after, "value_loss": v_after,
-            "samples": samples, "distill_s": time.perf_counter() - t0,
-            "samples_per_s": samples / max(step_s, 1e-9),
+            "samples": samples, "distill_s": total_s, "step_s": step_s,
+            "measure_s": total_s - step_s, "samples_per_s": samples / max(step_s, 1e-9),
         }

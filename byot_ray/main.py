@@ -108,9 +108,12 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
                 "perf/distill_s": distill_s,
                 "perf/ship_s": distill_metrics.get("load_s", 0.0) + max(m["encode_s"] for m in teacher_metrics),
                 "perf/bytes_per_transition": sum(m["bytes_per_transition"] for m in teacher_metrics) / len(s.games),
-                "perf/distill_compute_s": distill_metrics.get("distill_s", 0.0),
+                "perf/distill_step_s": distill_metrics.get("step_s", 0.0),
+                "perf/distill_measure_s": distill_metrics.get("measure_s", 0.0),
                 "perf/teacher_rollout_s": max(m["rollout_s"] for m in teacher_metrics),
                 "perf/teacher_update_s": max(m["update_s"] for m in teacher_metrics),
+                "perf/teacher_compute_s": max(m["rollout_s"] + m["update_s"] + m["relabel_s"]
+                                              for m in teacher_metrics),
                 "perf/iteration_s": iter_s,
             })
             s.tracker.log_metrics(logged, step)

@@ -114,3 +114,28 @@ def test_a_killed_driver_resumes_into_the_same_mlflow_run(tmp_path):
     assert len(runs) == 1 and runs[0].info.status == "FINISHED"
     steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "train/return/breakout")]
     assert max(steps) == 1536
+
+
+def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
+    from byot_ray.config import to_dict
+    from byot_ray.models import build_model
+    from byot_ray.runtime.common import ModelShape
+    from byot_ray.runtime.teacher import TeacherWorker
+
+    cfg = _cfg(tmp_path)
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    try:
+        shape = ModelShape((10, 10, 10), 6, 1)
+        actor = ray.remote(TeacherWorker).options(num_cpus=0.5, max_restarts=3, max_task_retries=3).remote(
+            "breakout", 0, to_dict(cfg), shape, 0, 1)
+        ray.get(actor.ping.remote())
+        student = build_model("minatar_cnn", (10, 10, 10), 6).state_dict()
+        metrics_ref, table_ref = actor.finetune.options(num_returns=2).remote(student, 150)
+        time.sleep(1.0)
+        ray.kill(actor, no_restart=False)  # the worker process dies mid-phase
+        metrics = ray.get(metrics_ref, timeout=180)
+        assert metrics["env_steps"] == 150 * 16 * 8 and ray.get(table_ref).num_rows == 16 * 8
+        # the phase ran again, whole, on the restarted actor
+        assert ray.get(actor.env_steps.remote()) == 150 * 16 * 8
+    finally:
+        ray.shutdown()

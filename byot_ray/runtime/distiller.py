@@ -84,7 +84,8 @@ class Distiller:
         weights stay in the object store for the next spawn."""
         data, load_s = self._load(table_refs)
         out = self.core.distill(data, steps)
-        metrics = {"load_s": load_s, "distill_s": out["distill_s"],
+        metrics = {"load_s": load_s, "distill_s": out["distill_s"], "step_s": out["step_s"],
+                   "measure_s": out["measure_s"],
                    "samples_per_s": out["samples_per_s"], "samples": out["samples"],
                    "transitions": int(sum(len(d) for d in data))}
         for g, game in enumerate(out["games"]):

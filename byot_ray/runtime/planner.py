@@ -92,8 +92,8 @@ def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
             notes.append(f"{cpus:g} CPUs for {num_teachers} teachers: each reserves {t_cpus:g} CPU")
     threads = rt.torch_threads
     teacher = ActorResources(t_cpus, 0.0, threads or max(1, math.floor(t_cpus)))
-    d_threads = threads or max(1, math.floor(min(max_node_cpus,
-                                                 d_cpus + (t_cpus * num_teachers if small else 0))))
+    idle = t_cpus * num_teachers + e_cpus if small else 0.0  # reserved by actors that wait meanwhile
+    d_threads = threads or max(1, math.floor(min(max_node_cpus, d_cpus + idle) + 1e-6))
     distiller = ActorResources(d_cpus, d_gpus, d_threads)
     evaluator = ActorResources(e_cpus, 0.0, threads or max(1, math.floor(e_cpus)))
     plan = Plan(teacher, distiller, evaluator, num_teachers, cpus, gpus, notes)

@@ -1,0 +1,526 @@
+"""Learning benchmark on MinAtar-5: BYOT against multi-task PPO, PCGrad, single-game PPO
+experts and the parameter-centroid ablation, all at the same env-step budget per game.
+
+Every (method, seed) is one ``byot_ray.main.train`` run of ``--config`` (default
+configs/minatar5.yaml), one after the other. Scores are expert-normalised (ENS) against
+the single-game experts *of the same benchmark* (mean over seeds of ``ppo_experts``'
+final per-game evaluation score; 0 = the stored uniform-random reference), aggregated
+over games and seeds as IQM / median / mean / capped mean with stratified-bootstrap 95%
+confidence intervals (rliable conventions, ``byot_ray.metrics``).
+
+    python benchmarks/learning_minatar.py                       # 1M steps/game, 3 seeds, 5 methods
+    python benchmarks/learning_minatar.py --budget 200000 --seeds 1 --methods byot ppo_experts
+    python benchmarks/learning_minatar.py --from-cache          # re-render JSON + PNG only
+
+Resumable: each finished (method, seed) is stored in ``<work>/partial.json`` and skipped
+on a re-run with the same settings; an interrupted run continues from its last checkpoint
+(``byot_ray`` resumes an unfinished run of the same name in ``<work>/runs``).
+Outputs: ``--out`` (JSON), ``--plot`` (PNG). Run folders and the MLflow store
+(``sqlite:///<work>/mlflow.db``) stay under ``--work``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+METHODS = ("byot", "multitask_ppo", "pcgrad", "centroid", "ppo_experts")
+LABELS = {"byot": "BYOT", "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad",
+          "centroid": "centroid (ablation)", "ppo_experts": "PPO experts"}
+COLORS = {"byot": "tab:blue", "multitask_ppo": "tab:orange", "pcgrad": "tab:green",
+          "centroid": "tab:purple", "ppo_experts": "tab:gray"}
+HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/")
+HISTORY_KEYS = ("perf/iteration_s",)
+CACHE_VERSION = 1
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="benchmarks/learning_minatar.py",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("--budget", type=int, default=1_000_000,
+                   help="env steps per game (rounded up to whole iterations)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. K-1 per method")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--config", default="configs/minatar5.yaml")
+    p.add_argument("--eval-every", type=int, default=2, help="iterations between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per game")
+    p.add_argument("--out", default="benchmarks/results/learning_minatar.json")
+    p.add_argument("--work", default="runs/learning_minatar",
+                   help="run folders, MLflow store and partial.json (not committed)")
+    p.add_argument("--plot", default="benchmarks/results/learning_minatar.png")
+    p.add_argument("--from-cache", action="store_true",
+                   help="only re-render the JSON and PNG from <work>/partial.json")
+    p.add_argument("--set", nargs="*", default=[], metavar="key=value", dest="extra",
+                   help="extra config overrides for every run (e.g. runtime.num_cpus=2)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    a = p.parse_args(argv)
+    if a.budget <= 0 or a.seeds <= 0 or a.eval_every <= 0 or a.eval_episodes <= 0:
+        p.error("--budget, --seeds, --eval-every and --eval-episodes must be > 0")
+    a.methods = list(dict.fromkeys(a.methods))  # unique, in the given order
+    return a
+
+
+def _path(p: str) -> Path:
+    """Relative paths are taken against the repository root (so the script runs from anywhere)."""
+    path = Path(p)
+    return path if path.is_absolute() else ROOT / path
+
+
+def _config_path(p: str) -> Path:
+    path = Path(p)
+    return path if path.is_absolute() or path.exists() else ROOT / path
+
+
+def _config_id(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path.resolve())
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        import platform
+        cpu = platform.processor() or platform.machine() or cpu
+    return f"{cpu}, {os.cpu_count()} cores"
+
+
+# --------------------------------------------------------------------------- the cache
+
+
+def _key(method: str, seed: int) -> str:
+    return f"{method}/seed{seed}"
+
+
+def load_cache(path: Path) -> dict:
+    if path.exists():
+        data = json.loads(path.read_text())
+        if data.get("version") == CACHE_VERSION:
+            return data
+        print(f"[learning_minatar] ignoring {path}: cache version {data.get('version')!r}", flush=True)
+    return {"version": CACHE_VERSION, "entries": {}}
+
+
+def save_cache(path: Path, cache: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(cache, indent=1) + "\n")
+    os.replace(tmp, path)  # atomic: an interrupt never leaves a half-written cache
+
+
+def settings(args: argparse.Namespace) -> dict:
+    """What makes a cached result reusable: same budget, config, evaluation and overrides."""
+    return {"budget": args.budget, "config": _config_id(_config_path(args.config)),
+            "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+            "extra": list(args.extra)}
+
+
+# --------------------------------------------------------------------------- training
+
+
+def overrides(args: argparse.Namespace, method: str, seed: int, work: Path) -> list[str]:
+    return [f"algo={method}", f"seed={seed}", f"env_steps_per_game={args.budget}",
+            f"eval.every_iterations={args.eval_every}", f"eval.episodes={args.eval_episodes}",
+            f"output_dir={work / 'runs'}", f"mlflow.tracking_uri=sqlite:///{work / 'mlflow.db'}",
+            "mlflow.experiment=learning_minatar", f"mlflow.run_name={method}-seed{seed}",
+            *args.extra]
+
+
+def _resuming(run_root: Path) -> bool:
+    """Whether byot_ray will resume an interrupted run in ``run_root`` (see open_run_dir)."""
+    current = run_root / "CURRENT"
+    if not current.exists():
+        return False
+    run_dir = run_root / current.read_text().strip()
+    return run_dir.is_dir() and not (run_dir / "DONE").exists() and any(run_dir.glob("*.pt"))
+
+
+def mlflow_histories(tracking_uri: str, run_id: str) -> dict[str, list[list[float]]]:
+    """{key: [[step, value], ...]} for the curves the benchmark keeps. A resumed run may
+    have logged a step twice (iterations after the last checkpoint are redone): the later
+    value wins."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    keys = [k for k in client.get_run(run_id).data.metrics
+            if k.startswith(HISTORY_PREFIXES) or k in HISTORY_KEYS]
+    out = {}
+    for k in sorted(keys):
+        by_step: dict[int, float] = {}
+        for m in sorted(client.get_metric_history(run_id, k), key=lambda m: m.timestamp):
+            by_step[int(m.step)] = float(m.value)
+        out[k] = [[s, by_step[s]] for s in sorted(by_step)]
+    return out
+
+
+def run_one(args: argparse.Namespace, method: str, seed: int, work: Path, per_iter: int) -> dict:
+    from byot_ray import main as byot_main
+    from byot_ray.config import load_config
+
+    config = _config_path(args.config)
+    cfg = load_config(config, overrides(args, method, seed, work))
+    resumed = _resuming(work / "runs" / f"{method}-seed{seed}")
+    t0 = time.perf_counter()
+    out = byot_main.train(cfg, str(config), progress=not args.no_progress)
+    wall = time.perf_counter() - t0
+    hist = mlflow_histories(out["tracking_uri"], out["mlflow_run_id"])
+    games = [r["game"] for r in out["rows"]]
+    return {
+        "method": method, "seed": seed, "settings": settings(args), "games": games,
+        "final": {r["game"]: r["eval_score"] for r in out["rows"]},
+        "final_train_return": {r["game"]: r["train_return"] for r in out["rows"]},
+        "iterations": out["iterations"], "env_steps_per_game": out["env_steps_per_game"],
+        "steps_per_iteration": per_iter,
+        "wall_s": round(wall, 2), "resumed": resumed,
+        "sum_iteration_s": round(sum(v for _, v in hist.get("perf/iteration_s", [])), 2),
+        "run_dir": out["run_dir"], "mlflow_run_id": out["mlflow_run_id"],
+        "tracking_uri": out["tracking_uri"], "history": hist,
+        "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+# --------------------------------------------------------------------------- summarising
+
+
+def _mean(xs) -> float:
+    xs = list(xs)
+    return float(sum(xs) / len(xs)) if xs else math.nan
+
+
+def _finite(x) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def expert_scores(entries: dict, methods_seeds: dict[str, list[int]], games: list[str],
+                  random: dict[str, float]) -> tuple[dict, str, list[str], dict]:
+    """-> (expert score per game, "same_run" | "stored", games that fell back to the stored
+    expert, per-game same-run expert means). Same run: the mean over the finished seeds of
+    ppo_experts' final score. A game whose same-run expert is not above random (an ENS
+    denominator <= 0: tiny budgets) falls back to the stored expert for that game."""
+    from byot_ray.metrics import minatar_reference_scores
+
+    stored = minatar_reference_scores("expert")
+    seeds = methods_seeds.get("ppo_experts", [])
+    if not seeds:
+        missing = [g for g in games if g not in stored]
+        if missing:
+            raise SystemExit(f"no ppo_experts results and no stored expert reference for {missing}: "
+                             "add ppo_experts to --methods")
+        return {g: stored[g] for g in games}, "stored", [], {}
+    same = {g: _mean(entries[_key("ppo_experts", s)]["final"][g] for s in seeds) for g in games}
+    expert, fallback = {}, []
+    for g in games:
+        if same[g] > random[g] or g not in stored:
+            expert[g] = same[g]
+        else:
+            expert[g], fallback = stored[g], fallback + [g]
+    return expert, "same_run", fallback, same
+
+
+def _curve(entries: list[dict], key: str) -> dict:
+    """Mean / min / max across seeds at the steps every seed logged."""
+    series = [dict((int(s), v) for s, v in e["history"].get(key, [])) for e in entries]
+    if not series or not all(series):
+        return {"steps": [], "mean": [], "min": [], "max": []}
+    steps = sorted(set.intersection(*(set(s) for s in series)))
+    vals = [[s[t] for s in series] for t in steps]
+    return {"steps": steps, "mean": [_mean(v) for v in vals], "min": [min(v) for v in vals],
+            "max": [max(v) for v in vals]}
+
+
+def _aggregates(per_seed_ens: dict[str, list[float]]) -> dict:
+    from byot_ray.metrics import AGGREGATES, aggregate_with_ci
+
+    agg = aggregate_with_ci(per_seed_ens)
+    out = {}
+    for stat in AGGREGATES:
+        out[stat] = agg[stat]["point"]
+        out[f"{stat}_ci"] = agg[stat]["ci"]
+    return out
+
+
+def diagnostics(entries: list[dict], games: list[str], expert: dict, random: dict) -> dict:
+    """BYOT (and centroid) per-iteration diagnostics, mean over seeds.
+
+    * KL before / after distillation: mean over games of ``distill/kl_before/<game>`` and
+      ``distill/kl/<game>`` at each iteration.
+    * Teacher gain of a phase ending at step s: ``train/return/<game>`` at s (the teacher
+      spawned from the student of step s - one iteration) minus the student's evaluation
+      at s - one iteration (only where that step was evaluated), raw and in ENS units.
+    * Distillation gap: the student's evaluation at s minus the teacher's return at s.
+    """
+    per_iter = entries[0]["steps_per_iteration"]
+    hists = [{k: dict((int(s), v) for s, v in pts) for k, pts in e["history"].items()} for e in entries]
+    out: dict = {}
+    kl_b = [_curve(entries, f"distill/kl_before/{g}") for g in games]
+    kl_a = [_curve(entries, f"distill/kl/{g}") for g in games]
+    if all(c["steps"] for c in kl_b + kl_a):
+        steps = kl_b[0]["steps"]
+        out["kl"] = {
+            "steps": steps,
+            "before_mean": [_mean(c["mean"][i] for c in kl_b) for i in range(len(steps))],
+            "after_mean": [_mean(c["mean"][i] for c in kl_a) for i in range(len(steps))],
+            "per_game": {g: {"before": b["mean"], "after": a["mean"]} for g, b, a in zip(games, kl_b, kl_a)},
+        }
+
+    def ens_delta(g: str, d: float) -> float:
+        return d / (expert[g] - random[g])
+
+    phases = []
+    steps = sorted(set.intersection(*(set(h.get(f"train/return/{games[0]}", {})) for h in hists)))
+    for s in steps:
+        prev = s - per_iter
+        gains, gaps = {}, {}
+        for g in games:
+            tr = [h.get(f"train/return/{g}", {}).get(s) for h in hists]
+            ev_prev = [h.get(f"eval/score/{g}", {}).get(prev) for h in hists]
+            ev_now = [h.get(f"eval/score/{g}", {}).get(s) for h in hists]
+            if all(v is not None for v in tr + ev_prev):
+                gains[g] = _mean(t - e for t, e in zip(tr, ev_prev))
+            if all(v is not None for v in tr + ev_now):
+                gaps[g] = _mean(e - t for t, e in zip(tr, ev_now))
+        if len(gains) == len(games) or len(gaps) == len(games):
+            row = {"step": s, "student_eval_step": prev}
+            if len(gains) == len(games):
+                row["teacher_gain"] = gains
+                row["teacher_gain_ens_mean"] = _mean(ens_delta(g, v) for g, v in gains.items())
+            if len(gaps) == len(games):
+                row["distill_gap"] = gaps
+                row["distill_gap_ens_mean"] = _mean(ens_delta(g, v) for g, v in gaps.items())
+            phases.append(row)
+    out["phases"] = phases
+    out["notes"] = (
+        "teacher_gain = train/return at step s (the teacher fine-tuned from the student of "
+        "step s - one iteration) - the student's eval score at s - one iteration; "
+        "distill_gap = student's eval at s - train/return at s. Caveat: train/return is the "
+        "mean of the last max(num_envs, 16) finished training episodes (stochastic policy, "
+        "training env settings, episodes that may have started before the spawn or in an "
+        "earlier phase), while eval is greedy on fresh evaluation envs with eval.max_steps; "
+        "so the two are not strictly comparable. ENS units use the same expert reference as "
+        "the scores. Values are means over seeds.")
+    return out
+
+
+def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
+    from byot_ray.metrics import aggregate, minatar_reference_scores
+
+    want = settings(args)
+    entries = {k: e for k, e in cache["entries"].items() if e.get("settings") == want}
+    methods_seeds = {m: [s for s in range(args.seeds) if _key(m, s) in entries] for m in args.methods}
+    done = {m: s for m, s in methods_seeds.items() if s}
+    if not done:
+        raise SystemExit("no finished (method, seed) with these settings in the cache")
+    first = entries[_key(*next((m, s[0]) for m, s in done.items()))]
+    games = first["games"]
+    random = minatar_reference_scores("random")
+    missing = [g for g in games if g not in random]
+    if missing:
+        raise SystemExit(f"no stored random reference for {missing} (a MinAtar benchmark)")
+    expert, ref_kind, fallback, same_run = expert_scores(entries, methods_seeds, games, random)
+
+    def ens(g: str, score: float) -> float:
+        return (score - random[g]) / (expert[g] - random[g])
+
+    methods = {}
+    for m, seeds in done.items():
+        es = [entries[_key(m, s)] for s in seeds]
+        per_seed_ens = {g: [ens(g, e["final"][g]) for e in es] for g in games}
+        ratio = {g: [e["final"][g] / random[g] for e in es] for g in games}
+        res = _aggregates(per_seed_ens)
+        rand_agg = aggregate(ratio)
+        res.update({
+            "per_game": {g: _mean(e["final"][g] for e in es) for g in games},
+            "per_game_ens": {g: _mean(v) for g, v in per_seed_ens.items()},
+            "per_seed": {str(s): {"per_game": e["final"], "per_game_ens": {g: ens(g, e["final"][g]) for g in games},
+                                  **aggregate({g: ens(g, e["final"][g]) for g in games}),
+                                  "wall_s": e["wall_s"], "resumed": e["resumed"],
+                                  "sum_iteration_s": e["sum_iteration_s"], "iterations": e["iterations"],
+                                  "env_steps_per_game": e["env_steps_per_game"],
+                                  "mlflow_run_id": e["mlflow_run_id"], "run_dir": e["run_dir"]}
+                         for s, e in zip(seeds, es)},
+            "wall_s": round(sum(e["wall_s"] for e in es), 2),
+            "wall_s_per_seed": round(_mean(e["wall_s"] for e in es), 2),
+            "mean_iteration_s": _finite(_mean(v for e in es for _, v in e["history"].get("perf/iteration_s", []))),
+            "seeds_done": seeds,
+            "missing_seeds": [s for s in range(args.seeds) if s not in seeds],
+            "iterations": es[0]["iterations"], "env_steps_per_game": es[0]["env_steps_per_game"],
+            "random_normalized": {
+                "definition": "final eval score / stored random score (1 = random level)",
+                "per_game": {g: _mean(v) for g, v in ratio.items()}, **rand_agg},
+            "curves": {"eval_score": {g: _curve(es, f"eval/score/{g}") for g in games},
+                       "train_return": {g: _curve(es, f"train/return/{g}") for g in games}},
+        })
+        methods[m] = res
+    out = {
+        "budget_per_game": args.budget, "seeds": args.seeds, "command": command, "machine": machine(),
+        "expert_reference": ref_kind, "methods": methods,
+        "env_steps_per_game": first["env_steps_per_game"], "iterations": first["iterations"],
+        "steps_per_iteration": first["steps_per_iteration"], "config": want["config"],
+        "eval_every": args.eval_every, "eval_episodes": args.eval_episodes, "extra_overrides": args.extra,
+        "games": games, "random_scores": {g: random[g] for g in games}, "expert_scores": expert,
+        "same_run_expert_scores": same_run, "expert_reference_fallback_games": fallback,
+        "complete": all(len(done.get(m, [])) == args.seeds for m in args.methods),
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "notes": (
+            "Aggregates are of ENS (fractions; 0 = random, 1 = expert): ENS = (score - random) / "
+            "(expert - random) with random = stored uniform-random reference and expert = "
+            + ("the mean over seeds of ppo_experts' final per-game eval score in this benchmark "
+               "(so ppo_experts' own ENS is ~1 by construction)"
+               if ref_kind == "same_run" else "the stored expert reference (ppo_experts not run)")
+            + (f"; games {fallback} fell back to the stored expert because the same-run expert "
+               "was not above random" if fallback else "")
+            + ". CIs: stratified bootstrap over seeds (2000 reps, 95%); one seed gives a "
+            "zero-width CI. per_game: mean raw final eval score over seeds. wall_s: sum over "
+            "seeds of each run's wall time in this process (a resumed run counts only its last "
+            "attempt; sum_iteration_s from MLflow perf/iteration_s covers every iteration)."),
+    }
+    diag = {m: diagnostics([entries[_key(m, s)] for s in done[m]], games, expert, random)
+            for m in ("byot", "centroid") if m in done}
+    if diag:
+        out["diagnostics"] = diag
+    return out
+
+
+# --------------------------------------------------------------------------- plot
+
+
+def plot(summary: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.gridspec import GridSpec
+
+    games, methods = summary["games"], summary["methods"]
+    ncols = max(2, math.ceil(len(games) / 2))
+    fig = plt.figure(figsize=(4.2 + 3.6 * ncols, 7.2), constrained_layout=True)
+    gs = GridSpec(2, ncols + 1, figure=fig, width_ratios=[1.3] + [1] * ncols)
+
+    ax = fig.add_subplot(gs[:, 0])
+    names = list(methods)
+    x = range(len(names))
+    iqm = [methods[m]["iqm"] for m in names]
+    lo = [methods[m]["iqm"] - methods[m]["iqm_ci"][0] for m in names]
+    hi = [methods[m]["iqm_ci"][1] - methods[m]["iqm"] for m in names]
+    ax.bar(x, iqm, yerr=[lo, hi], capsize=5, color=[COLORS[m] for m in names], alpha=0.85)
+    ax.axhline(1.0, color="k", ls="--", lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xticks(list(x), [LABELS[m] for m in names], rotation=35, ha="right")
+    ax.set_ylabel("IQM expert-normalised score (95% CI)")
+    ref = "same-run experts" if summary["expert_reference"] == "same_run" else "stored experts"
+    ax.set_title(f"MinAtar-{len(games)}, {summary['env_steps_per_game']:,} steps/game\n"
+                 f"{summary['seeds']} seed(s), ENS vs {ref}", fontsize=10)
+
+    for i, g in enumerate(games):
+        a = fig.add_subplot(gs[i // ncols, 1 + i % ncols])
+        for m in names:
+            c = methods[m]["curves"]["eval_score"][g]
+            if not c["steps"]:
+                continue
+            a.plot(c["steps"], c["mean"], color=COLORS[m], label=LABELS[m], marker="." if len(c["steps"]) < 3 else None)
+            a.fill_between(c["steps"], c["min"], c["max"], color=COLORS[m], alpha=0.2, lw=0)
+        a.axhline(summary["random_scores"][g], color="k", ls=":", lw=0.8)
+        a.set_title(g, fontsize=10)
+        a.set_xlabel("env steps per game")
+        a.set_ylabel("eval score")
+        a.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+    if len(games) < 2 * ncols:  # a free slot: the legend
+        leg = fig.add_subplot(gs[1, ncols])
+        leg.axis("off")
+        handles = [plt.Line2D([], [], color=COLORS[m], label=LABELS[m]) for m in names]
+        handles.append(plt.Line2D([], [], color="k", ls=":", label="random"))
+        leg.legend(handles=handles, loc="center", frameon=False,
+                   title="mean over seeds,\nshaded: min-max")
+    else:
+        fig.axes[1].legend(fontsize=7)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def render(cache: dict, args: argparse.Namespace, command: str) -> dict:
+    summary = summarize(cache, args, command)
+    out = _path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(summary, indent=2) + "\n")
+    plot(summary, _path(args.plot))
+    return summary
+
+
+def print_summary(summary: dict) -> None:
+    print(f"\n{'method':<16} {'IQM ENS':>9} {'95% CI':>17} {'median':>8} {'mean':>8} {'wall s':>9}")
+    for m, r in summary["methods"].items():
+        print(f"{m:<16} {r['iqm']:>9.3f} [{r['iqm_ci'][0]:>7.3f}, {r['iqm_ci'][1]:>7.3f}] "
+              f"{r['median']:>8.3f} {r['mean']:>8.3f} {r['wall_s']:>9.1f}")
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main(argv: list[str] | None = None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parse_args(argv)
+    command = "python benchmarks/learning_minatar.py" + (" " + shlex.join(argv) if argv else "")
+    work = _path(args.work).resolve()
+    cache_path = work / "partial.json"
+    cache = load_cache(cache_path)
+
+    if not args.from_cache:
+        from byot_ray.config import load_config
+        from byot_ray.main import steps_per_iteration
+
+        want = settings(args)
+        cfg = load_config(_config_path(args.config), [f"env_steps_per_game={args.budget}", *args.extra])
+        per_iter = steps_per_iteration(cfg)
+        iters = math.ceil(args.budget / per_iter)
+        print(f"[learning_minatar] budget {args.budget:,} steps/game -> {iters} iterations x {per_iter:,} "
+              f"= {iters * per_iter:,} steps/game; methods {args.methods}, seeds 0..{args.seeds - 1}; "
+              f"work folder {work}", flush=True)
+        work.mkdir(parents=True, exist_ok=True)
+        for method in args.methods:
+            for seed in range(args.seeds):
+                key = _key(method, seed)
+                old = cache["entries"].get(key)
+                if old is not None and old.get("settings") == want:
+                    print(f"[learning_minatar] {key}: cached ({old['wall_s']:.0f} s, "
+                          f"finished {old['finished_at']})", flush=True)
+                    continue
+                if old is not None:
+                    print(f"[learning_minatar] {key}: cached with other settings "
+                          f"({old.get('settings')}); running again", flush=True)
+                print(f"[learning_minatar] {key}: training", flush=True)
+                cache["entries"][key] = run_one(args, method, seed, work, per_iter)
+                save_cache(cache_path, cache)
+                print(f"[learning_minatar] {key}: done in {cache['entries'][key]['wall_s']:.0f} s", flush=True)
+                try:  # the partial results so far, so a long run can be looked at
+                    render(cache, args, command)
+                except Exception as exc:  # noqa: BLE001 - the final render below surfaces it
+                    print(f"[learning_minatar] could not render partial results yet: {exc!r}", flush=True)
+    elif not cache_path.exists():
+        raise SystemExit(f"--from-cache: {cache_path} does not exist")
+
+    summary = render(cache, args, command)
+    print_summary(summary)
+    print(f"[learning_minatar] wrote {_path(args.out)} and {_path(args.plot)}"
+          + ("" if summary["complete"] else " (incomplete: some (method, seed) pairs are missing)"))
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+"""Config loading: every bad value is refused with the dotted key and the expected form."""
+
+from pathlib import Path
+
+import pytest
+
+from byot_ray.config import ConfigError, flatten, load_config, parse_override, to_dict
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("name", ["default", "smoke", "minatar5", "atari40", "atari18"])
+def test_every_shipped_config_loads(name):
+    cfg = load_config(ROOT / "configs" / f"{name}.yaml")
+    assert cfg.algo == "byot"
+
+
+def test_atari40_is_the_papers_table_i_and_iii():
+    c = load_config(ROOT / "configs/atari40.yaml")
+    assert (c.envs.num_envs, c.envs.eval_num_envs, c.ppo.horizon, c.ppo.epochs, c.ppo.minibatches) == (128, 32, 128, 4, 4)
+    assert (c.ppo.clip, c.ppo.ent_coef, c.ppo.vf_coef, c.ppo.gamma, c.ppo.gae_lambda) == (0.1, 0.01, 0.5, 0.99, 0.95)
+    assert (c.finetune.updates, c.finetune.lr, c.finetune.max_grad_norm, c.finetune.buffer_rollouts) == (100, 2.5e-4, 0.5, 1)
+    assert (c.distill.steps, c.distill.minibatches, c.distill.lr) == (100, 64, 5e-4)
+    assert c.env_steps_per_game == 200_000_000 and c.model.kind == "nature_cnn"
+    t, e = c.envs.atari_train, c.envs.atari_eval
+    assert t.episodic_life and t.reward_clip and not e.episodic_life and not e.reward_clip
+    for s in (t, e):
+        assert (s.stack_num, s.frame_skip, s.noop_max, s.max_episode_steps, s.img_height) == (4, 4, 30, 27000, 84)
+        assert s.full_action_space and s.use_fire_reset and s.use_inter_area_resize and s.repeat_action_probability == 0
+
+
+def test_atari18_changes_only_table_v():
+    a40, a18 = load_config(ROOT / "configs/atari40.yaml"), load_config(ROOT / "configs/atari18.yaml")
+    assert (a18.suite, a18.env_steps_per_game, a18.envs.num_envs, a18.ppo.horizon) == ("atari18", 50_000_000, 64, 64)
+    d40, d18 = flatten(to_dict(a40)), flatten(to_dict(a18))
+    assert {k for k in d40 if d40[k] != d18[k]} == {"suite", "env_steps_per_game", "envs.num_envs", "ppo.horizon"}
+
+
+def test_overrides_are_dotted_and_typed():
+    cfg = load_config(ROOT / "configs/smoke.yaml", ["ppo.clip=0.2", "games=[breakout, seaquest]",
+                                                    "envs.atari_eval.noop_max=5", "max_iterations=3"])
+    assert cfg.ppo.clip == 0.2 and cfg.games == ["breakout", "seaquest"] and cfg.max_iterations == 3
+    assert cfg.envs.atari_eval.noop_max == 5
+    assert cfg.envs.atari_eval.episodic_life is False  # the section keeps its own defaults
+    assert load_config(overrides=["env_steps_per_game=2e8"]).env_steps_per_game == 200_000_000
+
+
+@pytest.mark.parametrize("override, message", [
+    ("ppo.clipp=0.2", r"ppo\.clipp: unknown key; did you mean clip"),
+    ("ppo.clip=abc", r"ppo\.clip: expected a number, got 'abc'"),
+    ("ppo.epochs=1.5", r"ppo\.epochs: expected an integer"),
+    ("envs.num_envs=0", r"envs\.num_envs: expected a value > 0"),
+    ("ppo.gamma=1.5", r"ppo\.gamma: expected a value in \[0, 1\]"),
+    ("algo=dqn", r"algo: expected one of 'byot'"),
+    ("model.kind=vit", r"model\.kind: expected one of"),
+    ("ppo=3", r"ppo: expected a mapping"),
+    ("ppo.norm_adv=maybe", r"ppo\.norm_adv: expected true/false"),
+    ("ppo.minibatches=3", r"ppo\.minibatches: .* not divisible by 3"),
+    ("envs.atari_eval.reward_clip=true", r"envs\.atari_eval\.reward_clip: evaluation reports"),
+    ("algo=offline", r"expert_checkpoints: algo=offline needs"),
+    ("noequals", r"expected key=value"),
+])
+def test_bad_values_name_the_key(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(ROOT / "configs/smoke.yaml", [override])
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("ppo: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+    bad.write_text("- a\n- b\n")
+    with pytest.raises(ConfigError, match="mapping at the top level"):
+        load_config(bad)
+    bad.write_text("!!python/object/apply:os.system ['echo unsafe']\n")
+    with pytest.raises(ConfigError):  # safe_load refuses python tags
+        load_config(bad)
+
+
+def test_parse_override_reads_yaml_values():
+    assert parse_override("a.b=[1, 2]") == ("a.b", [1, 2])
+    assert parse_override("x=null") == ("x", None)
