@@ -231,6 +231,8 @@ def expert_scores(entries: dict, methods_seeds: dict[str, list[int]], games: lis
             expert[g] = same[g]
         else:
             expert[g], fallback = stored[g], fallback + [g]
+    if len(fallback) == len(games):  # no game usable: the run's experts are not experts yet
+        return expert, "stored", fallback, same
     return expert, "same_run", fallback, same
 
 
@@ -383,9 +385,10 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
             "(expert - random) with random = stored uniform-random reference and expert = "
             + ("the mean over seeds of ppo_experts' final per-game eval score in this benchmark "
                "(so ppo_experts' own ENS is ~1 by construction)"
-               if ref_kind == "same_run" else "the stored expert reference (ppo_experts not run)")
-            + (f"; games {fallback} fell back to the stored expert because the same-run expert "
-               "was not above random" if fallback else "")
+               if ref_kind == "same_run" else "the stored expert reference (byot_ray/data/minatar_reference.json)"
+               + ("" if same_run else "; ppo_experts was not run"))
+            + (f"; games {fallback} use the stored expert because the same-run ppo_experts "
+               "score was not above random there" if fallback else "")
             + ". CIs: stratified bootstrap over seeds (2000 reps, 95%); one seed gives a "
             "zero-width CI. per_game: mean raw final eval score over seeds. wall_s: sum over "
             "seeds of each run's wall time in this process (a resumed run counts only its last "
@@ -436,6 +439,7 @@ def plot(summary: dict, path: Path) -> None:
             a.plot(c["steps"], c["mean"], color=COLORS[m], label=LABELS[m], marker="." if len(c["steps"]) < 3 else None)
             a.fill_between(c["steps"], c["min"], c["max"], color=COLORS[m], alpha=0.2, lw=0)
         a.axhline(summary["random_scores"][g], color="k", ls=":", lw=0.8)
+        a.axhline(summary["expert_scores"][g], color="k", ls="--", lw=0.8)
         a.set_title(g, fontsize=10)
         a.set_xlabel("env steps per game")
         a.set_ylabel("eval score")
@@ -445,6 +449,7 @@ def plot(summary: dict, path: Path) -> None:
         leg.axis("off")
         handles = [plt.Line2D([], [], color=COLORS[m], label=LABELS[m]) for m in names]
         handles.append(plt.Line2D([], [], color="k", ls=":", label="random"))
+        handles.append(plt.Line2D([], [], color="k", ls="--", label="expert reference"))
         leg.legend(handles=handles, loc="center", frameon=False,
                    title="mean over seeds,\nshaded: min-max")
     else:

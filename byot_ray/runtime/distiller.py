@@ -34,6 +34,7 @@ def load_ray_data(table_refs: list) -> list:
     rebuild like a table (a re-sliced block is refused by the codec, never misread)."""
     import ray.data
 
+    ray.data.DataContext.get_current().enable_progress_bars = False
     ds = ray.data.from_arrow_refs(list(table_refs))
     decoded = [decode_states(block) for block in
                ds.iter_batches(batch_size=None, batch_format="pyarrow", prefetch_batches=1)]

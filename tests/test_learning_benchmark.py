@@ -1,0 +1,89 @@
+"""benchmarks/learning_minatar.py end to end at a tiny budget (smoke config, BYOT and the
+single-game experts, one seed): the JSON layout, the PNG, and the resume cache."""
+
+import importlib.util
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+AGG_KEYS = {"iqm", "iqm_ci", "median", "mean", "capped_mean", "per_game", "per_game_ens", "per_seed", "wall_s"}
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+GAMES = "games=[breakout, space_invaders]"  # two of the five: half the actors, within the time limit
+
+
+def _load_script():
+    spec = importlib.util.spec_from_file_location("learning_minatar", ROOT / "benchmarks" / "learning_minatar.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _argv(tmp_path, *extra):
+    return ["--config", "configs/smoke.yaml", "--methods", "byot", "ppo_experts", "--seeds", "1",
+            "--budget", "512", "--eval-every", "1", "--eval-episodes", "4", "--no-progress",
+            "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out.json"),
+            "--plot", str(tmp_path / "out.png"), "--set", "runtime.num_cpus=2", GAMES, *extra]
+
+
+def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
+    bench = _load_script()
+    t0 = time.perf_counter()
+    first = bench.main(_argv(tmp_path))
+    first_s = time.perf_counter() - t0
+
+    data = json.loads((tmp_path / "out.json").read_text())
+    assert data == json.loads(json.dumps(first))  # what main returns is what it wrote
+    assert data["budget_per_game"] == 512 and data["seeds"] == 1
+    assert data["command"].startswith("python benchmarks/learning_minatar.py --config configs/smoke.yaml")
+    assert "cores" in data["machine"]
+    assert data["expert_reference"] in ("same_run", "stored")
+    assert data["env_steps_per_game"] == 512 and data["iterations"] == 2  # 2 x (2 x 16 x 8)
+    games = data["games"]
+    assert games == ["breakout", "space_invaders"]
+    assert set(data["methods"]) == {"byot", "ppo_experts"}
+    for name, m in data["methods"].items():
+        assert AGG_KEYS <= set(m), (name, AGG_KEYS - set(m))
+        lo, hi = m["iqm_ci"]
+        assert lo == pytest.approx(m["iqm"]) and hi == pytest.approx(m["iqm"])  # 1 seed: no spread
+        assert set(m["per_game"]) == set(m["per_game_ens"]) == set(games)
+        assert set(m["per_seed"]) == {"0"} and m["wall_s"] > 0
+        for g in games:  # ENS of the mean score against the references the JSON names
+            r, e = data["random_scores"][g], data["expert_scores"][g]
+            assert m["per_game_ens"][g] == pytest.approx((m["per_game"][g] - r) / (e - r))
+            assert m["curves"]["eval_score"][g]["steps"] == [256, 512]
+    if data["expert_reference"] == "same_run":  # experts against themselves
+        for g in set(games) - set(data["expert_reference_fallback_games"]):
+            assert data["methods"]["ppo_experts"]["per_game_ens"][g] == pytest.approx(1.0)
+    kl = data["diagnostics"]["byot"]["kl"]
+    assert kl["steps"] == [256, 512] and len(kl["before_mean"]) == len(kl["after_mean"]) == 2
+
+    png = (tmp_path / "out.png").read_bytes()
+    assert png[:8] == PNG_MAGIC and len(png) > 10_000
+    cache = json.loads((tmp_path / "work" / "partial.json").read_text())
+    assert set(cache["entries"]) == {"byot/seed0", "ppo_experts/seed0"}
+    assert (tmp_path / "work" / "mlflow.db").exists()
+
+    # a second invocation trains nothing: every pair is a cache hit
+    import byot_ray.main
+
+    def no_training(*a, **k):
+        raise AssertionError("a finished (method, seed) was trained again")
+
+    monkeypatch.setattr(byot_ray.main, "train", no_training)
+    t0 = time.perf_counter()
+    second = bench.main(_argv(tmp_path))
+    second_s = time.perf_counter() - t0
+    assert second_s < min(15.0, first_s / 3), (first_s, second_s)
+    for name in first["methods"]:
+        a, b = first["methods"][name], second["methods"][name]
+        assert {k: a[k] for k in AGG_KEYS} == {k: b[k] for k in AGG_KEYS}
+    assert json.loads((tmp_path / "work" / "partial.json").read_text()) == cache
+
+    # --from-cache re-renders without touching the runs
+    (tmp_path / "out.png").unlink()
+    third = bench.main(_argv(tmp_path, "--from-cache"))
+    assert (tmp_path / "out.png").read_bytes()[:8] == PNG_MAGIC
+    assert third["methods"]["byot"]["iqm"] == first["methods"]["byot"]["iqm"]
