@@ -17,9 +17,14 @@ if ! python -c "import torch" 2>/dev/null; then
   if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/null 2>&1; then
     python -m pip install -q "torch>=2.3,<3"            # CUDA build from PyPI
   else
-    # CPU build: a local wheel if this machine has one, else PyTorch's CPU index.
-    python -m pip install -q --no-index "torch>=2.3,<3" 2>/dev/null \
-      || python -m pip install -q "torch>=2.3,<3" --index-url https://download.pytorch.org/whl/cpu
+    # CPU build: a local wheel if this machine has one (then its dependencies from the
+    # index), else PyTorch's CPU index.
+    if python -m pip install -q --no-index --no-deps "torch>=2.3,<3" 2>/dev/null; then
+      python -m pip install -q "torch==$(python -c 'import importlib.metadata as m; print(m.version("torch"))')"
+    else
+      python -m pip install -q "torch>=2.3,<3" --index-url https://download.pytorch.org/whl/cpu \
+        --extra-index-url https://pypi.org/simple
+    fi
   fi
 fi
 python -m pip install -q -e ".[test]"

@@ -139,3 +139,17 @@ def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
         assert ray.get(actor.env_steps.remote()) == 150 * 16 * 8
     finally:
         ray.shutdown()
+
+
+def test_analysis_draws_the_papers_figures_from_mlflow(tmp_path):
+    from byot_ray import analysis
+
+    out = train(_cfg(tmp_path, "configs/smoke.yaml", "games=[breakout, asterix]"), progress=False)
+    uri, run = out["tracking_uri"], out["mlflow_run_id"]
+    assert analysis.run_games(uri, run) == ["breakout", "asterix"]
+    analysis.learning_curves(uri, run, path=str(tmp_path / "curves.png"))
+    analysis.aggregate_curve(uri, run, path=str(tmp_path / "iqm.png"))
+    for name in ("curves.png", "iqm.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    steps, values = analysis.history(uri, run, "eval/ens_iqm")
+    assert steps == [256, 512] and len(values) == 2
