@@ -141,7 +141,8 @@ class RuntimeConfig:
     num_cpus: int | None = None  # for a local Ray; default: all cores
     teacher_cpus: float = 0.0  # 0: planned from the cluster
     distiller_cpus: float = 0.0
-    distiller_gpus: float = -1.0  # -1: one GPU if the cluster has one, else CPU
+    distiller_gpus: float = -1.0  # -1: planned (a GPU, or a share of the only one); 0: CPU
+    teacher_gpus: float = -1.0  # -1: planned (the GPU share the distiller leaves); 0: CPU
     evaluator_cpus: float = 0.0
     torch_threads: int = 0  # 0: one per reserved CPU
     placement_timeout_s: float = 60.0
@@ -228,9 +229,10 @@ def _check_ranges(cfg: Config) -> None:
             f"{cfg.ppo.minibatches}")
     if cfg.max_iterations is not None and cfg.max_iterations <= 0:
         raise ConfigError(f"max_iterations: expected a value > 0 or null, got {cfg.max_iterations}")
-    if cfg.runtime.distiller_gpus < 0 and cfg.runtime.distiller_gpus != -1:
-        raise ConfigError("runtime.distiller_gpus: expected -1 (auto) or a value >= 0, "
-                          f"got {cfg.runtime.distiller_gpus}")
+    for key in ("distiller_gpus", "teacher_gpus"):
+        v = getattr(cfg.runtime, key)
+        if v < 0 and v != -1:
+            raise ConfigError(f"runtime.{key}: expected -1 (auto) or a value >= 0, got {v}")
     if cfg.distill.ship_compression != "none" and cfg.distill.loader != "arrow":
         raise ConfigError("distill.ship_compression: compressed final batches need "
                           f"distill.loader=arrow, got loader={cfg.distill.loader!r}")

@@ -82,7 +82,7 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
             try:
                 if cfg.algo == "centroid":
                     weights_ref, dm_ref = distiller.centroid.options(num_returns=2).remote(
-                        *[t.weights.remote() for t in teachers])
+                        *[teacher.weights.remote() for teacher in teachers])
                 else:
                     weights_ref, dm_ref = distiller.distill.options(num_returns=2).remote(table_refs)
                 distill_metrics = ray.get(dm_ref)

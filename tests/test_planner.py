@@ -40,3 +40,12 @@ def test_an_actor_larger_than_any_node_is_refused():
 def test_no_room_at_all_for_teachers():
     with pytest.raises(PlacementError, match="cluster too small"):
         plan_resources([{"CPU": 0.5}], 40, RuntimeConfig())
+
+
+def test_one_gpu_is_shared_by_the_teachers_and_the_distiller():
+    plan = plan_resources([{"CPU": 16.0, "GPU": 1.0}], 18, RuntimeConfig())
+    assert plan.distiller.num_gpus == 0.2
+    assert plan.teacher.num_gpus * 18 + plan.distiller.num_gpus <= 1.0 + 1e-9
+    assert plan.teacher.num_gpus > 0
+    cpu_only = plan_resources([{"CPU": 16.0, "GPU": 1.0}], 18, RuntimeConfig(teacher_gpus=0, distiller_gpus=0))
+    assert cpu_only.teacher.num_gpus == 0 and cpu_only.distiller.num_gpus == 0

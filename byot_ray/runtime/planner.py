@@ -48,7 +48,7 @@ class Plan:
 
     def describe(self) -> str:
         t, d, e = self.teacher, self.distiller, self.evaluator
-        return (f"{self.num_teachers} teachers x {t.num_cpus:g} CPU ({t.torch_threads} torch thread"
+        return (f"{self.num_teachers} teachers x {t.num_cpus:g} CPU + {t.num_gpus:g} GPU ({t.torch_threads} torch thread"
                 f"{'s' if t.torch_threads > 1 else ''}), distiller {d.num_cpus:g} CPU + {d.num_gpus:g} GPU "
                 f"({d.torch_threads} threads), evaluator {e.num_cpus:g} CPU; cluster "
                 f"{self.cluster_cpus:g} CPU, {self.cluster_gpus:g} GPU")
@@ -74,7 +74,6 @@ def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
     max_node_cpus = max(n.get("CPU", 0.0) for n in node_resources)
     notes: list[str] = []
 
-    d_gpus = rt.distiller_gpus if rt.distiller_gpus >= 0 else (1.0 if gpus >= 1 else 0.0)
     small = cpus < num_teachers + 2
     d_cpus = rt.distiller_cpus or (1.0 if not small else _round_down(min(1.0, 0.25 * cpus)))
     e_cpus = rt.evaluator_cpus or (1.0 if not small else _round_down(min(1.0, 0.25 * cpus)))
@@ -90,8 +89,27 @@ def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
                 f"run fewer games")
         if t_cpus < 1:
             notes.append(f"{cpus:g} CPUs for {num_teachers} teachers: each reserves {t_cpus:g} CPU")
+    # GPUs: the distiller gets a whole one when there are several, else a fifth of the
+    # only one; the teachers share what is left (rollouts and PPO updates are the bulk of
+    # the compute), at most one GPU each - when the GPU nodes have the CPUs to hold them.
+    gpu_node_cpus = sum(n.get("CPU", 0.0) for n in node_resources if n.get("GPU", 0.0) > 0)
+    teachers_fit_gpu_nodes = gpu_node_cpus + 1e-9 >= t_cpus * num_teachers + d_cpus
+    if rt.distiller_gpus >= 0:
+        d_gpus = rt.distiller_gpus
+    elif gpus < 1:
+        d_gpus = 0.0
+    else:
+        d_gpus = 1.0 if gpus >= 2 or not teachers_fit_gpu_nodes or rt.teacher_gpus == 0 else 0.2
+    if rt.teacher_gpus >= 0:
+        t_gpus = rt.teacher_gpus
+    elif gpus >= 1 and teachers_fit_gpu_nodes and gpus - d_gpus > 0:
+        t_gpus = _round_down(min(1.0, (gpus - d_gpus) / max(num_teachers, 1)), 0.001)
+    else:
+        t_gpus = 0.0
+    if t_gpus:
+        notes.append(f"teachers run on GPU ({t_gpus:g} GPU each)")
     threads = rt.torch_threads
-    teacher = ActorResources(t_cpus, 0.0, threads or max(1, math.floor(t_cpus)))
+    teacher = ActorResources(t_cpus, t_gpus, threads or max(1, math.floor(t_cpus)))
     idle = t_cpus * num_teachers + e_cpus if small else 0.0  # reserved by actors that wait meanwhile
     d_threads = threads or max(1, math.floor(min(max_node_cpus, d_cpus + idle) + 1e-6))
     distiller = ActorResources(d_cpus, d_gpus, d_threads)

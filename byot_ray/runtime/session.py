@@ -113,7 +113,8 @@ class Actors:
             ray.remote(TeacherWorker).options(
                 name=f"teacher:{g}", namespace=tag, num_cpus=t.num_cpus, num_gpus=t.num_gpus,
                 max_restarts=3, max_task_retries=3, scheduling_strategy=strategy(i),
-            ).remote(g, i, cfg_dict, shape, cfg.seed * 1000 + i, t.torch_threads)
+            ).remote(g, i, cfg_dict, shape, cfg.seed * 1000 + i, t.torch_threads,
+                     "cuda" if t.num_gpus else "cpu")
             for i, g in enumerate(games)]
         d = plan.distiller
         central_cls = central_cls or Distiller
