@@ -120,9 +120,9 @@ def write_results(section: str, results: dict, path: Path = RESULTS) -> None:
     """Merge ``{section: results}`` (plus command/machine/date) into the JSON file."""
     data = json.loads(path.read_text()) if path.exists() else {}
     data[section] = results
-    data["command"] = " ".join([Path(sys.executable).name] + sys.argv)
-    data["machine"] = machine_info()
-    data["date"] = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    data.setdefault("commands", {})[section] = " ".join(["python"] + sys.argv)
+    data.setdefault("machines", {})[section] = machine_info()
+    data.setdefault("dates", {})[section] = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2) + "\n")
 

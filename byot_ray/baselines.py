@@ -30,9 +30,13 @@ def train_baseline(cfg: Config, config_path: str | None = None, progress: bool =
         state, teachers, central = s.state, s.actors.teachers, s.actors.central
         per_update = cfg.ppo.horizon * cfg.envs.num_envs
         per_iter = cfg.finetune.updates * per_update
-        if experts and s.ckpt is not None:  # resume each expert's own network and Adam
+
+        def restore_experts() -> None:  # each expert's own network and Adam, from the keeper
             ray.get([t.set_weights.remote(*ray.get(central.expert.remote(g)))
                      for g, t in zip(s.games, teachers)])
+
+        if experts:
+            restore_experts() if s.ckpt is not None else ray.get([t.begin.remote() for t in teachers])
         weights_ref = central.weights.remote()
         bar = tqdm(total=cfg.env_steps_per_game, initial=min(state.env_steps_per_game, cfg.env_steps_per_game),
                    unit=" steps/game", disable=not progress, dynamic_ncols=True, file=sys.stdout)
@@ -40,11 +44,15 @@ def train_baseline(cfg: Config, config_path: str | None = None, progress: bool =
             t_iter = time.perf_counter()
             logged: dict[str, float] = {}
             if experts:
-                # every game's own agent trains N_F updates, all games in parallel
-                teacher_metrics = ray.get([t.train_own.remote() for t in teachers])
-                weights = [t.weights.remote() for t in teachers]
-                opt = [t.optimizer_state.remote() for t in teachers]
-                ray.get(central.keep.remote(s.games, weights, opt))
+                try:  # every game's own agent trains N_F updates, all games in parallel
+                    teacher_metrics = ray.get([t.train_own.remote() for t in teachers])
+                    weights = [t.weights.remote() for t in teachers]
+                    opt = [t.optimizer_state.remote() for t in teachers]
+                    ray.get(central.keep.remote(s.games, weights, opt))
+                except s.central_lost as exc:  # an expert (or the keeper) restarted empty
+                    s.restore_central(exc)
+                    restore_experts()
+                    continue
             else:
                 try:  # N_F synchronous updates: rollouts of every game -> one multi-game step
                     for _ in range(cfg.finetune.updates):
@@ -53,7 +61,7 @@ def train_baseline(cfg: Config, config_path: str | None = None, progress: bool =
                         weights_ref, lm_ref = central.update.options(num_returns=2).remote(*[r for _, r in calls])
                         learner_metrics = ray.get(lm_ref)
                         del calls
-                except ray.exceptions.RayActorError as exc:
+                except s.central_lost as exc:
                     weights_ref = s.restore_central(exc)
                     continue
                 logged.update({f"learner/{k}": v for k, v in learner_metrics.items()})

@@ -86,7 +86,7 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
                 else:
                     weights_ref, dm_ref = distiller.distill.options(num_returns=2).remote(table_refs)
                 distill_metrics = ray.get(dm_ref)
-            except ray.exceptions.RayActorError as exc:
+            except s.central_lost as exc:
                 weights_ref = s.restore_central(exc)
                 continue
             distill_s = time.perf_counter() - t

@@ -153,3 +153,32 @@ def test_analysis_draws_the_papers_figures_from_mlflow(tmp_path):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     steps, values = analysis.history(uri, run, "eval/ens_iqm")
     assert steps == [256, 512] and len(values) == 2
+
+
+def test_a_crashed_distiller_is_restored_from_the_last_checkpoint(tmp_path, capsys):
+    import threading
+
+    cfg = _cfg(tmp_path, "configs/smoke.yaml", "env_steps_per_game=1280", "eval.every_iterations=5",
+               "games=[breakout, asterix]")
+    killed = []
+
+    def kill_distiller_after_first_checkpoint():
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            ckpts = list((tmp_path / "runs").glob("*/*/latest.pt"))
+            if ckpts and ray.is_initialized():
+                actor = ray.get_actor("distiller", namespace=f"byot_ray-{ckpts[0].parent.name}")
+                ray.kill(actor, no_restart=False)  # Ray restarts it empty
+                killed.append(True)
+                return
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=kill_distiller_after_first_checkpoint, daemon=True)
+    thread.start()
+    out = train(cfg, progress=False)
+    thread.join(timeout=5)
+    assert killed
+    assert "restoring the last checkpoint" in capsys.readouterr().out
+    assert out["env_steps_per_game"] == 1280 and out["iterations"] == 5
+    client = mlflow.tracking.MlflowClient(tracking_uri=out["tracking_uri"])
+    assert client.get_run(out["mlflow_run_id"]).info.status == "FINISHED"

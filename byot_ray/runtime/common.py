@@ -50,8 +50,29 @@ def actor_setup(cfg_dict: dict, torch_threads: int) -> Config:
     return config_from_dict(cfg_dict)
 
 
+class StudentLost(RuntimeError):
+    """A stateful actor was restarted by Ray and no longer holds the run's state."""
+
+
+class StatefulActor:
+    """An actor whose state a Ray restart would silently lose (the Distiller's student,
+    the multi-game learner, a single-game expert): a restart re-runs ``__init__``, so a
+    fresh instance refuses stateful work until ``begin`` (new run) or a restore."""
+
+    live = False
+
+    def begin(self) -> None:
+        self.live = True
+
+    def require_live(self) -> None:
+        if not self.live:
+            raise StudentLost(f"{type(self).__name__} was restarted and lost the student; "
+                              "restore it from the last checkpoint")
+
+
 def state_dict_cpu(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
 
-__all__ = ["settings_for", "ModelShape", "make_model", "actor_setup", "state_dict_cpu", "EnvSpec"]
+__all__ = ["settings_for", "ModelShape", "make_model", "actor_setup", "state_dict_cpu", "EnvSpec",
+           "StatefulActor", "StudentLost"]

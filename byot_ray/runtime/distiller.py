@@ -18,7 +18,7 @@ import torch
 
 from byot_ray.distill import GameData, PolicyDistiller
 from byot_ray.runtime.codec import decode_states, deserialize_table
-from byot_ray.runtime.common import ModelShape, actor_setup, make_model, state_dict_cpu
+from byot_ray.runtime.common import StatefulActor, ModelShape, actor_setup, make_model, state_dict_cpu
 
 
 def load_arrow(table_refs: list) -> list:
@@ -41,7 +41,7 @@ def load_ray_data(table_refs: list) -> list:
     return sorted(decoded, key=lambda d: d.game_id)  # Ray Data need not keep block order
 
 
-class Distiller:
+class Distiller(StatefulActor):
     def __init__(self, cfg_dict: dict, shape: ModelShape, seed: int, torch_threads: int = 1,
                  device: str | None = None):
         cfg = actor_setup(cfg_dict, torch_threads)
@@ -60,6 +60,7 @@ class Distiller:
 
     def get_state(self) -> dict:
         """Student weights and the student optimizer, for checkpoints."""
+        self.require_live()
         return {"student": self.weights(),
                 "optimizer": _to_cpu(self.core.optimizer.state_dict()),
                 "distill_rng": self.core.generator.get_state()}
@@ -69,6 +70,7 @@ class Distiller:
         self.core.optimizer.load_state_dict(state["optimizer"])
         if "distill_rng" in state:
             self.core.generator.set_state(state["distill_rng"])
+        self.live = True
 
     # ----------------------------------------------------------------- the two phase-2 variants
 
@@ -83,6 +85,7 @@ class Distiller:
     def distill(self, table_refs: list, steps: int | None = None):
         """BYOT phase 2. Returns ``(new_weights, metrics)``; call with num_returns=2 so the
         weights stay in the object store for the next spawn."""
+        self.require_live()
         data, load_s = self._load(table_refs)
         out = self.core.distill(data, steps)
         metrics = {"load_s": load_s, "distill_s": out["distill_s"], "step_s": out["step_s"],
@@ -98,6 +101,7 @@ class Distiller:
     def centroid(self, *teacher_weights: dict[str, torch.Tensor]):
         """Ablation (paper Appendix G): the student becomes the mean of the teachers'
         parameters instead of being distilled. Returns ``(new_weights, metrics)``."""
+        self.require_live()
         t = time.perf_counter()
         mean = {}
         for k, v in teacher_weights[0].items():

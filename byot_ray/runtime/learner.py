@@ -13,11 +13,11 @@ import ray
 import torch
 
 from byot_ray.multitask import GameRollout, MultiTaskPPOLearner
-from byot_ray.runtime.common import ModelShape, actor_setup, make_model, state_dict_cpu
+from byot_ray.runtime.common import StatefulActor, ModelShape, actor_setup, make_model, state_dict_cpu
 from byot_ray.runtime.distiller import _to_cpu
 
 
-class MultiTaskLearner:
+class MultiTaskLearner(StatefulActor):
     def __init__(self, cfg_dict: dict, shape: ModelShape, seed: int, torch_threads: int = 1,
                  device: str = "cpu"):
         cfg = actor_setup(cfg_dict, torch_threads)
@@ -31,18 +31,21 @@ class MultiTaskLearner:
 
     def update(self, *rollouts: GameRollout):
         """One multi-game PPO update; returns ``(new_weights, metrics)`` (num_returns=2)."""
+        self.require_live()
         metrics = self.core.update(list(rollouts))
         return self.weights(), metrics
 
     def get_state(self) -> dict:
+        self.require_live()
         return {"student": self.weights(), "optimizer": _to_cpu(self.core.optimizer.state_dict())}
 
     def set_state(self, state: dict) -> None:
         self.model.load_state_dict(state["student"])
         self.core.optimizer.load_state_dict(state["optimizer"])
+        self.live = True
 
 
-class ExpertsKeeper:
+class ExpertsKeeper(StatefulActor):
     def __init__(self, cfg_dict: dict, shape: ModelShape, seed: int, torch_threads: int = 1,
                  device: str = "cpu"):
         actor_setup(cfg_dict, 1)
@@ -52,6 +55,7 @@ class ExpertsKeeper:
         return {}
 
     def keep(self, games: list[str], weight_refs: list, optimizer_refs: list) -> None:
+        self.require_live()
         for g, w, o in zip(games, ray.get(list(weight_refs)), ray.get(list(optimizer_refs))):
             self.experts[g] = {"weights": w, "optimizer": o}
 
@@ -60,10 +64,12 @@ class ExpertsKeeper:
         return e["weights"], e["optimizer"]
 
     def get_state(self) -> dict:
+        self.require_live()
         return {"student": {}, "optimizer": {}, "experts": self.experts}
 
     def set_state(self, state: dict) -> None:
         self.experts = dict(state.get("experts", {}))
+        self.live = True
 
     def export(self, directory: str, env_steps: int) -> list[str]:
         """One checkpoint per game, in the format offline BYOT's ``expert_checkpoints`` read."""

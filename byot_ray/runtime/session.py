@@ -11,6 +11,7 @@ import json
 import math
 import os
 import sys
+import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -193,6 +194,8 @@ class RunSession:
             self.actors.wait_ready(cfg.runtime.placement_timeout_s + 120)
             if self.ckpt is not None:
                 ray.get(self.actors.central.set_state.remote(self.ckpt))
+            else:
+                ray.get(self.actors.central.begin.remote())
         except BaseException:
             self.__exit__(*sys.exc_info())
             raise
@@ -245,11 +248,28 @@ class RunSession:
 
         from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
 
-        central = ray.get(self.actors.central.get_state.remote())
+        from byot_ray.runtime.common import StudentLost
+
+        try:
+            central = ray.get(self.actors.central.get_state.remote())
+        except (ray.exceptions.RayActorError, StudentLost):
+            # it died after its phase: its next call fails too, and the loop then restores
+            # the previous checkpoint (restore_central), so nothing half-saved is written
+            self.say("checkpoint skipped: the central actor died; it is restored at its next call")
+            return
         save_checkpoint(self.run_dir, {**central, **(extra or {}), "iteration": self.state.iteration,
                                        "env_steps_per_game": self.state.env_steps_per_game,
                                        "rng": rng_state(), "mlflow_run_id": self.state.mlflow_run_id,
                                        "run_state": json.dumps(self.state.__dict__)})
+
+    # errors that mean the central actor lost its state (then: restore_central)
+    @property
+    def central_lost(self) -> tuple[type[BaseException], ...]:
+        import ray
+
+        from byot_ray.runtime.common import StudentLost
+
+        return (ray.exceptions.RayActorError, StudentLost)
 
     def restore_central(self, exc: Exception):
         """The central actor died mid-phase: Ray restarted it empty, so reload the last
@@ -264,7 +284,15 @@ class RunSession:
         if path is None:
             raise RuntimeError("the central actor failed before the first checkpoint") from exc
         ckpt = load_checkpoint(path)
-        ray.get(self.actors.central.set_state.remote(ckpt))
+        deadline = time.monotonic() + 180
+        while True:  # Ray is restarting it: calls fail as "unavailable" until it is back
+            try:
+                ray.get(self.actors.central.set_state.remote(ckpt))
+                break
+            except ray.exceptions.ActorUnavailableError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
         saved = json.loads(ckpt["run_state"])
         self.state.iteration, self.state.env_steps_per_game = saved["iteration"], saved["env_steps_per_game"]
         return self.actors.central.weights.remote()

@@ -15,10 +15,10 @@ import torch
 from byot_ray.envs import make_vec_env
 from byot_ray.ppo import PPOFineTuner
 from byot_ray.runtime.codec import bytes_per_transition, encode_final_batch, serialize_table
-from byot_ray.runtime.common import ModelShape, actor_setup, make_model, settings_for, state_dict_cpu
+from byot_ray.runtime.common import ModelShape, StatefulActor, actor_setup, make_model, settings_for, state_dict_cpu
 
 
-class TeacherWorker:
+class TeacherWorker(StatefulActor):
     def __init__(self, game: str, game_id: int, cfg_dict: dict, shape: ModelShape, seed: int,
                  torch_threads: int = 1, device: str = "cpu"):
         cfg = actor_setup(cfg_dict, torch_threads)
@@ -72,6 +72,7 @@ class TeacherWorker:
 
     def train_own(self, updates: int | None = None):
         """Single-game PPO expert: keep training this actor's own network (no spawn)."""
+        self.require_live()  # a restarted expert must be restored, not retrained from scratch
         result = self.finetuner.run(updates)
         return dict(result.metrics, game=self.game)
 
@@ -79,6 +80,7 @@ class TeacherWorker:
         self.finetuner.model.load_state_dict(weights)
         if optimizer is not None:
             self.finetuner.optimizer.load_state_dict(optimizer)
+        self.live = True
 
     def optimizer_state(self) -> dict:
         from byot_ray.runtime.distiller import _to_cpu
