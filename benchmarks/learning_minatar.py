@@ -498,8 +498,8 @@ def main(argv: list[str] | None = None) -> dict:
               f"= {iters * per_iter:,} steps/game; methods {args.methods}, seeds 0..{args.seeds - 1}; "
               f"work folder {work}", flush=True)
         work.mkdir(parents=True, exist_ok=True)
-        for method in args.methods:
-            for seed in range(args.seeds):
+        for seed in range(args.seeds):  # seed-major: an interrupted run still has whole seeds
+            for method in args.methods:
                 key = _key(method, seed)
                 old = cache["entries"].get(key)
                 if old is not None and old.get("settings") == want:

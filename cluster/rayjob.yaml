@@ -9,7 +9,9 @@ kind: RayJob
 metadata:
   name: byot-atari40
 spec:
-  entrypoint: python -m byot_ray.main --config configs/atari40.yaml
+  # Checkpoints go to output_dir on the head: mount a PersistentVolumeClaim there (EDIT,
+  # see headGroupSpec volumes) so that re-submitting this RayJob resumes the run.
+  entrypoint: python -m byot_ray.main --config configs/atari40.yaml output_dir=/mnt/byot_runs
   # Code comes from working_dir (relative paths such as configs/ resolve inside it); the
   # dependencies come from the image. working_dir must be a URI the cluster can fetch.
   runtimeEnvYAML: |

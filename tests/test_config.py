@@ -83,3 +83,14 @@ def test_bad_files(tmp_path):
 def test_parse_override_reads_yaml_values():
     assert parse_override("a.b=[1, 2]") == ("a.b", [1, 2])
     assert parse_override("x=null") == ("x", None)
+
+
+def test_a_model_that_cannot_take_the_observations_is_refused_before_ray_starts(tmp_path):
+    import ray
+
+    from byot_ray.main import train
+
+    cfg = load_config(ROOT / "configs/smoke.yaml", ["model.kind=nature_cnn", f"output_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match=r"model\.kind: .*nature_cnn"):
+        train(cfg, progress=False)
+    assert not ray.is_initialized()

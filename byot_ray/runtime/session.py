@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from byot_ray.config import Config, to_dict
+from byot_ray.config import Config, ConfigError, to_dict
 
 
 @dataclass
@@ -155,7 +155,7 @@ class RunSession:
         from byot_ray.envs import resolve_games
         from byot_ray.report import norm_name, normalizer
         from byot_ray.runtime.checkpoint import load_checkpoint, set_rng_state
-        from byot_ray.runtime.common import ModelShape
+        from byot_ray.runtime.common import ModelShape, make_model
         from byot_ray.runtime.planner import plan_resources, reserve
         from byot_ray.runtime.tracking import Tracker
 
@@ -164,6 +164,10 @@ class RunSession:
         self.norm = norm_name(self.games)
         normalizer(self.games)  # fail now, not after training, if a reference score is missing
         self.shape = ModelShape.for_games(cfg, self.games)
+        try:  # the network must take these observations: say so before Ray starts
+            make_model(cfg, self.shape)
+        except ValueError as exc:
+            raise ConfigError(f"model.kind: {exc}") from None
         torch.manual_seed(cfg.seed)
         self.base = run_base_name(cfg, self.config_path)
         self.run_dir, ckpt_path = open_run_dir(cfg, self.base)
