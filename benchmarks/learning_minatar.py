@@ -8,7 +8,7 @@ final per-game evaluation score; 0 = the stored uniform-random reference), aggre
 over games and seeds as IQM / median / mean / capped mean with stratified-bootstrap 95%
 confidence intervals (rliable conventions, ``byot_ray.metrics``).
 
-    python benchmarks/learning_minatar.py                       # 1M steps/game, 3 seeds, 5 methods
+    python benchmarks/learning_minatar.py                       # 1M steps/game, 3 seeds, 6 methods
     python benchmarks/learning_minatar.py --budget 200000 --seeds 1 --methods byot ppo_experts
     python benchmarks/learning_minatar.py --from-cache          # re-render JSON + PNG only
 
@@ -34,11 +34,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-METHODS = ("byot", "multitask_ppo", "pcgrad", "centroid", "ppo_experts")
-LABELS = {"byot": "BYOT", "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad",
+# Variants: a benchmark method that is an ``algo`` plus config overrides. byot_keep_adam
+# is the option SPEC.md asks us to measure beside the paper's fresh-Adam-per-spawn BYOT:
+# each game's teacher keeps its Adam state across fine-tuning phases.
+VARIANTS = {"byot_keep_adam": ("byot", ("finetune.keep_optimizer_state=true",))}
+METHODS = ("byot", "byot_keep_adam", "multitask_ppo", "pcgrad", "centroid", "ppo_experts")
+LABELS = {"byot": "BYOT", "byot_keep_adam": "BYOT, teacher Adam kept",
+          "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad",
           "centroid": "centroid (ablation)", "ppo_experts": "PPO experts"}
-COLORS = {"byot": "tab:blue", "multitask_ppo": "tab:orange", "pcgrad": "tab:green",
-          "centroid": "tab:purple", "ppo_experts": "tab:gray"}
+COLORS = {"byot": "tab:blue", "byot_keep_adam": "tab:cyan", "multitask_ppo": "tab:orange",
+          "pcgrad": "tab:green", "centroid": "tab:purple", "ppo_experts": "tab:gray"}
 HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/")
 HISTORY_KEYS = ("perf/iteration_s",)
 CACHE_VERSION = 1
@@ -136,7 +141,8 @@ def settings(args: argparse.Namespace) -> dict:
 
 
 def overrides(args: argparse.Namespace, method: str, seed: int, work: Path) -> list[str]:
-    return [f"algo={method}", f"seed={seed}", f"env_steps_per_game={args.budget}",
+    algo, variant = VARIANTS.get(method, (method, ()))
+    return [f"algo={algo}", *variant, f"seed={seed}", f"env_steps_per_game={args.budget}",
             f"eval.every_iterations={args.eval_every}", f"eval.episodes={args.eval_episodes}",
             f"output_dir={work / 'runs'}", f"mlflow.tracking_uri=sqlite:///{work / 'mlflow.db'}",
             "mlflow.experiment=learning_minatar", f"mlflow.run_name={method}-seed{seed}",
@@ -395,7 +401,7 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
             "attempt; sum_iteration_s from MLflow perf/iteration_s covers every iteration)."),
     }
     diag = {m: diagnostics([entries[_key(m, s)] for s in done[m]], games, expert, random)
-            for m in ("byot", "centroid") if m in done}
+            for m in ("byot", "byot_keep_adam", "centroid") if m in done}
     if diag:
         out["diagnostics"] = diag
     return out

@@ -68,11 +68,13 @@ def test_ppo_loss_clips_the_ratio():
     assert torch.all(logits.grad == 0)  # clipped: no gradient through the ratio
 
 
-def _finetuner(num_envs=8, horizon=16, updates=2, buffer_rollouts=1, game="breakout", seed=0):
+def _finetuner(num_envs=8, horizon=16, updates=2, buffer_rollouts=1, game="breakout", seed=0,
+               keep_optimizer_state=False):
     env = make_vec_env(game, num_envs, MinAtarSettings(), seed=seed)
     model = build_model("minatar_cnn", env.spec.obs_shape, env.spec.num_actions)
     ppo = PPOConfig(horizon=horizon, minibatches=4)
-    ft = FinetuneConfig(updates=updates, buffer_rollouts=buffer_rollouts, lr=2.5e-4)
+    ft = FinetuneConfig(updates=updates, buffer_rollouts=buffer_rollouts, lr=2.5e-4,
+                        keep_optimizer_state=keep_optimizer_state)
     return PPOFineTuner(model, env, ppo, ft, game, 0, seed=seed)
 
 
@@ -98,6 +100,22 @@ def test_spawn_copies_the_student_and_resets_adam():
     for k, v in tuner.model.state_dict().items():
         assert torch.equal(v, student[k])
     assert not tuner.optimizer.state  # fresh Adam at every spawn (paper default)
+
+
+def test_spawn_keeps_adam_when_asked():
+    tuner = _finetuner(keep_optimizer_state=True)
+    student = build_model("minatar_cnn", (10, 10, 10), 6).state_dict()
+    tuner.run()
+    moments = {k: v["exp_avg"].clone() for k, v in enumerate(tuner.optimizer.state.values())}
+    steps = [float(v["step"]) for v in tuner.optimizer.state.values()]
+    tuner.load_student(student)
+    for k, v in tuner.model.state_dict().items():
+        assert torch.equal(v, student[k])
+    kept = list(tuner.optimizer.state.values())
+    assert [float(v["step"]) for v in kept] == steps  # the same moments, bound to the same tensors
+    assert all(torch.equal(v["exp_avg"], moments[i]) for i, v in enumerate(kept))
+    tuner.run()  # and training goes on from them
+    assert all(float(v["step"]) > s for v, s in zip(tuner.optimizer.state.values(), steps))
 
 
 def test_offline_collection_does_not_update():
