@@ -1,9 +1,11 @@
 """The Ray runtime end to end: real local Ray, real MinAtar / EnvPool, real MLflow store."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -182,3 +184,41 @@ def test_a_crashed_distiller_is_restored_from_the_last_checkpoint(tmp_path, caps
     assert out["env_steps_per_game"] == 1280 and out["iterations"] == 5
     client = mlflow.tracking.MlflowClient(tracking_uri=out["tracking_uri"])
     assert client.get_run(out["mlflow_run_id"]).info.status == "FINISHED"
+
+
+def test_runs_on_an_existing_cluster_given_by_ray_address(tmp_path):
+    """``RAY_ADDRESS`` set (as under ``ray job submit``): join that cluster, leave it running."""
+    ray_cli = str(Path(sys.executable).parent / "ray")
+    # a short temp dir: Ray's socket paths under it must stay within the 107-byte AF_UNIX limit
+    ray_tmp = tempfile.mkdtemp(prefix="byot-rt-", dir="/tmp")
+    env = dict(os.environ, RAY_TMPDIR=ray_tmp)
+    port = 6390 + os.getpid() % 50
+    # --block keeps `ray start` in the foreground; its process group holds this cluster's
+    # processes (and no others), so the test stops exactly what it started.
+    head = subprocess.Popen([ray_cli, "start", "--head", "--block", "--num-cpus=2", f"--port={port}",
+                             "--include-dashboard=false", "--disable-usage-stats"],
+                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        address = f"127.0.0.1:{port}"
+        deadline = time.time() + 120
+        while subprocess.run([ray_cli, "status", f"--address={address}"], env=env,
+                             capture_output=True, timeout=60).returncode != 0:
+            assert time.time() < deadline and head.poll() is None, "the Ray head did not start"
+            time.sleep(1)
+        r = subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
+                            f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}",
+                            "games=[breakout, asterix]"],
+                           cwd=ROOT, env=dict(env, RAY_ADDRESS=address), capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+        assert "ENS_IQM" in r.stdout
+        # the cluster outlives the job
+        assert subprocess.run([ray_cli, "status", f"--address={address}"], env=env,
+                              capture_output=True, timeout=60).returncode == 0
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+        shutil.rmtree(ray_tmp, ignore_errors=True)
