@@ -71,6 +71,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--set", nargs="*", default=[], metavar="key=value", dest="extra",
                    help="extra config overrides for every run (e.g. runtime.num_cpus=2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--markdown", action="store_true",
+                   help="also print the results as a markdown table (the README's)")
     a = p.parse_args(argv)
     if a.budget <= 0 or a.seeds <= 0 or a.eval_every <= 0 or a.eval_episodes <= 0:
         p.error("--budget, --seeds, --eval-every and --eval-episodes must be > 0")
@@ -481,6 +483,24 @@ def print_summary(summary: dict) -> None:
               f"{r['median']:>8.3f} {r['mean']:>8.3f} {r['wall_s']:>9.1f}")
 
 
+def markdown_table(summary: dict) -> str:
+    """The README's results table: aggregates with CIs, then raw per-game scores."""
+    games = summary["games"]
+    pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
+    lines = ["| method | IQM ENS [95% CI] | median | mean | " + " | ".join(games) + " | wall (all seeds) |",
+             "|---" * (5 + len(games)) + "|"]
+    for m, r in summary["methods"].items():
+        lo, hi = r["iqm_ci"]
+        seeds = f" ({len(r['seeds_done'])} seeds)" if len(r["seeds_done"]) != summary["seeds"] else ""
+        lines.append(f"| {LABELS.get(m, m)}{seeds} | {pct(r['iqm'])} [{pct(lo)}, {pct(hi)}] | "
+                     f"{pct(r['median'])} | {pct(r['mean'])} | "
+                     + " | ".join(f"{r['per_game'][g]:.2f}" for g in games)
+                     + f" | {r['wall_s'] / 60:.1f} min |")
+    lines.append("| random (stored reference) | 0% | 0% | 0% | "
+                 + " | ".join(f"{summary['random_scores'][g]:.2f}" for g in games) + " | |")
+    return "\n".join(lines)
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -528,6 +548,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     summary = render(cache, args, command)
     print_summary(summary)
+    if args.markdown:
+        print("\n" + markdown_table(summary))
     print(f"[learning_minatar] wrote {_path(args.out)} and {_path(args.plot)}"
           + ("" if summary["complete"] else " (incomplete: some (method, seed) pairs are missing)"))
     return summary

@@ -87,3 +87,24 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     third = bench.main(_argv(tmp_path, "--from-cache"))
     assert (tmp_path / "out.png").read_bytes()[:8] == PNG_MAGIC
     assert third["methods"]["byot"]["iqm"] == first["methods"]["byot"]["iqm"]
+
+    table = bench.markdown_table(third)
+    rows = table.splitlines()
+    assert rows[0].startswith("| method | IQM ENS") and "breakout" in rows[0]
+    assert rows[2].startswith("| BYOT |") and f"{100 * third['methods']['byot']['iqm']:.1f}%" in rows[2]
+    assert len(rows) == 2 + len(third["methods"]) + 1  # header, rule, methods, random
+
+
+def test_variant_is_its_algo_plus_its_overrides(tmp_path):
+    """byot_keep_adam runs BYOT with each teacher's Adam kept across spawns; nothing else differs."""
+    from byot_ray.config import load_config
+
+    bench = _load_script()
+    args = bench.parse_args(["--config", "configs/smoke.yaml", "--budget", "512"])
+    base = load_config(ROOT / "configs/smoke.yaml", bench.overrides(args, "byot", 0, tmp_path))
+    variant = load_config(ROOT / "configs/smoke.yaml", bench.overrides(args, "byot_keep_adam", 0, tmp_path))
+    assert variant.algo == "byot" and variant.finetune.keep_optimizer_state
+    assert not base.finetune.keep_optimizer_state
+    variant.finetune.keep_optimizer_state = False
+    variant.mlflow.run_name = base.mlflow.run_name
+    assert variant == base
