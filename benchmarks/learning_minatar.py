@@ -37,12 +37,20 @@ sys.path.insert(0, str(ROOT))
 # Variants: a benchmark method that is an ``algo`` plus config overrides. byot_keep_adam
 # is the option SPEC.md asks us to measure beside the paper's fresh-Adam-per-spawn BYOT:
 # each game's teacher keeps its Adam state across fine-tuning phases.
-VARIANTS = {"byot_keep_adam": ("byot", ("finetune.keep_optimizer_state=true",))}
+# byot_nf5 / byot_nd300 (not run by default) probe the N_F / N_D trade-off: half the
+# fine-tuning updates per phase (so twice the distillation rounds), or three times the
+# distillation steps per round.
+VARIANTS = {"byot_keep_adam": ("byot", ("finetune.keep_optimizer_state=true",)),
+            "byot_nf5": ("byot", ("finetune.updates=5",)),
+            "byot_nd300": ("byot", ("distill.steps=300",))}
 METHODS = ("byot", "byot_keep_adam", "multitask_ppo", "pcgrad", "centroid", "ppo_experts")
+ALL_METHODS = METHODS + ("byot_nf5", "byot_nd300")
 LABELS = {"byot": "BYOT", "byot_keep_adam": "BYOT, teacher Adam kept",
+          "byot_nf5": "BYOT, N_F = 5", "byot_nd300": "BYOT, N_D = 300",
           "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad",
           "centroid": "centroid (ablation)", "ppo_experts": "PPO experts"}
-COLORS = {"byot": "tab:blue", "byot_keep_adam": "tab:cyan", "multitask_ppo": "tab:orange",
+COLORS = {"byot": "tab:blue", "byot_keep_adam": "tab:cyan", "byot_nf5": "tab:olive",
+          "byot_nd300": "tab:brown", "multitask_ppo": "tab:orange",
           "pcgrad": "tab:green", "centroid": "tab:purple", "ppo_experts": "tab:gray"}
 HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/")
 HISTORY_KEYS = ("perf/iteration_s",)
@@ -58,7 +66,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--budget", type=int, default=1_000_000,
                    help="env steps per game (rounded up to whole iterations)")
     p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. K-1 per method")
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=ALL_METHODS)
     p.add_argument("--config", default="configs/minatar5.yaml")
     p.add_argument("--eval-every", type=int, default=2, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per game")
@@ -178,12 +186,13 @@ def mlflow_histories(tracking_uri: str, run_id: str) -> dict[str, list[list[floa
     return out
 
 
-def run_one(args: argparse.Namespace, method: str, seed: int, work: Path, per_iter: int) -> dict:
+def run_one(args: argparse.Namespace, method: str, seed: int, work: Path) -> dict:
     from byot_ray import main as byot_main
     from byot_ray.config import load_config
 
     config = _config_path(args.config)
     cfg = load_config(config, overrides(args, method, seed, work))
+    per_iter = byot_main.steps_per_iteration(cfg)  # a variant may change N_F
     resumed = _resuming(work / "runs" / f"{method}-seed{seed}")
     t0 = time.perf_counter()
     out = byot_main.train(cfg, str(config), progress=not args.no_progress)
@@ -403,7 +412,7 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
             "attempt; sum_iteration_s from MLflow perf/iteration_s covers every iteration)."),
     }
     diag = {m: diagnostics([entries[_key(m, s)] for s in done[m]], games, expert, random)
-            for m in ("byot", "byot_keep_adam", "centroid") if m in done}
+            for m in ("byot", *VARIANTS, "centroid") if m in done}
     if diag:
         out["diagnostics"] = diag
     return out
@@ -536,7 +545,7 @@ def main(argv: list[str] | None = None) -> dict:
                     print(f"[learning_minatar] {key}: cached with other settings "
                           f"({old.get('settings')}); running again", flush=True)
                 print(f"[learning_minatar] {key}: training", flush=True)
-                cache["entries"][key] = run_one(args, method, seed, work, per_iter)
+                cache["entries"][key] = run_one(args, method, seed, work)
                 save_cache(cache_path, cache)
                 print(f"[learning_minatar] {key}: done in {cache['entries'][key]['wall_s']:.0f} s", flush=True)
                 try:  # the partial results so far, so a long run can be looked at

@@ -108,3 +108,9 @@ def test_variant_is_its_algo_plus_its_overrides(tmp_path):
     variant.finetune.keep_optimizer_state = False
     variant.mlflow.run_name = base.mlflow.run_name
     assert variant == base
+    # the N_F probe halves the steps of an iteration: twice the distillation rounds per budget
+    from byot_ray.main import steps_per_iteration
+
+    nf5 = load_config(ROOT / "configs/minatar5.yaml", bench.overrides(args, "byot_nf5", 0, tmp_path))
+    full = load_config(ROOT / "configs/minatar5.yaml", bench.overrides(args, "byot", 0, tmp_path))
+    assert nf5.finetune.updates == 5 and steps_per_iteration(nf5) * 2 == steps_per_iteration(full)
