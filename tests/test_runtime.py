@@ -143,6 +143,26 @@ def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
         ray.shutdown()
 
 
+def test_a_teachers_own_network_depends_on_its_seed_alone(tmp_path):
+    """Single-game experts train from the TeacherWorker's own initialisation: the same seed
+    gives the same network whatever the process's RNG did before (a Ray worker is not a
+    fresh process); another seed gives another network."""
+    import torch
+
+    from byot_ray.config import to_dict
+    from byot_ray.runtime.common import ModelShape
+    from byot_ray.runtime.teacher import TeacherWorker
+
+    cfg, shape = to_dict(_cfg(tmp_path)), ModelShape((10, 10, 10), 6, 1)
+    torch.manual_seed(123)
+    a = TeacherWorker("breakout", 0, cfg, shape, 7, 1).weights()
+    torch.rand(1000)  # the global RNG moved on
+    b = TeacherWorker("breakout", 0, cfg, shape, 7, 1).weights()
+    c = TeacherWorker("breakout", 0, cfg, shape, 8, 1).weights()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
 def test_analysis_draws_the_papers_figures_from_mlflow(tmp_path):
     from byot_ray import analysis
 

@@ -27,6 +27,9 @@ class TeacherWorker(StatefulActor):
                                 seed=seed, num_threads=torch_threads)
         self.frame_stack = self.env.spec.frame_stack
         self.ship_compression = cfg.distill.ship_compression
+        # A single-game expert trains from this initialisation: seed it, or the run is not
+        # reproducible (a Ray worker's global RNG state is not a fresh process's).
+        torch.manual_seed(seed)
         model = make_model(cfg, shape)
         self.finetuner = PPOFineTuner(model, self.env, cfg.ppo, cfg.finetune, game, game_id,
                                       device=device, seed=seed)
