@@ -94,3 +94,10 @@ def test_a_model_that_cannot_take_the_observations_is_refused_before_ray_starts(
     with pytest.raises(ConfigError, match=r"model\.kind: .*nature_cnn"):
         train(cfg, progress=False)
     assert not ray.is_initialized()
+
+
+def test_default_run_distils_longer_than_the_papers_n_d():
+    """default.yaml is minatar5 with N_D = 300 (measured better there); minatar5 keeps 100."""
+    d, m = load_config(ROOT / "configs/default.yaml"), load_config(ROOT / "configs/minatar5.yaml")
+    assert (d.distill.steps, m.distill.steps) == (300, 100)
+    assert d.finetune == m.finetune and d.ppo == m.ppo and d.model == m.model
