@@ -8,7 +8,7 @@ final per-game evaluation score; 0 = the stored uniform-random reference), aggre
 over games and seeds as IQM / median / mean / capped mean with stratified-bootstrap 95%
 confidence intervals (rliable conventions, ``byot_ray.metrics``).
 
-    python benchmarks/learning_minatar.py                       # 1M steps/game, 3 seeds, 6 methods
+    python benchmarks/learning_minatar.py                       # 327,680 steps/game, 3 seeds, 8 methods: ~80 min
     python benchmarks/learning_minatar.py --budget 200000 --seeds 1 --methods byot ppo_experts
     python benchmarks/learning_minatar.py --from-cache          # re-render JSON + PNG only
 
@@ -37,14 +37,14 @@ sys.path.insert(0, str(ROOT))
 # Variants: a benchmark method that is an ``algo`` plus config overrides. byot_keep_adam
 # is the option SPEC.md asks us to measure beside the paper's fresh-Adam-per-spawn BYOT:
 # each game's teacher keeps its Adam state across fine-tuning phases.
-# byot_nf5 / byot_nd300 (not run by default) probe the N_F / N_D trade-off: half the
+# byot_nf5 / byot_nd300 probe the N_F / N_D trade-off: half the
 # fine-tuning updates per phase (so twice the distillation rounds), or three times the
 # distillation steps per round.
 VARIANTS = {"byot_keep_adam": ("byot", ("finetune.keep_optimizer_state=true",)),
             "byot_nf5": ("byot", ("finetune.updates=5",)),
             "byot_nd300": ("byot", ("distill.steps=300",))}
-METHODS = ("byot", "byot_keep_adam", "multitask_ppo", "pcgrad", "centroid", "ppo_experts")
-ALL_METHODS = METHODS + ("byot_nf5", "byot_nd300")
+METHODS = ("byot", "byot_keep_adam", "byot_nf5", "byot_nd300", "multitask_ppo", "pcgrad",
+           "centroid", "ppo_experts")
 LABELS = {"byot": "BYOT", "byot_keep_adam": "BYOT, teacher Adam kept",
           "byot_nf5": "BYOT, N_F = 5", "byot_nd300": "BYOT, N_D = 300",
           "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad",
@@ -63,10 +63,12 @@ CACHE_VERSION = 1
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="benchmarks/learning_minatar.py",
                                 description=__doc__.splitlines()[0])
-    p.add_argument("--budget", type=int, default=1_000_000,
-                   help="env steps per game (rounded up to whole iterations)")
+    p.add_argument("--budget", type=int, default=327_680,
+                   help="env steps per game (rounded up to whole iterations); the default, 4 "
+                        "minatar5 iterations, keeps 8 methods x 3 seeds at ~80 min on 2 cores "
+                        "(1M takes ~4 h)")
     p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. K-1 per method")
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=ALL_METHODS)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     p.add_argument("--config", default="configs/minatar5.yaml")
     p.add_argument("--eval-every", type=int, default=2, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per game")
