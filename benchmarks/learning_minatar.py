@@ -30,28 +30,35 @@ import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-# Variants: a benchmark method that is an ``algo`` plus config overrides. byot_keep_adam
-# is the option SPEC.md asks us to measure beside the paper's fresh-Adam-per-spawn BYOT:
-# each game's teacher keeps its Adam state across fine-tuning phases.
-# byot_nf5 / byot_nd300 probe the N_F / N_D trade-off: half the
-# fine-tuning updates per phase (so twice the distillation rounds), or three times the
-# distillation steps per round.
-VARIANTS = {"byot_keep_adam": ("byot", ("finetune.keep_optimizer_state=true",)),
-            "byot_nf5": ("byot", ("finetune.updates=5",)),
-            "byot_nd300": ("byot", ("distill.steps=300",))}
-METHODS = ("byot", "byot_keep_adam", "byot_nf5", "byot_nd300", "multitask_ppo", "pcgrad",
-           "centroid", "ppo_experts")
-LABELS = {"byot": "BYOT", "byot_keep_adam": "BYOT, teacher Adam kept",
-          "byot_nf5": "BYOT, N_F = 5", "byot_nd300": "BYOT, N_D = 300",
-          "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad",
-          "centroid": "centroid (ablation)", "ppo_experts": "PPO experts"}
-COLORS = {"byot": "tab:blue", "byot_keep_adam": "tab:cyan", "byot_nf5": "tab:olive",
-          "byot_nd300": "tab:brown", "multitask_ppo": "tab:orange",
-          "pcgrad": "tab:green", "centroid": "tab:purple", "ppo_experts": "tab:gray"}
+
+class Method(NamedTuple):
+    """A benchmark method: a byot_ray ``algo`` plus config overrides, and how it is drawn."""
+    algo: str
+    overrides: tuple[str, ...]
+    label: str
+    color: str
+
+
+# byot_keep_adam is the option SPEC.md asks us to measure beside the paper's
+# fresh-Adam-per-spawn BYOT (each game's teacher keeps its Adam state across phases);
+# byot_nf5 / byot_nd300 probe the N_F / N_D trade-off: half the fine-tuning updates per
+# phase (so twice the distillation rounds), or three times the distillation steps per round.
+METHOD_SPECS = {
+    "byot": Method("byot", (), "BYOT", "tab:blue"),
+    "byot_keep_adam": Method("byot", ("finetune.keep_optimizer_state=true",), "BYOT, teacher Adam kept", "tab:cyan"),
+    "byot_nf5": Method("byot", ("finetune.updates=5",), "BYOT, N_F = 5", "tab:olive"),
+    "byot_nd300": Method("byot", ("distill.steps=300",), "BYOT, N_D = 300", "tab:brown"),
+    "multitask_ppo": Method("multitask_ppo", (), "multi-task PPO", "tab:orange"),
+    "pcgrad": Method("pcgrad", (), "PCGrad", "tab:green"),
+    "centroid": Method("centroid", (), "centroid (ablation)", "tab:purple"),
+    "ppo_experts": Method("ppo_experts", (), "PPO experts", "tab:gray"),
+}
+METHODS = tuple(METHOD_SPECS)
 HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/")
 HISTORY_KEYS = ("perf/iteration_s",)
 CACHE_VERSION = 1
@@ -153,8 +160,8 @@ def settings(args: argparse.Namespace) -> dict:
 
 
 def overrides(args: argparse.Namespace, method: str, seed: int, work: Path) -> list[str]:
-    algo, variant = VARIANTS.get(method, (method, ()))
-    return [f"algo={algo}", *variant, f"seed={seed}", f"env_steps_per_game={args.budget}",
+    spec = METHOD_SPECS[method]
+    return [f"algo={spec.algo}", *spec.overrides, f"seed={seed}", f"env_steps_per_game={args.budget}",
             f"eval.every_iterations={args.eval_every}", f"eval.episodes={args.eval_episodes}",
             f"output_dir={work / 'runs'}", f"mlflow.tracking_uri=sqlite:///{work / 'mlflow.db'}",
             "mlflow.experiment=learning_minatar", f"mlflow.run_name={method}-seed{seed}",
@@ -414,7 +421,7 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
             "attempt; sum_iteration_s from MLflow perf/iteration_s covers every iteration)."),
     }
     diag = {m: diagnostics([entries[_key(m, s)] for s in done[m]], games, expert, random)
-            for m in ("byot", *VARIANTS, "centroid") if m in done}
+            for m, spec in METHOD_SPECS.items() if spec.algo in ("byot", "centroid") and m in done}
     if diag:
         out["diagnostics"] = diag
     return out
@@ -440,10 +447,10 @@ def plot(summary: dict, path: Path) -> None:
     iqm = [methods[m]["iqm"] for m in names]
     lo = [methods[m]["iqm"] - methods[m]["iqm_ci"][0] for m in names]
     hi = [methods[m]["iqm_ci"][1] - methods[m]["iqm"] for m in names]
-    ax.bar(x, iqm, yerr=[lo, hi], capsize=5, color=[COLORS[m] for m in names], alpha=0.85)
+    ax.bar(x, iqm, yerr=[lo, hi], capsize=5, color=[METHOD_SPECS[m].color for m in names], alpha=0.85)
     ax.axhline(1.0, color="k", ls="--", lw=0.8)
     ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_xticks(list(x), [LABELS[m] for m in names], rotation=35, ha="right")
+    ax.set_xticks(list(x), [METHOD_SPECS[m].label for m in names], rotation=35, ha="right")
     ax.set_ylabel("IQM expert-normalised score (95% CI)")
     ref = "same-run experts" if summary["expert_reference"] == "same_run" else "stored experts"
     ax.set_title(f"MinAtar-{len(games)}, {summary['env_steps_per_game']:,} steps/game\n"
@@ -455,8 +462,8 @@ def plot(summary: dict, path: Path) -> None:
             c = methods[m]["curves"]["eval_score"][g]
             if not c["steps"]:
                 continue
-            a.plot(c["steps"], c["mean"], color=COLORS[m], label=LABELS[m], marker="." if len(c["steps"]) < 3 else None)
-            a.fill_between(c["steps"], c["min"], c["max"], color=COLORS[m], alpha=0.2, lw=0)
+            a.plot(c["steps"], c["mean"], color=METHOD_SPECS[m].color, label=METHOD_SPECS[m].label, marker="." if len(c["steps"]) < 3 else None)
+            a.fill_between(c["steps"], c["min"], c["max"], color=METHOD_SPECS[m].color, alpha=0.2, lw=0)
         a.axhline(summary["random_scores"][g], color="k", ls=":", lw=0.8)
         a.axhline(summary["expert_scores"][g], color="k", ls="--", lw=0.8)
         a.set_title(g, fontsize=10)
@@ -466,7 +473,7 @@ def plot(summary: dict, path: Path) -> None:
     if len(games) < 2 * ncols:  # a free slot: the legend
         leg = fig.add_subplot(gs[1, ncols])
         leg.axis("off")
-        handles = [plt.Line2D([], [], color=COLORS[m], label=LABELS[m]) for m in names]
+        handles = [plt.Line2D([], [], color=METHOD_SPECS[m].color, label=METHOD_SPECS[m].label) for m in names]
         handles.append(plt.Line2D([], [], color="k", ls=":", label="random"))
         handles.append(plt.Line2D([], [], color="k", ls="--", label="expert reference"))
         leg.legend(handles=handles, loc="center", frameon=False,
@@ -503,7 +510,7 @@ def markdown_table(summary: dict) -> str:
     for m, r in summary["methods"].items():
         lo, hi = r["iqm_ci"]
         seeds = f" ({len(r['seeds_done'])} seeds)" if len(r["seeds_done"]) != summary["seeds"] else ""
-        lines.append(f"| {LABELS.get(m, m)}{seeds} | {pct(r['iqm'])} [{pct(lo)}, {pct(hi)}] | "
+        lines.append(f"| {METHOD_SPECS[m].label}{seeds} | {pct(r['iqm'])} [{pct(lo)}, {pct(hi)}] | "
                      f"{pct(r['median'])} | {pct(r['mean'])} | "
                      + " | ".join(f"{r['per_game'][g]:.2f}" for g in games)
                      + f" | {r['wall_s'] / 60:.1f} min |")

@@ -106,7 +106,7 @@ def test_spawn_keeps_adam_when_asked():
     tuner = _finetuner(keep_optimizer_state=True)
     student = build_model("minatar_cnn", (10, 10, 10), 6).state_dict()
     tuner.run()
-    moments = {k: v["exp_avg"].clone() for k, v in enumerate(tuner.optimizer.state.values())}
+    moments = [v["exp_avg"].clone() for v in tuner.optimizer.state.values()]
     steps = [float(v["step"]) for v in tuner.optimizer.state.values()]
     tuner.load_student(student)
     for k, v in tuner.model.state_dict().items():
