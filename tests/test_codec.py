@@ -300,8 +300,9 @@ def test_ray_object_store_and_ray_data(local_ray, atari_resets: FinalBatch) -> N
         decode_states(pa.concat_tables([blocks[0].slice(0, 8)]))
     # Tensor columns read as tensors; the nullable binary stack_head cannot become a
     # tensor, so select columns first.
-    batch = next(iter(ds.select_columns(["frame", "logits", "value"])
-                      .iter_torch_batches(batch_size=32)))
+    # Drain the iterator: an abandoned one leaves Ray Data's executor thread running, and
+    # its next call into Ray after the fixture's ray.shutdown() exits the whole process.
+    batch = list(ds.select_columns(["frame", "logits", "value"]).iter_torch_batches(batch_size=32))[0]
     assert tuple(batch["frame"].shape) == (32, 1, 84, 84)
     assert tuple(batch["logits"].shape) == (32, ATARI_ACTIONS)
     assert tuple(batch["value"].shape) == (32,)
