@@ -132,11 +132,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="timed seconds per case")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--only", choices=["envs", "ppo"], help="run one section")
+    parser.add_argument("--updates", type=int, default=3, help="timed PPO updates per case")
     args = parser.parse_args(argv)
     if args.only in (None, "envs"):
         write_results("envs", bench_envs(args.seconds), args.out)
     if args.only in (None, "ppo"):
-        write_results("ppo", bench_ppo(), args.out)
+        write_results("ppo", bench_ppo(args.updates), args.out)
     print(f"wrote {args.out}")
 
 

@@ -1,7 +1,7 @@
 """Learning benchmark on MinAtar-5: BYOT against multi-task PPO, PCGrad, single-game PPO
 experts and the parameter-centroid ablation, all at the same env-step budget per game.
 
-Every (method, seed) is one ``byot_ray.main.train`` run of ``--config`` (default
+Every (method, seed) is one ``byot_ray.algorithms.loop.train`` run of ``--config`` (default
 configs/minatar5.yaml), one after the other. Scores are expert-normalised (ENS) against
 the single-game experts *of the same benchmark* (mean over seeds of ``ppo_experts``'
 final per-game evaluation score; 0 = the stored uniform-random reference), aggregated
@@ -196,15 +196,16 @@ def mlflow_histories(tracking_uri: str, run_id: str) -> dict[str, list[list[floa
 
 
 def run_one(args: argparse.Namespace, method: str, seed: int, work: Path) -> dict:
-    from byot_ray import main as byot_main
+    from byot_ray.algorithms import steps_per_iteration
+    from byot_ray.algorithms.loop import train
     from byot_ray.config import load_config
 
     config = _config_path(args.config)
     cfg = load_config(config, overrides(args, method, seed, work))
-    per_iter = byot_main.steps_per_iteration(cfg)  # a variant may change N_F
+    per_iter = steps_per_iteration(cfg)  # a variant may change N_F
     resumed = _resuming(work / "runs" / f"{method}-seed{seed}")
     t0 = time.perf_counter()
-    out = byot_main.train(cfg, str(config), progress=not args.no_progress)
+    out = train(cfg, str(config), progress=not args.no_progress)
     wall = time.perf_counter() - t0
     hist = mlflow_histories(out["tracking_uri"], out["mlflow_run_id"])
     games = [r["game"] for r in out["rows"]]
@@ -240,7 +241,7 @@ def expert_scores(entries: dict, methods_seeds: dict[str, list[int]], games: lis
     expert, per-game same-run expert means). Same run: the mean over the finished seeds of
     ppo_experts' final score. A game whose same-run expert is not above random (an ENS
     denominator <= 0: tiny budgets) falls back to the stored expert for that game."""
-    from byot_ray.metrics import minatar_reference_scores
+    from byot_ray.references import minatar_reference_scores
 
     stored = minatar_reference_scores("expert")
     seeds = methods_seeds.get("ppo_experts", [])
@@ -347,7 +348,8 @@ def diagnostics(entries: list[dict], games: list[str], expert: dict, random: dic
 
 
 def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
-    from byot_ray.metrics import aggregate, minatar_reference_scores
+    from byot_ray.metrics import aggregate
+    from byot_ray.references import minatar_reference_scores
 
     want = settings(args)
     entries = {k: e for k, e in cache["entries"].items() if e.get("settings") == want}
@@ -532,7 +534,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     if not args.from_cache:
         from byot_ray.config import load_config
-        from byot_ray.main import steps_per_iteration
+        from byot_ray.algorithms import steps_per_iteration
 
         want = settings(args)
         cfg = load_config(_config_path(args.config), [f"env_steps_per_game={args.budget}", *args.extra])

@@ -3,8 +3,9 @@ input paths. Writes benchmarks/results/runtime.json.
 
     python benchmarks/runtime.py                 # all three parts (~10 minutes on 2 cores)
     python benchmarks/runtime.py --part ship     # or: overhead, loaders
+    python benchmarks/runtime.py --tiny --out /tmp/runtime.json   # a check that it runs (~2 min)
 
-* ship: bytes per transition of real final batches (TeacherWorker on EnvPool Breakout with
+* ship: bytes per transition of real final batches (a Teacher actor on EnvPool Breakout with
   the paper's main model, 128 envs x 128 steps as in Table I/III; MinAtar breakout with
   the minatar5 config), in the object store (Arrow) and as compressed IPC.
 * overhead: BYOT iterations of configs/minatar5.yaml through ``byot_ray.main.train``; the
@@ -31,19 +32,22 @@ RESULTS = ROOT / "benchmarks" / "results" / "runtime.json"
 from benchmarks.components import machine_info  # noqa: E402
 
 
+TINY = ["envs.num_envs=8", "ppo.horizon=16"]  # --tiny: every part at a check-it-runs size
+SIZE: list[str] = []
+
+
 def _teacher_tables(config: str, game: str, overrides: list[str], copies: int = 1):
-    """Final-batch tables from a real TeacherWorker (one fine-tuning update)."""
+    """Final-batch tables from the runtime's own Teacher actor (one fine-tuning update)."""
     import ray
 
     from byot_ray.config import load_config, to_dict
-    from byot_ray.runtime.common import ModelShape
-    from byot_ray.runtime.teacher import TeacherWorker
+    from byot_ray.runtime.common import ModelShape, make_model
+    from byot_ray.runtime.teacher import Teacher
 
-    cfg = load_config(ROOT / config, [f"games=[{game}]", "finetune.updates=1", *overrides])
+    cfg = load_config(ROOT / config, [f"games=[{game}]", "finetune.updates=1", *overrides, *SIZE])
     shape = ModelShape.for_games(cfg, [game])
-    actor = ray.remote(TeacherWorker).options(num_cpus=1).remote(game, 0, to_dict(cfg), shape, 0, 2)
-    from byot_ray.models import build_model
-    student = build_model(cfg.model.kind, shape.obs_shape, shape.num_actions).state_dict()
+    actor = ray.remote(Teacher).options(num_cpus=1).remote(game, 0, to_dict(cfg), shape, 0, 2)
+    student = make_model(cfg, shape).state_dict()
     out = []
     for _ in range(copies):
         m, t = actor.finetune.options(num_returns=2).remote(student)
@@ -100,7 +104,7 @@ def part_loaders(games: int = 5) -> dict:
             d["distill"]["loader"] = loader
             d["distill"]["steps"] = 20
             actor = ray.remote(Distiller).options(num_cpus=1).remote(d, shape, 0, 2, "cpu")
-            ray.get(actor.weights.remote())
+            ray.get(actor.begin.remote())  # a new student, as a run's first iteration has
             runs = []
             for _ in range(3):
                 _, mref = actor.distill.options(num_returns=2).remote(refs)
@@ -122,13 +126,14 @@ def part_loaders(games: int = 5) -> dict:
 def part_overhead(iterations: int) -> dict:
     import mlflow
 
+    from byot_ray.algorithms.loop import train
     from byot_ray.config import load_config
-    from byot_ray.main import train
 
     tmp = Path(tempfile.mkdtemp(prefix="byot_overhead_"))
     cfg = load_config(ROOT / "configs/minatar5.yaml", [
         f"max_iterations={iterations}", f"output_dir={tmp / 'runs'}",
-        f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}", "eval.every_iterations=1000"])
+        f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}", "eval.every_iterations=1000", *SIZE,
+        *(["finetune.updates=2", "distill.steps=4", "eval.episodes=4"] if SIZE else [])])
     out = train(cfg, str(ROOT / "configs/minatar5.yaml"), progress=False)
     client = mlflow.tracking.MlflowClient(out["tracking_uri"])
 
@@ -149,15 +154,19 @@ def part_overhead(iterations: int) -> dict:
             "env_steps_per_s": [round(x, 1) for x in hist("perf/env_steps_per_s")]}
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> dict:
     import ray
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--part", choices=["ship", "overhead", "loaders"], action="append")
     p.add_argument("--iterations", type=int, default=3)
-    a = p.parse_args()
+    p.add_argument("--tiny", action="store_true", help="8 envs x 16 steps everywhere: checks that it runs")
+    p.add_argument("--out", type=Path, default=RESULTS)
+    a = p.parse_args(argv)
     parts = a.part or ["ship", "loaders", "overhead"]
-    data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    SIZE[:] = TINY if a.tiny else []
+    out_path = a.out
+    data = json.loads(out_path.read_text()) if out_path.exists() else {}
     for part in parts:
         if part == "overhead":
             data["overhead"] = part_overhead(a.iterations)
@@ -167,11 +176,13 @@ def main() -> None:
                 data[part] = part_ship() if part == "ship" else part_loaders()
             finally:
                 ray.shutdown()
-        data.setdefault("commands", {})[part] = "python " + " ".join(sys.argv)
+        data.setdefault("commands", {})[part] = "python benchmarks/runtime.py " + " ".join(
+            sys.argv[1:] if argv is None else argv)
         data.setdefault("machine", machine_info())
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps(data, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(json.dumps(data, indent=2) + "\n")
+    print(f"wrote {out_path}")
+    return data
 
 
 if __name__ == "__main__":

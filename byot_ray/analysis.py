@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from byot_ray import metrics
+from byot_ray import paper_tables
 from byot_ray.report import norm_name
 
 
@@ -91,4 +91,4 @@ def results_table(tracking_uri: str, run_id: str, column: str = "online_byot") -
     games = run_games(tracking_uri, run_id)
     run = _client(tracking_uri).get_run(run_id)
     ours = {g: run.data.metrics[f"eval/score/{g}"] for g in games if f"eval/score/{g}" in run.data.metrics}
-    return metrics.paper_table_markdown(ours, column)
+    return paper_tables.paper_table_markdown(ours, column)

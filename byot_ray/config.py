@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -97,7 +98,15 @@ class PPOConfig:
 
 @dataclass
 class FinetuneConfig:
-    updates: int = 100  # N_F: PPO updates per fine-tuning phase
+    """The PPO optimisation of every PPO learner: BYOT's and the centroid's teachers, the
+    single-game experts (``ppo_experts``) and the shared network of ``multitask_ppo`` /
+    ``pcgrad``. One section on purpose: the baselines are compared with BYOT at the same
+    optimiser, and ``updates`` (N_F) is every algorithm's iteration length in PPO updates,
+    so all of them evaluate and checkpoint at the same env-step marks.
+    ``buffer_rollouts`` is the final batch's size (BYOT, offline); ``keep_optimizer_state``
+    applies only where teachers are spawned (byot, centroid) and is refused elsewhere."""
+
+    updates: int = 100  # N_F: PPO updates per iteration (a BYOT fine-tuning phase)
     lr: float = 2.5e-4
     adam_eps: float = 1e-5
     max_grad_norm: float = 0.5
@@ -130,7 +139,9 @@ class EvalConfig:
 @dataclass
 class CheckpointConfig:
     every_iterations: int = 1
-    resume: bool = True  # continue the last unfinished run of the same name, if any
+    # continue the last unfinished run of the same name, if any, refusing one whose config
+    # differs in a key that changes results; "force": continue it anyway
+    resume: bool | Literal["force"] = True
 
 
 @dataclass
@@ -146,6 +157,7 @@ class RuntimeConfig:
     evaluator_cpus: float = 0.0
     torch_threads: int = 0  # 0: one per reserved CPU
     placement_timeout_s: float = 60.0
+    connect_timeout_s: float = 30.0  # an unreachable Ray or MLflow address fails within this
     dashboard_host: str = "127.0.0.1"
     include_dashboard: bool = False
 
@@ -159,7 +171,7 @@ class MLflowConfig:
 
 @dataclass
 class Config:
-    algo: Literal["byot", "offline", "multitask_ppo", "pcgrad", "centroid", "ppo_experts"] = "byot"
+    algo: str = "byot"  # a name in byot_ray.algorithms.ALGORITHMS
     suite: str = "minatar5"
     games: list[str] = field(default_factory=list)  # overrides ``suite`` when non-empty
     seed: int = 0
@@ -193,7 +205,8 @@ _POSITIVE_INT = [
     "envs.atari_train.stack_num", "envs.atari_eval.stack_num",
 ]
 _POSITIVE_FLOAT = ["finetune.lr", "distill.lr", "ppo.clip", "finetune.max_grad_norm",
-                   "runtime.placement_timeout_s", "finetune.adam_eps", "distill.adam_eps"]
+                   "runtime.placement_timeout_s", "runtime.connect_timeout_s", "finetune.adam_eps",
+                   "distill.adam_eps"]
 _NON_NEGATIVE = ["ppo.ent_coef", "ppo.vf_coef", "distill.value_coef", "runtime.teacher_cpus",
                  "runtime.distiller_cpus", "runtime.evaluator_cpus", "runtime.torch_threads"]
 _UNIT_INTERVAL = ["ppo.gamma", "ppo.gae_lambda", "envs.minatar.sticky_action_prob",
@@ -208,7 +221,25 @@ def get_dotted(cfg: Any, key: str) -> Any:
     return cfg
 
 
+def _float_values(node: Any, prefix: str = ""):
+    """Every float in the config tree, with its dotted key (NaN and inf pass ``<``/``>`` checks)."""
+    for f in dataclasses.fields(node):
+        key, value = f"{prefix}{f.name}", getattr(node, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _float_values(value, key + ".")
+        elif isinstance(value, float):
+            yield key, value
+
+
 def _check_ranges(cfg: Config) -> None:
+    from byot_ray import algorithms
+
+    if cfg.algo not in algorithms.ALGORITHMS:
+        raise ConfigError(f"algo: expected one of {', '.join(map(repr, algorithms.ALGORITHMS))}, "
+                          f"got {cfg.algo!r}")
+    for key, value in _float_values(cfg):
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
     for key in _POSITIVE_INT + _POSITIVE_FLOAT:
         if get_dotted(cfg, key) <= 0:
             raise ConfigError(f"{key}: expected a value > 0, got {get_dotted(cfg, key)!r}")
@@ -218,10 +249,21 @@ def _check_ranges(cfg: Config) -> None:
     for key in _UNIT_INTERVAL:
         if not 0.0 <= get_dotted(cfg, key) <= 1.0:
             raise ConfigError(f"{key}: expected a value in [0, 1], got {get_dotted(cfg, key)!r}")
-    if cfg.finetune.buffer_rollouts > cfg.finetune.updates and cfg.algo != "offline":
-        raise ConfigError(
-            f"finetune.buffer_rollouts: expected at most finetune.updates "
-            f"({cfg.finetune.updates}), got {cfg.finetune.buffer_rollouts}")
+    for key in ("distill.max_grad_norm",):  # null: no clipping; a value <= 0 would flip or zero the step
+        v = get_dotted(cfg, key)
+        if v is not None and not v > 0:
+            raise ConfigError(f"{key}: expected null (no clipping) or a value > 0, got {v!r}")
+    if cfg.runtime.num_cpus is not None and cfg.runtime.num_cpus < 1:
+        raise ConfigError(f"runtime.num_cpus: expected null (all cores) or a value >= 1, got {cfg.runtime.num_cpus!r}")
+    repeated = sorted({g for g in cfg.games if cfg.games.count(g) > 1})
+    if repeated:
+        raise ConfigError(f"games: each game once, got {repeated} more than once")
+    name = cfg.mlflow.run_name
+    if name is not None and (not name.strip() or name in (".", "..") or any(c in name for c in "/\\\0")):
+        raise ConfigError(f"mlflow.run_name: expected a plain name (it becomes a folder under output_dir), "
+                          f"got {name!r}")
+    if cfg.ppo.target_kl is not None and not cfg.ppo.target_kl > 0:
+        raise ConfigError(f"ppo.target_kl: expected null or a value > 0, got {cfg.ppo.target_kl!r}")
     batch = cfg.envs.num_envs * cfg.ppo.horizon
     if batch % cfg.ppo.minibatches:
         raise ConfigError(
@@ -240,8 +282,7 @@ def _check_ranges(cfg: Config) -> None:
         if getattr(cfg.envs.atari_eval, key):
             raise ConfigError(f"envs.atari_eval.{key}: evaluation reports whole-game, unclipped "
                               "scores (paper Table III), so it must be false")
-    if cfg.algo == "offline" and not cfg.expert_checkpoints:
-        raise ConfigError("expert_checkpoints: algo=offline needs a mapping game -> checkpoint path")
+    algorithms.get(cfg.algo).check_config(cfg)  # what only this algorithm can honour
 
 
 # --------------------------------------------------------------------------- building
@@ -389,8 +430,11 @@ def _nest(key: str, value: Any) -> dict:
     return out
 
 
-def read_yaml(path: str | Path) -> dict:
+def read_yaml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
     path = Path(path)
+    if path.resolve() in _seen:
+        chain = " -> ".join(str(p) for p in (*_seen, path.resolve()))
+        raise ConfigError(f"config file {str(path)!r}: base: includes itself ({chain})")
     if not path.is_file():
         raise ConfigError(f"config file {str(path)!r} does not exist")
     try:
@@ -403,7 +447,9 @@ def read_yaml(path: str | Path) -> dict:
         raise ConfigError(f"config file {str(path)!r}: expected a mapping at the top level")
     base = data.pop("base", None)  # a config may extend another one, relative to itself
     if base is not None:
-        data = _merge(read_yaml(path.parent / base), data)
+        if not isinstance(base, str):
+            raise ConfigError(f"config file {str(path)!r}: base: expected a file name, got {base!r}")
+        data = _merge(read_yaml(path.parent / base, (*_seen, path.resolve())), data)
     return data
 
 

@@ -25,7 +25,7 @@ shared_decoder  Nature CNN -> 3136                1024   1 x (512,512)  4,087,47
 minatar_cnn     Conv3x3 16 -> 1024 (10x10 grid)   256    2 x (128,)     330,551      (none)
 ==============  ===============================  =====  =============  ===========  ===========
 
-``python -m byot_ray.models`` prints the full table, with game conditioning too.
+``python -m byot_ray.model_report`` prints the full table, with game conditioning too.
 """
 
 from __future__ import annotations
@@ -339,58 +339,5 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
-# ------------------------------------------------------------------------------ report
-
-
-def parameter_table(num_games: int = 40) -> list[dict]:
-    """One row per (kind, conditioning, input) the kind accepts, with the paper's figure."""
-    inputs = [("atari", ATARI_OBS_SHAPE, ATARI_NUM_ACTIONS),
-              ("minatar", MINATAR_OBS_SHAPE, MINATAR_NUM_ACTIONS)]
-    rows = []
-    for kind in KINDS:
-        for cond in (False, True):
-            for name, shape, actions in inputs:
-                try:
-                    model = ActorCritic(kind, shape, actions, num_games=num_games,
-                                        game_conditioning=cond)
-                except ValueError:
-                    continue
-                n = count_parameters(model)
-                paper = PAPER_PARAMS.get(kind) if (name == "atari" and not cond) else None
-                rows.append({"kind": kind, "game_conditioning": cond,
-                             "num_games": num_games if cond else 1, "input": name,
-                             "obs_shape": shape, "num_actions": actions, "params": n,
-                             "paper": paper,
-                             "diff_pct": None if paper is None else 100.0 * (n - paper) / paper})
-    return rows
-
-
-def format_table(rows: list[dict]) -> str:
-    head = f"{'kind':<15} {'game cond.':<11} {'input':<18} {'params':>12} {'paper':>12} {'diff':>9}"
-    lines = [head, "-" * len(head)]
-    for r in rows:
-        cond = f"one-hot {r['num_games']}" if r["game_conditioning"] else "none"
-        inp = f"{r['input']} {'x'.join(map(str, r['obs_shape']))}/{r['num_actions']}"
-        paper = "-" if r["paper"] is None else f"{r['paper']:,}"
-        diff = "-" if r["diff_pct"] is None else f"{r['diff_pct']:+.3f}%"
-        lines.append(f"{r['kind']:<15} {cond:<11} {inp:<18} {r['params']:>12,} {paper:>12} "
-                     f"{diff:>9}")
-    return "\n".join(lines)
-
-
-def main() -> None:
-    print("BYOT actor-critic parameter counts (paper figures: Appendix D/E, 4x84x84, 18 actions)")
-    print(format_table(parameter_table()))
-    print("\nLayouts: nature_cnn/shared_decoder = Nature CNN -> FC 1024 -> (512, 512) per head "
-          "[shared_decoder: one (512, 512) stack for both];\nresnet = IMPALA CNN "
-          f"{RESNET_CHANNELS} x {RESNET_BLOCKS} blocks -> FC 1024 -> (512, 512) per head "
-          "(inferred, see docs/models.md);\nminatar_cnn = conv 16-3x3 -> FC 256 -> (128,) per "
-          "head. Game conditioning concatenates a one-hot id onto the flattened encoder output.")
-
-
-if __name__ == "__main__":
-    main()
-
-
 __all__ = ["KINDS", "PAPER_PARAMS", "LAYOUTS", "Layout", "ActorCritic", "build_model",
-           "resolve_kind", "count_parameters", "parameter_table", "format_table"]
+           "resolve_kind", "count_parameters"]

@@ -88,6 +88,7 @@ class MultiTaskPPOLearner:
         every game's rollout, and its loss is the sum of the per-game PPO losses."""
         stats: dict[str, list[float]] = {}
         conflicts = []
+        per_epoch = self.ppo.minibatches * len(rollouts)  # approx_kl values one epoch adds
         for _ in range(self.ppo.epochs):
             perms = [torch.randperm(len(r), generator=self.generator) for r in rollouts]
             for j in range(self.ppo.minibatches):
@@ -118,6 +119,9 @@ class MultiTaskPPOLearner:
                         offset += n
                 nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.max_grad_norm)
                 self.optimizer.step()
+            # early stop as the single-game PPO does: the epoch's mean KL over every game
+            if self.ppo.target_kl is not None and np.mean(stats["approx_kl"][-per_epoch:]) > self.ppo.target_kl:
+                break
         out = {k: float(np.mean(v)) for k, v in stats.items()}
         if conflicts:
             out["conflict_fraction"] = float(np.mean(conflicts))

@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Callable
 
-from byot_ray import metrics
+from byot_ray import metrics, references
 from byot_ray.envs import game_kind
 
 
@@ -28,16 +28,16 @@ def normalizer(games: list[str], expert: dict[str, float] | None = None,
     of the same run to get the ENS of a learning benchmark.
     """
     if norm_name(games) == "hns":
-        return metrics.human_normalized
-    ref = metrics.minatar_reference()
-    random = random or metrics.minatar_reference_scores("random")
-    expert = expert or metrics.minatar_reference_scores("expert")
+        return references.human_normalized
+    ref = references.minatar_reference()
+    random = random or references.minatar_reference_scores("random")
+    expert = expert or references.minatar_reference_scores("expert")
     missing = [g for g in games if g not in random or g not in expert]
     if missing:
         raise KeyError(f"no MinAtar random/expert reference for {missing}; run "
                        f"benchmarks/minatar_random.py and benchmarks/minatar_experts.py "
                        f"(have: {sorted(ref)})")
-    return lambda game, score: metrics.expert_normalized(game, score, random, expert)
+    return lambda game, score: references.expert_normalized(game, score, random, expert)
 
 
 def results_rows(games: list[str], eval_scores: dict[str, float],

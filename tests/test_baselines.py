@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from byot_ray.config import load_config
-from byot_ray.main import train
+from byot_ray.algorithms.loop import train
 from byot_ray.multitask import pcgrad_combine
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from byot_ray.runtime.checkpoint import (CheckpointError, find_latest, load_checkpoint, rng_state,
+from byot_ray.runtime import checkpoint
+from byot_ray.runtime.checkpoint import (CheckpointError, find_latest, load_checkpoint, load_latest, rng_state,
                                          save_checkpoint, set_rng_state)
 
 
@@ -47,6 +48,14 @@ def test_corrupt_or_incomplete_checkpoints_are_refused_by_name(tmp_path):
     assert find_latest(tmp_path) == latest
 
 
+def test_a_checkpoint_of_another_format_version_is_refused_naming_it(tmp_path):
+    save_checkpoint(tmp_path, _state(1))
+    state = torch.load(tmp_path / "latest.pt", weights_only=True)
+    torch.save(dict(state, format=2), tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match=r"future\.pt.* format version 2; this byot_ray reads format version 1"):
+        load_checkpoint(tmp_path / "future.pt")
+
+
 def test_a_failed_write_leaves_the_old_checkpoint(tmp_path, monkeypatch):
     save_checkpoint(tmp_path, _state(1))
 
@@ -65,3 +74,42 @@ def test_rng_state_round_trip():
     a = (random.random(), np.random.rand(), torch.rand(1).item())
     set_rng_state(state)
     assert (random.random(), np.random.rand(), torch.rand(1).item()) == a
+
+
+def test_a_crash_during_rotation_leaves_a_latest_checkpoint(tmp_path, monkeypatch):
+    """Killed between keeping previous.pt and renaming the new file: latest.pt is still the
+    old checkpoint (the rotation used to rename it away first, leaving none)."""
+    save_checkpoint(tmp_path, _state(1))
+    save_checkpoint(tmp_path, _state(2))
+
+    class Killed(BaseException):
+        pass
+
+    def crash(stage):
+        if stage == "rotated":
+            raise Killed
+    monkeypatch.setattr(checkpoint, "FAULT_HOOK", crash)
+    with pytest.raises(Killed):
+        save_checkpoint(tmp_path, _state(3))
+    monkeypatch.setattr(checkpoint, "FAULT_HOOK", None)
+    assert load_checkpoint(tmp_path / "latest.pt")["iteration"] == 2
+    assert load_checkpoint(tmp_path / "previous.pt")["iteration"] == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt", "previous.pt"]  # no temporaries
+    save_checkpoint(tmp_path, _state(3))  # and the next write rotates normally
+    assert [load_checkpoint(tmp_path / n)["iteration"] for n in ("latest.pt", "previous.pt")] == [3, 2]
+
+
+def test_resume_falls_back_to_previous_when_latest_is_gone_or_unreadable(tmp_path, capsys):
+    save_checkpoint(tmp_path, _state(1))
+    save_checkpoint(tmp_path, _state(2))
+    latest = tmp_path / "latest.pt"
+    latest.write_bytes(b"not a checkpoint")
+    state, path = load_latest(tmp_path)
+    assert (state["iteration"], path.name) == (1, "previous.pt")
+    assert "latest.pt" in capsys.readouterr().err
+    latest.unlink()
+    assert find_latest(tmp_path).name == "previous.pt" and load_latest(tmp_path)[0]["iteration"] == 1
+    (tmp_path / "previous.pt").write_bytes(b"broken too")
+    with pytest.raises(CheckpointError, match="previous.pt"):
+        load_latest(tmp_path)
+    assert load_latest(tmp_path / "empty") is None

@@ -58,6 +58,17 @@ def test_overrides_are_dotted_and_typed():
     ("ppo.minibatches=3", r"ppo\.minibatches: .* not divisible by 3"),
     ("envs.atari_eval.reward_clip=true", r"envs\.atari_eval\.reward_clip: evaluation reports"),
     ("algo=offline", r"expert_checkpoints: algo=offline needs"),
+    ("ppo.target_kl=0", r"ppo\.target_kl: expected null or a value > 0"),
+    ("ppo.target_kl=-0.1", r"ppo\.target_kl: expected null or a value > 0"),
+    ("ppo.clip=.inf", r"ppo\.clip: expected a finite number, got inf"),
+    ("finetune.lr=.nan", r"finetune\.lr: expected a finite number, got nan"),
+    ("ppo.target_kl=.nan", r"ppo\.target_kl: expected a finite number"),
+    ("envs.minatar.sticky_action_prob=.nan", r"envs\.minatar\.sticky_action_prob: expected a finite number"),
+    ("distill.max_grad_norm=-1", r"distill\.max_grad_norm: expected null \(no clipping\) or a value > 0"),
+    ("distill.max_grad_norm=0", r"distill\.max_grad_norm: expected null"),
+    ("runtime.num_cpus=-1", r"runtime\.num_cpus: expected null \(all cores\) or a value >= 1"),
+    ("runtime.num_cpus=0", r"runtime\.num_cpus: expected null"),
+    ("finetune.buffer_rollouts=3", r"finetune\.buffer_rollouts: expected at most finetune\.updates"),
     ("noequals", r"expected key=value"),
 ])
 def test_bad_values_name_the_key(override, message):
@@ -88,7 +99,7 @@ def test_parse_override_reads_yaml_values():
 def test_a_model_that_cannot_take_the_observations_is_refused_before_ray_starts(tmp_path):
     import ray
 
-    from byot_ray.main import train
+    from byot_ray.algorithms.loop import train
 
     cfg = load_config(ROOT / "configs/smoke.yaml", ["model.kind=nature_cnn", f"output_dir={tmp_path}"])
     with pytest.raises(ConfigError, match=r"model\.kind: .*nature_cnn"):
@@ -101,3 +112,31 @@ def test_default_run_distils_longer_than_the_papers_n_d():
     d, m = load_config(ROOT / "configs/default.yaml"), load_config(ROOT / "configs/minatar5.yaml")
     assert (d.distill.steps, m.distill.steps) == (300, 100)
     assert d.finetune == m.finetune and d.ppo == m.ppo and d.model == m.model
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["algo=offline", "expert_checkpoints={breakout: x.pt}", "ppo.target_kl=0.02"],
+     r"ppo\.target_kl: algo=offline runs no PPO updates"),
+    (["algo=multitask_ppo", "finetune.keep_optimizer_state=true"],
+     r"finetune\.keep_optimizer_state: algo=multitask_ppo spawns no teachers"),
+    (["algo=ppo_experts", "finetune.keep_optimizer_state=true"], r"finetune\.keep_optimizer_state"),
+])
+def test_a_key_an_algorithm_cannot_honour_is_refused(overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(ROOT / "configs/smoke.yaml", overrides)
+
+
+def test_every_registered_algorithm_declares_its_actors_and_steps():
+    from byot_ray import algorithms
+
+    for name in algorithms.ALGORITHMS:
+        cls = algorithms.get(name)
+        assert cls.name == name and cls.game_actor.role and cls.central_actor.role
+        extra = ["expert_checkpoints={breakout: x.pt}"] if name == "offline" else []
+        cfg = load_config(ROOT / "configs/smoke.yaml", [f"algo={name}", *extra])
+        per_update = cfg.ppo.horizon * cfg.envs.num_envs  # 16 x 8
+        want = cfg.finetune.buffer_rollouts if name == "offline" else cfg.finetune.updates
+        assert algorithms.steps_per_iteration(cfg) == want * per_update
+    # offline teachers only collect, so they may keep more rollouts than N_F
+    load_config(ROOT / "configs/smoke.yaml", ["algo=offline", "expert_checkpoints={breakout: x.pt}",
+                                              "finetune.buffer_rollouts=3"])

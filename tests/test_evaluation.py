@@ -32,7 +32,7 @@ def test_the_step_bound_counts_unfinished_games_with_their_partial_score():
 
 
 def test_results_table_normalises_by_random_and_expert():
-    from byot_ray.metrics import minatar_reference_scores
+    from byot_ray.references import minatar_reference_scores
     rnd, exp = minatar_reference_scores("random"), minatar_reference_scores("expert")
     games = ["breakout", "seaquest"]
     rows, agg = results_rows(games, {"breakout": exp["breakout"], "seaquest": rnd["seaquest"]}, {})

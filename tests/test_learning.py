@@ -6,9 +6,9 @@ import torch
 from byot_ray.config import FinetuneConfig, MinAtarSettings, PPOConfig
 from byot_ray.envs import make_vec_env
 from byot_ray.evaluation import evaluate_policy
-from byot_ray.metrics import minatar_reference_scores
 from byot_ray.models import build_model
 from byot_ray.ppo import PPOFineTuner
+from byot_ray.references import minatar_reference_scores
 
 
 def test_ppo_lifts_breakout_clearly_above_random():

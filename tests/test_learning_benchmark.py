@@ -67,12 +67,12 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     assert (tmp_path / "work" / "mlflow.db").exists()
 
     # a second invocation trains nothing: every pair is a cache hit
-    import byot_ray.main
+    import byot_ray.algorithms.loop
 
     def no_training(*a, **k):
         raise AssertionError("a finished (method, seed) was trained again")
 
-    monkeypatch.setattr(byot_ray.main, "train", no_training)
+    monkeypatch.setattr(byot_ray.algorithms.loop, "train", no_training)
     t0 = time.perf_counter()
     second = bench.main(_argv(tmp_path))
     second_s = time.perf_counter() - t0
@@ -109,7 +109,7 @@ def test_variant_is_its_algo_plus_its_overrides(tmp_path):
     variant.mlflow.run_name = base.mlflow.run_name
     assert variant == base
     # the N_F probe halves the steps of an iteration: twice the distillation rounds per budget
-    from byot_ray.main import steps_per_iteration
+    from byot_ray.algorithms import steps_per_iteration
 
     nf5 = load_config(ROOT / "configs/minatar5.yaml", bench.overrides(args, "byot_nf5", 0, tmp_path))
     full = load_config(ROOT / "configs/minatar5.yaml", bench.overrides(args, "byot", 0, tmp_path))

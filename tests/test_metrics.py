@@ -1,4 +1,4 @@
-"""Tests for byot_ray.metrics (SPEC.md section 2). Fast: pure numpy/scipy."""
+"""Tests for byot_ray.metrics, references, paper_tables (SPEC.md section 2). Fast: numpy/scipy."""
 import json
 import math
 import time
@@ -8,6 +8,8 @@ import pytest
 from scipy.stats import trim_mean
 
 from byot_ray import metrics as M
+from byot_ray import paper_tables as T
+from byot_ray import references as R
 
 
 # --------------------------------------------------------------------------- sanity check
@@ -15,14 +17,14 @@ from byot_ray import metrics as M
     ("online_byot", 152.7), ("offline_byot", 369.5), ("ppo_expert", 639.2),
 ])
 def test_paper_headline_iqm_reproduced(column, paper_iqm_pct):
-    hns = {g: M.human_normalized(g, s) for g, s in M.paper_scores(column).items()}
+    hns = {g: R.human_normalized(g, s) for g, s in R.paper_scores(column).items()}
     assert len(hns) == 40
     iqm_pct = 100.0 * M.aggregate(hns)["iqm"]
     assert abs(iqm_pct - paper_iqm_pct) <= 0.1, (column, iqm_pct)
 
 
 def test_paper_hns_equals_manual_and_rliable_iqm():
-    hns = M.paper_hns("online_byot")
+    hns = R.paper_hns("online_byot")
     x = np.array(list(hns.values()))
     agg = M.aggregate(hns)
     assert agg["iqm"] == pytest.approx(trim_mean(x, 0.25))
@@ -34,36 +36,36 @@ def test_paper_hns_equals_manual_and_rliable_iqm():
 
 
 def test_paper_scores_columns():
-    assert M.paper_scores("human")["Amidar"] == 1719.0
-    assert M.paper_scores("random")["Amidar"] == 5.8
-    assert M.paper_scores("online_byot")["Zaxxon"] == 13910.4
-    assert list(M.paper_scores("mgdt"))[:2] == ["Amidar", "Assault"]
+    assert R.paper_scores("human")["Amidar"] == 1719.0
+    assert R.paper_scores("random")["Amidar"] == 5.8
+    assert R.paper_scores("online_byot")["Zaxxon"] == 13910.4
+    assert list(R.paper_scores("mgdt"))[:2] == ["Amidar", "Assault"]
     with pytest.raises(KeyError):
-        M.paper_scores("not_a_method")
+        R.paper_scores("not_a_method")
 
 
 # --------------------------------------------------------------------------- normalisation
 def test_human_normalized_hand_computed():
     # Breakout: human 30.5, random 1.7 -> (16.1 - 1.7) / 28.8 = 0.5
-    assert M.human_normalized("Breakout", 16.1) == pytest.approx(0.5)
-    assert M.human_normalized("Breakout", 1.7) == pytest.approx(0.0)
-    assert M.human_normalized("Breakout", 30.5) == pytest.approx(1.0)
+    assert R.human_normalized("Breakout", 16.1) == pytest.approx(0.5)
+    assert R.human_normalized("Breakout", 1.7) == pytest.approx(0.0)
+    assert R.human_normalized("Breakout", 30.5) == pytest.approx(1.0)
     # extra table game (Atari-18 outside Atari-40): Pong human 14.6, random -20.7
-    assert M.human_normalized("Pong", 21.0) == pytest.approx((21.0 + 20.7) / 35.3)
+    assert R.human_normalized("Pong", 21.0) == pytest.approx((21.0 + 20.7) / 35.3)
     # negative human/random: DoubleDunk human -16.4, random -18.6
-    assert M.human_normalized("DoubleDunk", -17.5) == pytest.approx(0.5)
+    assert R.human_normalized("DoubleDunk", -17.5) == pytest.approx(0.5)
 
 
 def test_human_normalized_name_forms_and_unknown():
-    ref = M.human_normalized("SpaceInvaders", 500.0)
+    ref = R.human_normalized("SpaceInvaders", 500.0)
     for name in ("space_invaders", "spaceinvaders", "ALE/SpaceInvaders-v5",
                  "SpaceInvadersNoFrameskip-v4"):
-        assert M.human_normalized(name, 500.0) == ref
+        assert R.human_normalized(name, 500.0) == ref
     with pytest.raises(KeyError) as e:
-        M.human_normalized("Breakot", 1.0)
+        R.human_normalized("Breakot", 1.0)
     assert "Breakout" in str(e.value)
     with pytest.raises(ValueError):  # also a ValueError
-        M.human_normalized("NoSuchGameXYZ", 1.0)
+        R.human_normalized("NoSuchGameXYZ", 1.0)
 
 
 def test_normalized_generic():
@@ -77,15 +79,15 @@ def test_expert_normalized_random_zero_expert_one():
     rnd = {"breakout": 0.52, "freeway": 0.12}
     exp = {"breakout": 30.0, "freeway": 60.0}
     for g in rnd:
-        assert M.expert_normalized(g, rnd[g], rnd, exp) == pytest.approx(0.0)
-        assert M.expert_normalized(g, exp[g], rnd, exp) == pytest.approx(1.0)
-    assert M.expert_normalized("breakout", (0.52 + 30.0) / 2, rnd, exp) == pytest.approx(0.5)
+        assert R.expert_normalized(g, rnd[g], rnd, exp) == pytest.approx(0.0)
+        assert R.expert_normalized(g, exp[g], rnd, exp) == pytest.approx(1.0)
+    assert R.expert_normalized("breakout", (0.52 + 30.0) / 2, rnd, exp) == pytest.approx(0.5)
     # minatar_reference()-style entries are accepted too
     rnd_d = {g: {"score": v, "std": 1.0} for g, v in rnd.items()}
     exp_d = {g: {"score": v} for g, v in exp.items()}
-    assert M.expert_normalized("freeway", 60.0, rnd_d, exp_d) == pytest.approx(1.0)
+    assert R.expert_normalized("freeway", 60.0, rnd_d, exp_d) == pytest.approx(1.0)
     with pytest.raises(KeyError):
-        M.expert_normalized("asterix", 1.0, rnd, exp)
+        R.expert_normalized("asterix", 1.0, rnd, exp)
 
 
 # --------------------------------------------------------------------------- aggregates
@@ -220,7 +222,7 @@ def test_aggregate_with_ci():
 # --------------------------------------------------------------------------- tables / refs
 def test_paper_table_and_markdown():
     ours = {"Breakout": [400.0, 420.0], "pong": 20.0, "Amidar": 700.0}
-    rows = M.paper_table(ours, "online_byot", M.human_normalized)
+    rows = T.paper_table(ours, "online_byot", R.human_normalized)
     assert [r["game"] for r in rows] == ["Amidar", "Breakout", "Pong"]
     br = rows[1]
     assert br["random"] == 1.7 and br["human"] == 30.5 and br["paper"] == 293.1
@@ -228,11 +230,11 @@ def test_paper_table_and_markdown():
     assert br["paper_norm"] == pytest.approx((293.1 - 1.7) / 28.8)
     assert br["ours_norm"] == pytest.approx((410.0 - 1.7) / 28.8)
     assert rows[2]["paper"] is None and rows[2]["paper_norm"] is None
-    md = M.format_paper_table(rows, "online BYOT (paper)", "ours")
+    md = T.format_paper_table(rows, "online BYOT (paper)", "ours")
     assert md.count("\n") >= 2 + len(rows) and "| Breakout | 1.7 | 30.5 | 293.1 |" in md
     assert "iqm" in md
 
-    full = M.paper_table({}, "offline_byot", games=M.suite_games("atari40"))
+    full = T.paper_table({}, "offline_byot", games=R.suite_games("atari40"))
     assert len(full) == 40 and all(r["ours"] is None for r in full)
     hns = {r["game"]: r["paper_norm"] for r in full}
     assert 100 * M.aggregate(hns)["iqm"] == pytest.approx(369.5, abs=0.1)
@@ -240,38 +242,38 @@ def test_paper_table_and_markdown():
 
 def test_paper_table_custom_normalizer():
     rnd, exp = {"breakout": 0.5}, {"breakout": 10.5}
-    rows = M.paper_table({"breakout": 5.5}, "online_byot",
-                         lambda g, s: M.expert_normalized(g, s, rnd, exp))
+    rows = T.paper_table({"breakout": 5.5}, "online_byot",
+                         lambda g, s: R.expert_normalized(g, s, rnd, exp))
     assert rows[0]["ours_norm"] == pytest.approx(0.5)
     assert rows[0]["random"] == pytest.approx(0.5) and rows[0]["human"] == pytest.approx(10.5)
 
 
 def test_suites():
-    assert len(M.suite_games("atari40")) == 40
-    assert len(M.suite_games("atari18")) == 18
-    for g in M.suite_games("atari18") + M.suite_games("atari40"):
-        M.human_random(g)  # every suite game has references
-    assert M.suite_games("minatar5") == ["asterix", "breakout", "freeway", "seaquest",
+    assert len(R.suite_games("atari40")) == 40
+    assert len(R.suite_games("atari18")) == 18
+    for g in R.suite_games("atari18") + R.suite_games("atari40"):
+        R.human_random(g)  # every suite game has references
+    assert R.suite_games("minatar5") == ["asterix", "breakout", "freeway", "seaquest",
                                          "space_invaders"]
 
 
 def test_minatar_reference_file(tmp_path):
-    assert M.minatar_reference(tmp_path / "missing.json") == {}
+    assert R.minatar_reference(tmp_path / "missing.json") == {}
     p = tmp_path / "ref.json"
     p.write_text(json.dumps({"random": {"breakout": {"score": 0.5, "std": 0.7,
                                                      "episodes": 10}},
                              "expert": {"breakout": {"score": 20.5}}}))
-    assert M.minatar_reference(p)["random"]["breakout"]["episodes"] == 10
-    assert M.minatar_reference_scores("random", p) == {"breakout": 0.5}
-    assert M.minatar_reference_scores("expert", p) == {"breakout": 20.5}
-    assert M.minatar_expert_normalized("breakout", 10.5, p) == pytest.approx(0.5)
+    assert R.minatar_reference(p)["random"]["breakout"]["episodes"] == 10
+    assert R.minatar_reference_scores("random", p) == {"breakout": 0.5}
+    assert R.minatar_reference_scores("expert", p) == {"breakout": 20.5}
+    assert R.minatar_expert_normalized("breakout", 10.5, p) == pytest.approx(0.5)
 
 
 def test_stored_minatar_random_reference():
-    ref = M.minatar_reference()
+    ref = R.minatar_reference()
     if not ref:
         pytest.skip("byot_ray/data/minatar_reference.json not generated yet")
     rnd = ref["random"]
-    for g in M.suite_games("minatar5"):
+    for g in R.suite_games("minatar5"):
         e = rnd[g]
         assert e["episodes"] >= 1000 and math.isfinite(e["score"]) and e["std"] >= 0

@@ -1,12 +1,13 @@
-"""byot_ray.models: shapes, parameter counts vs the paper, conditioning, input checks."""
+"""byot_ray.models (+ byot_ray.model_report): shapes, parameter counts vs the paper, conditioning, input checks."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
+from byot_ray.model_report import format_table, parameter_table
 from byot_ray.models import (KINDS, PAPER_PARAMS, ActorCritic, build_model, count_parameters,
-                             format_table, parameter_table, resolve_kind)
+                             resolve_kind)
 
 torch.set_num_threads(1)
 

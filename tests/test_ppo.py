@@ -125,3 +125,27 @@ def test_offline_collection_does_not_update():
     assert result.final_batch.obs.shape[0] == 16
     for k, v in tuner.model.state_dict().items():
         assert torch.equal(v, before[k])
+
+
+def test_target_kl_stops_the_epochs_of_every_ppo_learner():
+    """A tiny ppo.target_kl stops after the first epoch: minibatches Adam steps, not
+    epochs x minibatches, in the single-game fine-tuner and in the multi-game learner."""
+    from dataclasses import replace
+
+    from byot_ray.multitask import GameRollout, MultiTaskPPOLearner
+    from byot_ray.ppo import compute_gae
+
+    for target_kl, epochs_run in ((None, 4), (1e-12, 1)):
+        tuner = _finetuner(updates=1)
+        tuner.ppo = replace(tuner.ppo, target_kl=target_kl)
+        tuner.run()
+        assert {float(v["step"]) for v in tuner.optimizer.state.values()} == {epochs_run * tuner.ppo.minibatches}
+
+        r = tuner.collect_rollout()
+        adv, ret = compute_gae(r.rewards, r.values, r.last_value, r.terminated, r.truncated, 0.99, 0.95)
+        rollouts = [GameRollout(g, r.obs.flatten(0, 1), r.actions.flatten(), r.logprobs.flatten(),
+                                r.values.flatten(), adv.flatten(), ret.flatten(), r.valid.flatten())
+                    for g in (0, 1)]
+        learner = MultiTaskPPOLearner(build_model("minatar_cnn", (10, 10, 10), 6), tuner.ppo, tuner.cfg, "sum")
+        learner.update(rollouts)
+        assert {float(v["step"]) for v in learner.optimizer.state.values()} == {epochs_run * tuner.ppo.minibatches}

@@ -14,7 +14,7 @@ import pytest
 import ray
 
 from byot_ray.config import load_config
-from byot_ray.main import train
+from byot_ray.algorithms.loop import train
 from byot_ray.runtime.planner import PlacementError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -122,13 +122,13 @@ def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
     from byot_ray.config import to_dict
     from byot_ray.models import build_model
     from byot_ray.runtime.common import ModelShape
-    from byot_ray.runtime.teacher import TeacherWorker
+    from byot_ray.runtime.teacher import Teacher
 
     cfg = _cfg(tmp_path)
     ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
     try:
         shape = ModelShape((10, 10, 10), 6, 1)
-        actor = ray.remote(TeacherWorker).options(num_cpus=0.5, max_restarts=3, max_task_retries=3).remote(
+        actor = ray.remote(Teacher).options(num_cpus=0.5, max_restarts=3, max_task_retries=3).remote(
             "breakout", 0, to_dict(cfg), shape, 0, 1)
         ray.get(actor.ping.remote())
         student = build_model("minatar_cnn", (10, 10, 10), 6).state_dict()
@@ -143,23 +143,28 @@ def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
         ray.shutdown()
 
 
-def test_a_teachers_own_network_depends_on_its_seed_alone(tmp_path):
-    """Single-game experts train from the TeacherWorker's own initialisation: the same seed
-    gives the same network whatever the process's RNG did before (a Ray worker is not a
-    fresh process); another seed gives another network."""
+@pytest.mark.parametrize("role", ["teacher", "collector", "expert"])
+def test_a_games_own_network_depends_on_its_seed_alone(tmp_path, role):
+    """Single-game experts train from the per-game actor's own initialisation: the same
+    seed gives the same network whatever the process's RNG did before (a Ray worker is not
+    a fresh process), whichever role plays the game; another seed gives another network."""
     import torch
 
     from byot_ray.config import to_dict
+    from byot_ray.runtime.collector import RolloutCollector
     from byot_ray.runtime.common import ModelShape
-    from byot_ray.runtime.teacher import TeacherWorker
+    from byot_ray.runtime.expert import ExpertLearner
+    from byot_ray.runtime.teacher import Teacher
 
+    cls = {"teacher": Teacher, "collector": RolloutCollector, "expert": ExpertLearner}[role]
     cfg, shape = to_dict(_cfg(tmp_path)), ModelShape((10, 10, 10), 6, 1)
     torch.manual_seed(123)
-    a = TeacherWorker("breakout", 0, cfg, shape, 7, 1).weights()
+    a = cls("breakout", 0, cfg, shape, 7, 1).weights()
     torch.rand(1000)  # the global RNG moved on
-    b = TeacherWorker("breakout", 0, cfg, shape, 7, 1).weights()
-    c = TeacherWorker("breakout", 0, cfg, shape, 8, 1).weights()
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    b = cls("breakout", 0, cfg, shape, 7, 1).weights()
+    c = cls("breakout", 0, cfg, shape, 8, 1).weights()
+    t = Teacher("breakout", 0, cfg, shape, 7, 1).weights()
+    assert all(torch.equal(a[k], b[k]) and torch.equal(a[k], t[k]) for k in a)
     assert not all(torch.equal(a[k], c[k]) for k in a)
 
 

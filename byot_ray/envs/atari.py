@@ -14,12 +14,12 @@ import numpy as np
 from byot_ray.config import AtariSettings
 
 from .base import EnvSpec, EpisodeTracker, VecEnv
-from .suites import UnknownGameError, _closest, atari_games
+from .suites import UnknownGameError, closest_names, atari_games
 
 
 def _task_id(game: str) -> str:
     if game not in atari_games():
-        raise UnknownGameError(f"unknown game {game!r}; closest: {_closest(game, atari_games())}")
+        raise UnknownGameError(f"unknown game {game!r}; closest: {closest_names(game, atari_games())}")
     return f"{game}-v5"
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from byot_ray.config import MinAtarSettings
 
 from .base import EnvSpec, EpisodeTracker, VecEnv
-from .suites import MINATAR_GAMES, UnknownGameError, _closest
+from .suites import MINATAR_GAMES, UnknownGameError, closest_names
 
 NUM_ACTIONS = 6
 GRID = 10
@@ -21,7 +21,7 @@ GRID = 10
 
 def minatar_spec(game: str, settings: MinAtarSettings) -> EnvSpec:
     if game not in MINATAR_GAMES:
-        raise UnknownGameError(f"unknown game {game!r}; closest: {_closest(game, MINATAR_GAMES)}")
+        raise UnknownGameError(f"unknown game {game!r}; closest: {closest_names(game, MINATAR_GAMES)}")
     return EnvSpec(game=game, kind="minatar", obs_shape=(settings.channels, GRID, GRID),
                    num_actions=NUM_ACTIONS, frame_stack=1, channels_per_frame=settings.channels)
 

@@ -45,7 +45,7 @@ def atari_games() -> tuple[str, ...]:
         if import_path == "envpool.atari" and task_id.endswith("-v5")))
 
 
-def _closest(name: str, valid: list[str] | tuple[str, ...], n: int = 5) -> str:
+def closest_names(name: str, valid: list[str] | tuple[str, ...], n: int = 5) -> str:
     """Comma-separated closest valid names (case-insensitive difflib ratio), best first.
 
     Both "Breakout" and "breakout" are valid (Atari vs MinAtar), so names are scored
@@ -68,7 +68,7 @@ def game_kind(game: str) -> Literal["atari", "minatar"]:
     if game in atari_games():
         return "atari"
     valid = MINATAR_GAMES + atari_games()
-    raise UnknownGameError(f"unknown game {game!r}; closest: {_closest(game, valid)}")
+    raise UnknownGameError(f"unknown game {game!r}; closest: {closest_names(game, valid)}")
 
 
 def resolve_games(suite: str, games: list[str] | None = None) -> list[str]:
@@ -80,7 +80,7 @@ def resolve_games(suite: str, games: list[str] | None = None) -> list[str]:
     else:
         if suite not in SUITES:
             raise UnknownGameError(
-                f"unknown suite {suite!r}; closest: {_closest(suite, list(SUITES))}")
+                f"unknown suite {suite!r}; closest: {closest_names(suite, list(SUITES))}")
         chosen = list(SUITES[suite])
     kinds = {g: game_kind(g) for g in chosen}
     dupes = sorted({g for g in chosen if chosen.count(g) > 1})

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import random
+import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -62,8 +64,16 @@ def save_checkpoint(directory: str | Path, state: dict[str, Any]) -> Path:
             f.flush()
             os.fsync(f.fileno())
         latest = directory / LATEST
-        if latest.exists():
-            os.replace(latest, directory / PREVIOUS)
+        if latest.exists():  # previous.pt <- a second name of latest.pt: latest.pt never goes away
+            link = directory / f".prev-{os.getpid()}.tmp"
+            if link.exists():
+                link.unlink()
+            try:
+                os.link(latest, link)
+            except OSError:  # a filesystem without hard links
+                shutil.copy2(latest, link)
+            os.replace(link, directory / PREVIOUS)
+        fault_point("rotated")
         os.replace(tmp, latest)
         dir_fd = os.open(directory, os.O_RDONLY)
         try:
@@ -71,10 +81,19 @@ def save_checkpoint(directory: str | Path, state: dict[str, Any]) -> Path:
         finally:
             os.close(dir_fd)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        for leftover in (tmp, directory / f".prev-{os.getpid()}.tmp"):
+            if os.path.exists(leftover):
+                os.unlink(leftover)
         raise
     return directory / LATEST
+
+
+FAULT_HOOK = None  # tests: a callable(stage) that may raise, to simulate a crash at a stage
+
+
+def fault_point(stage: str) -> None:
+    if FAULT_HOOK is not None:
+        FAULT_HOOK(stage)
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -87,18 +106,43 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     except Exception as exc:  # truncated, corrupt, or not a torch file
         prev = path.with_name(PREVIOUS)
         hint = f"; the previous checkpoint {str(prev)!r} may still be usable" if prev.exists() and prev != path else ""
-        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read ({type(exc).__name__}: "
-                              f"{str(exc).splitlines()[0][:200]}){hint}") from None
+        reason = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}" if str(exc) else type(exc).__name__
+        if "Weights only load failed" in str(exc):  # torch's advice (weights_only=False) is not ours
+            reason = "it holds objects other than tensors and plain containers, which byot_ray never loads"
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read ({reason}){hint}") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"checkpoint {str(path)!r}: expected a dict, got {type(state).__name__}")
     missing = [k for k in REQUIRED if k not in state]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} is missing {', '.join(missing)}")
     if state["format"] != FORMAT:
-        raise CheckpointError(f"checkpoint {str(path)!r}: format {state['format']} is not {FORMAT}")
+        raise CheckpointError(f"checkpoint {str(path)!r} has format version {state['format']!r}; "
+                              f"this byot_ray reads format version {FORMAT}")
     return state
 
 
 def find_latest(directory: str | Path) -> Path | None:
-    path = Path(directory) / LATEST
-    return path if path.exists() else None
+    """``latest.pt``, else ``previous.pt`` (a crash can leave only the older one)."""
+    for name in (LATEST, PREVIOUS):
+        path = Path(directory) / name
+        if path.exists():
+            return path
+    return None
+
+
+def load_latest(directory: str | Path) -> tuple[dict[str, Any], Path] | None:
+    """The newest readable checkpoint of a run folder and its path: ``latest.pt``, or
+    ``previous.pt`` when latest is unreadable (said on stderr); None when there is none.
+    A run folder whose checkpoints are all unreadable raises ``CheckpointError``."""
+    directory = Path(directory)
+    paths = [p for p in (directory / LATEST, directory / PREVIOUS) if p.exists()]
+    errors = []
+    for path in paths:
+        try:
+            return load_checkpoint(path), path
+        except CheckpointError as exc:
+            errors.append(exc)
+            print(f"[byot_ray] {exc}", file=sys.stderr, flush=True)
+    if errors:
+        raise CheckpointError("; ".join(str(e) for e in errors))
+    return None

@@ -1,4 +1,6 @@
-"""What every actor does first: a config object, torch threads, the shared model shape."""
+"""What every actor shares: a config object, torch threads, the shared model shape, and
+the two protocols of stateful actors (a restart must not pass silently; the central
+actor's state is what a checkpoint holds)."""
 
 from __future__ import annotations
 
@@ -70,9 +72,39 @@ class StatefulActor:
                               "restore it from the last checkpoint")
 
 
+class CentralActor(StatefulActor):
+    """The one actor that holds a run's learned state (the Distiller's student, the
+    multi-game learner, the experts' keeper). The loop checkpoints ``get_state()``,
+    restores with ``set_state()`` after a crash, and hands ``weights()`` to the
+    evaluator; every central actor is built as ``cls(cfg_dict, shape, seed, torch_threads,
+    device, **algorithm.central_kwargs)``."""
+
+    role = "central"  # the actor's name in the Ray dashboard
+
+    def weights(self) -> dict[str, torch.Tensor]:
+        raise NotImplementedError
+
+    def get_state(self) -> dict:
+        raise NotImplementedError
+
+    def set_state(self, state: dict) -> None:
+        raise NotImplementedError
+
+
 def state_dict_cpu(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
 
-__all__ = ["settings_for", "ModelShape", "make_model", "actor_setup", "state_dict_cpu", "EnvSpec",
-           "StatefulActor", "StudentLost"]
+def to_cpu(obj):
+    """Tensors inside nested dicts/lists moved to CPU (optimizer states, for checkpoints)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [to_cpu(v) for v in obj]
+    return obj
+
+
+__all__ = ["settings_for", "ModelShape", "make_model", "actor_setup", "state_dict_cpu", "to_cpu",
+           "EnvSpec", "StatefulActor", "CentralActor", "StudentLost"]

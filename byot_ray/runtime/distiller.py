@@ -18,7 +18,7 @@ import torch
 
 from byot_ray.distill import GameData, PolicyDistiller
 from byot_ray.runtime.codec import decode_states, deserialize_table
-from byot_ray.runtime.common import StatefulActor, ModelShape, actor_setup, make_model, state_dict_cpu
+from byot_ray.runtime.common import CentralActor, ModelShape, actor_setup, make_model, state_dict_cpu, to_cpu
 
 
 def load_arrow(table_refs: list) -> list:
@@ -41,7 +41,9 @@ def load_ray_data(table_refs: list) -> list:
     return sorted(decoded, key=lambda d: d.game_id)  # Ray Data need not keep block order
 
 
-class Distiller(StatefulActor):
+class Distiller(CentralActor):
+    role = "distiller"
+
     def __init__(self, cfg_dict: dict, shape: ModelShape, seed: int, torch_threads: int = 1,
                  device: str | None = None):
         cfg = actor_setup(cfg_dict, torch_threads)
@@ -62,7 +64,7 @@ class Distiller(StatefulActor):
         """Student weights and the student optimizer, for checkpoints."""
         self.require_live()
         return {"student": self.weights(),
-                "optimizer": _to_cpu(self.core.optimizer.state_dict()),
+                "optimizer": to_cpu(self.core.optimizer.state_dict()),
                 "distill_rng": self.core.generator.get_state()}
 
     def set_state(self, state: dict) -> None:
@@ -111,16 +113,6 @@ class Distiller(StatefulActor):
                 mean[k] = v.clone()
         self.model.load_state_dict(mean)
         return self.weights(), {"distill_s": time.perf_counter() - t}
-
-
-def _to_cpu(obj):
-    if isinstance(obj, torch.Tensor):
-        return obj.detach().cpu()
-    if isinstance(obj, dict):
-        return {k: _to_cpu(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_to_cpu(v) for v in obj]
-    return obj
 
 
 __all__ = ["Distiller", "load_arrow", "load_ray_data"]

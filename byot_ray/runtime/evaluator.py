@@ -17,6 +17,8 @@ from byot_ray.runtime.common import ModelShape, actor_setup, make_model, setting
 
 
 class Evaluator:
+    role = "evaluator"
+
     def __init__(self, games: list[str], cfg_dict: dict, shape: ModelShape, seed: int,
                  torch_threads: int = 1):
         self.cfg = actor_setup(cfg_dict, torch_threads)

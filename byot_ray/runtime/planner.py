@@ -60,7 +60,7 @@ def _round_down(x: float, step: float = 0.01) -> float:
 
 def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
                    rt: RuntimeConfig) -> Plan:
-    """A plan for ``num_teachers`` TeacherWorkers, one Distiller and one Evaluator.
+    """A plan for ``num_teachers`` per-game actors, one central actor and one Evaluator.
 
     Auto values (0, or -1 for GPUs) share the cluster: on a large cluster every teacher
     gets a whole CPU (a machine's worth of envs per game); on a small one the CPUs are

@@ -1,8 +1,8 @@
-"""Everything around a training loop: run folder, Ray, the resource plan, MLflow, actors,
-evaluation logging, checkpoints and the final results table.
+"""Everything around the training loop: run folder, Ray, the resource plan, MLflow, the
+actors, evaluation logging, checkpoints, restores and the final results table.
 
-The loops themselves (``byot_ray.main`` for BYOT, ``byot_ray.baselines`` for the others)
-only decide what the actors do each iteration.
+The loop (``byot_ray.algorithms.loop``) drives the iterations; an algorithm
+(``byot_ray.algorithms.*``) decides what the actors do in one.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from byot_ray.config import Config, ConfigError, to_dict
+from byot_ray.config import Config, ConfigError
 
 
 @dataclass
@@ -53,6 +53,13 @@ def open_run_dir(cfg: Config, base: str) -> tuple[Path, Path | None]:
     from byot_ray.runtime.checkpoint import find_latest
 
     root = Path(cfg.output_dir) / base
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe_file = root / f".write-test.{os.getpid()}"
+        probe_file.write_text("")
+        probe_file.unlink()
+    except OSError as exc:
+        raise ConfigError(f"output_dir: cannot write run folders under {str(root)!r} ({exc.strerror or exc})") from None
     current = root / "CURRENT"
     if cfg.checkpoint.resume and current.exists():
         run_dir = root / current.read_text().strip()
@@ -68,102 +75,69 @@ def open_run_dir(cfg: Config, base: str) -> tuple[Path, Path | None]:
     return run_dir, None
 
 
-def connect_ray(cfg: Config) -> bool:
-    """Join ``runtime.ray_address`` / ``$RAY_ADDRESS`` if given, else start a local Ray.
-    Returns True when this process started Ray (and so must shut it down)."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    address = cfg.runtime.ray_address or os.environ.get("RAY_ADDRESS")
-    env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
-    if address:
-        ray.init(address=address, runtime_env=env)
-        return False
-    ray.init(num_cpus=cfg.runtime.num_cpus, include_dashboard=cfg.runtime.include_dashboard,
-             dashboard_host=cfg.runtime.dashboard_host, runtime_env=env,
-             logging_level="WARNING")
-    return True
+# keys a resumed run may change: where and how it runs, how long, not what it learns
+RESUMABLE_CHANGES = ("checkpoint.", "runtime.", "env_steps_per_game", "max_iterations", "eval.overlap")
 
 
-def alive_nodes() -> list[dict[str, float]]:
-    import ray
+def check_resumed_config(run_dir: Path, config: dict, force: bool) -> None:
+    """Refuse to continue a run whose saved config differs from ``config`` in a key that
+    changes results (naming the keys), unless ``force``."""
+    from byot_ray.config import flatten
 
-    return [n["Resources"] for n in ray.nodes() if n.get("Alive")]
-
-
-class Actors:
-    """Creates the run's actors inside its placement group: one TeacherWorker per game
-    (bundle g), a central actor (the Distiller, or the multi-game learner) and the
-    Evaluator. Teachers and the evaluator are restarted by Ray on a crash and their
-    task retried; the central actor holds the student, so the loop restores it."""
-
-    def __init__(self, cfg: Config, games: list[str], shape, plan, pg, tag: str, central_cls=None):
-        import ray
-        from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
-
-        from byot_ray.runtime.distiller import Distiller
-        from byot_ray.runtime.evaluator import Evaluator
-        from byot_ray.runtime.teacher import TeacherWorker
-
-        self.ray, self.cfg, self.games, self.shape, self.plan = ray, cfg, games, shape, plan
-        strategy = lambda i: PlacementGroupSchedulingStrategy(pg, placement_group_bundle_index=i)  # noqa: E731
-        cfg_dict = to_dict(cfg)  # small: passed by value, so a restarted actor can rebuild
-        t = plan.teacher
-        self.teachers = [
-            ray.remote(TeacherWorker).options(
-                name=f"teacher:{g}", namespace=tag, num_cpus=t.num_cpus, num_gpus=t.num_gpus,
-                max_restarts=3, max_task_retries=3, scheduling_strategy=strategy(i),
-            ).remote(g, i, cfg_dict, shape, cfg.seed * 1000 + i, t.torch_threads,
-                     "cuda" if t.num_gpus else "cpu")
-            for i, g in enumerate(games)]
-        d = plan.distiller
-        central_cls = central_cls or Distiller
-        self.central = ray.remote(central_cls).options(
-            name=f"{central_cls.__name__.lower()}", namespace=tag, num_cpus=d.num_cpus,
-            num_gpus=d.num_gpus, max_restarts=3, max_task_retries=0,
-            scheduling_strategy=strategy(plan.num_teachers),
-        ).remote(cfg_dict, shape, cfg.seed, d.torch_threads, "cuda" if d.num_gpus else "cpu")
-        e = plan.evaluator
-        self.evaluator = ray.remote(Evaluator).options(
-            name="evaluator", namespace=tag, num_cpus=e.num_cpus, max_restarts=3, max_task_retries=3,
-            scheduling_strategy=strategy(plan.num_teachers + 1),
-        ).remote(games, cfg_dict, shape, cfg.seed, e.torch_threads)
-
-    def wait_ready(self, timeout_s: float) -> None:
-        """Actor constructors build envs and models; surface their errors at once."""
-        refs = [t.ping.remote() for t in self.teachers] + [self.central.weights.remote()]
-        ready, pending = self.ray.wait(refs, num_returns=len(refs), timeout=timeout_s)
-        self.ray.get(ready)
-        if pending:
-            raise RuntimeError(f"{len(pending)} actors did not start within {timeout_s:g} s")
+    saved_path = run_dir / "config.yaml"
+    if not saved_path.exists():
+        return
+    saved, now = flatten(yaml.safe_load(saved_path.read_text()) or {}), flatten(config)
+    changed = sorted(k for k in set(saved) | set(now)
+                     if saved.get(k) != now.get(k) and not k.startswith(RESUMABLE_CHANGES))
+    if changed and not force:
+        detail = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in changed[:8])
+        raise ConfigError(f"resume: the unfinished run {str(run_dir)!r} was started with another config "
+                          f"({detail}{', ...' if len(changed) > 8 else ''}); run it with its config, "
+                          "start a new run with checkpoint.resume=false, or continue anyway with "
+                          "checkpoint.resume=force")
+    if changed:
+        print(f"[byot_ray] resume forced despite changed keys: {', '.join(changed)}", flush=True)
 
 
 class RunSession:
-    """``with RunSession(cfg, path) as s:`` sets up a run (or resumes it), and ``s.finish()``
-    prints and stores the results."""
+    """``with RunSession(cfg, path, algorithm) as s:`` sets up a run (or resumes it) with
+    the actors ``algorithm`` (a class of ``byot_ray.algorithms``) declares, and
+    ``s.finish()`` prints and stores the results."""
 
-    def __init__(self, cfg: Config, config_path: str | None = None, central_cls=None):
-        self.cfg, self.config_path, self.central_cls = cfg, config_path, central_cls
+    def __init__(self, cfg: Config, config_path: str | None, algorithm):
+        self.cfg, self.config_path, self.algorithm = cfg, config_path, algorithm
         self.tracker = None
         self.started_ray = False
+        self.last_eval: dict | None = None  # {"step", "games": the evaluator's per-game result}
 
     def __enter__(self) -> "RunSession":
         import ray
         import torch
 
-        from byot_ray.envs import resolve_games
+        from byot_ray.envs import UnknownGameError, resolve_games
         from byot_ray.report import norm_name, normalizer
-        from byot_ray.runtime.checkpoint import load_checkpoint, set_rng_state
+        from byot_ray.runtime.actors import Actors
+        from byot_ray.runtime.connect import alive_nodes, connect_ray, probe
+        from byot_ray.runtime.checkpoint import load_latest, set_rng_state
         from byot_ray.runtime.common import ModelShape, make_model
         from byot_ray.runtime.planner import plan_resources, reserve
-        from byot_ray.runtime.tracking import Tracker
+        from byot_ray.runtime.tracking import Tracker, public_config, tracking_uri
 
         cfg = self.cfg
-        self.games = resolve_games(cfg.suite, cfg.games)
+        try:
+            self.games = resolve_games(cfg.suite, cfg.games)
+        except ValueError as exc:  # e.g. Atari mixed with MinAtar (an unknown game is its own error)
+            if isinstance(exc, UnknownGameError):
+                raise
+            raise ConfigError(f"games: {exc}") from None
         self.norm = norm_name(self.games)
         normalizer(self.games)  # fail now, not after training, if a reference score is missing
-        self.shape = ModelShape.for_games(cfg, self.games)
+        try:
+            self.shape = ModelShape.for_games(cfg, self.games)
+        except ValueError as exc:  # e.g. Atari mixed with MinAtar
+            raise ConfigError(f"games: {exc}") from None
+        self.algorithm.check_inputs(cfg, self.games)  # e.g. offline's expert checkpoints, before Ray
         try:  # the network must take these observations: say so before Ray starts
             make_model(cfg, self.shape)
         except ValueError as exc:
@@ -173,9 +147,13 @@ class RunSession:
         self.run_dir, ckpt_path = open_run_dir(cfg, self.base)
         self.state, self.ckpt = RunState(), None
         if ckpt_path is not None:
-            self.ckpt = load_checkpoint(ckpt_path)
+            self.ckpt, ckpt_path = load_latest(self.run_dir)
+            if ckpt_path.name != "latest.pt":
+                self.say(f"resuming from {ckpt_path.name}: latest.pt is missing or unreadable")
             self.state = RunState(**json.loads(self.ckpt["run_state"]))
             set_rng_state(self.ckpt["rng"])
+            check_resumed_config(self.run_dir, public_config(cfg), force=cfg.checkpoint.resume == "force")
+        probe(tracking_uri(cfg), "MLflow tracking server", cfg.runtime.connect_timeout_s, default_port=5000)
         self.started_ray = connect_ray(cfg)
         try:
             self.plan = plan_resources(alive_nodes(), len(self.games), cfg.runtime)
@@ -190,11 +168,11 @@ class RunSession:
             if self.tracker.resumed:
                 self.say(f"resuming {self.run_dir} at iteration {self.state.iteration} "
                          f"({self.state.env_steps_per_game:,} steps/game), MLflow run {self.tracker.run_id}")
-            (self.run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+            (self.run_dir / "config.yaml").write_text(yaml.safe_dump(public_config(cfg), sort_keys=False))
             self.tracker.set_tags({"run_dir": str(self.run_dir), "games": " ".join(self.games),
                                    "plan": self.plan.describe(), "algo": cfg.algo})
             self.actors = Actors(cfg, self.games, self.shape, self.plan, self.pg,
-                                 tag=f"byot_ray-{self.run_dir.name}", central_cls=self.central_cls)
+                                 tag=f"byot_ray-{self.run_dir.name}", algorithm=self.algorithm)
             self.actors.wait_ready(cfg.runtime.placement_timeout_s + 120)
             if self.ckpt is not None:
                 ray.get(self.actors.central.set_state.remote(self.ckpt))
@@ -233,6 +211,7 @@ class RunSession:
         m["perf/eval_s"] = sum(r["eval_s"] for r in result.values())
         self.tracker.log_metrics(m, step)
         self.state.eval_scores, self.state.eval_step = scores, step
+        self.last_eval = {"step": step, "games": result}
 
     def eval_iqm(self) -> float:
         from byot_ray.report import results_rows
@@ -281,13 +260,13 @@ class RunSession:
         restored student's weights (an object reference)."""
         import ray
 
-        from byot_ray.runtime.checkpoint import find_latest, load_checkpoint
+        from byot_ray.runtime.checkpoint import load_latest
 
         self.say(f"the central actor failed ({type(exc).__name__}); restoring the last checkpoint")
-        path = find_latest(self.run_dir)
-        if path is None:
+        found = load_latest(self.run_dir)
+        if found is None:
             raise RuntimeError("the central actor failed before the first checkpoint") from exc
-        ckpt = load_checkpoint(path)
+        ckpt, _ = found
         deadline = time.monotonic() + 180
         while True:  # Ray is restarting it: calls fail as "unavailable" until it is back
             try:
@@ -305,17 +284,21 @@ class RunSession:
 
     def finish(self) -> dict:
         from byot_ray.report import format_table, results_rows, write_csv
+        from byot_ray.runtime.connect import redact
 
         rows, agg = results_rows(self.games, self.state.eval_scores, self.state.train_returns)
         self.say(f"results after {self.state.env_steps_per_game:,} env steps per game "
                  f"({self.state.iteration} iterations):\n{format_table(rows, agg)}\n")
         csv_path = write_csv(self.run_dir / "results.csv", rows)
-        for p in (self.run_dir / "config.yaml", csv_path, self.run_dir / "latest.pt"):
+        episodes_path = self.run_dir / "evaluation.json"  # every episode's score of the last evaluation
+        if self.last_eval is not None:
+            episodes_path.write_text(json.dumps(self.last_eval, indent=1) + "\n")
+        for p in (self.run_dir / "config.yaml", csv_path, episodes_path, self.run_dir / "latest.pt"):
             if p.exists():
                 self.tracker.log_artifact(p)
         (self.run_dir / "DONE").write_text(datetime.now(timezone.utc).isoformat())
         self.tracker.finish()
-        self.say(f"run folder {self.run_dir}; MLflow run {self.tracker.run_id} at {self.tracker.uri}")
+        self.say(f"run folder {self.run_dir}; MLflow run {self.tracker.run_id} at {redact(self.tracker.uri)}")
         out = {"rows": rows, "aggregates": agg, "run_dir": str(self.run_dir),
                "mlflow_run_id": self.tracker.run_id, "iterations": self.state.iteration,
                "env_steps_per_game": self.state.env_steps_per_game, "tracking_uri": self.tracker.uri}

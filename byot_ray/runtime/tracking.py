@@ -49,7 +49,7 @@ class Tracker:
         else:
             self.run = mlflow.start_run(experiment_id=exp_id, run_name=run_name)
             self.resumed = False
-            params = {k: _param(v) for k, v in flatten(to_dict(cfg)).items()}
+            params = {k: _param(v) for k, v in flatten(public_config(cfg)).items()}
             items = list(params.items())
             for i in range(0, len(items), 100):  # MLflow's batch limit
                 mlflow.log_params(dict(items[i:i + 100]))
@@ -69,6 +69,21 @@ class Tracker:
 
     def finish(self, status: str = "FINISHED") -> None:
         self.mlflow.end_run(status=status)
+
+
+SECRET_KEYS = (("mlflow", "tracking_uri"), ("runtime", "ray_address"))  # URIs may carry a password
+
+
+def public_config(cfg: Config) -> dict:
+    """The config as a dict with passwords in its service URIs replaced by ``***``: what
+    goes to MLflow params and the run folder's config.yaml."""
+    from byot_ray.runtime.connect import redact
+
+    d = to_dict(cfg)
+    for section, key in SECRET_KEYS:
+        if d[section][key]:
+            d[section][key] = redact(d[section][key])
+    return d
 
 
 def _param(v: Any) -> str:

@@ -1,0 +1,90 @@
+"""The interface between the one training loop and an algorithm.
+
+The loop (``loop.py``) owns the budget, progress, evaluation, checkpoints and resume; an
+algorithm only says which actors it needs and what one iteration does with them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from byot_ray.config import Config, ConfigError
+
+
+@dataclass
+class IterationResult:
+    """What one iteration hands back to the loop."""
+
+    metrics: dict[str, float] = field(default_factory=dict)  # logged at the iteration's step
+    game_metrics: list[dict] = field(default_factory=list)  # per game, in game order ("train_return")
+    summary: str = ""  # a few words for the progress bar
+
+
+class Algorithm:
+    """One training algorithm on the shared loop.
+
+    Class attributes declare the actors (built by ``runtime.actors.Actors`` inside the
+    run's placement group): ``game_actor``, one per game, and ``central_actor``, which
+    holds the run's state (checkpointed, restored after a crash, weights evaluated).
+    ``central_kwargs`` go to the central actor's constructor.
+    """
+
+    name: ClassVar[str]
+    game_actor: ClassVar[type]
+    central_actor: ClassVar[type]
+    central_kwargs: ClassVar[dict] = {}
+
+    def __init__(self, run):
+        """``run`` is the ``RunSession``: config, games, actors, state, logging."""
+        self.run, self.cfg = run, run.cfg
+        self.games = run.games
+        self.per_game = run.actors.per_game
+        self.central = run.actors.central
+
+    # ------------------------------------------------------------------ declared by the class
+
+    @classmethod
+    def steps_per_iteration(cls, cfg: Config) -> int:
+        """Env steps each game takes in one iteration: N_F PPO updates of T x N steps."""
+        return cfg.finetune.updates * cfg.ppo.horizon * cfg.envs.num_envs
+
+    @classmethod
+    def check_config(cls, cfg: Config) -> None:
+        """Refuse values this algorithm cannot honour (raise ``ConfigError`` naming the key)."""
+        if cfg.finetune.buffer_rollouts > cfg.finetune.updates:
+            raise ConfigError(
+                f"finetune.buffer_rollouts: expected at most finetune.updates "
+                f"({cfg.finetune.updates}), got {cfg.finetune.buffer_rollouts}")
+        if cfg.finetune.keep_optimizer_state and not cls.spawns_teachers():
+            raise ConfigError(f"finetune.keep_optimizer_state: algo={cfg.algo} spawns no teachers, "
+                              "so there is no teacher optimizer to keep; leave it false")
+
+    @classmethod
+    def spawns_teachers(cls) -> bool:
+        return False
+
+    @classmethod
+    def check_inputs(cls, cfg: Config, games: list[str]) -> None:
+        """Check files the algorithm reads (before Ray starts and before an MLflow run)."""
+
+    # ------------------------------------------------------------------ driven by the loop
+
+    def start(self, resumed: bool) -> None:
+        """Once, after the central actor was begun (new run) or restored (``resumed``)."""
+
+    def iteration(self) -> IterationResult:
+        """One iteration. Errors in ``run.central_lost`` make the loop restore the last
+        checkpoint, call ``restored()`` and repeat the iteration."""
+        raise NotImplementedError
+
+    def restored(self) -> None:
+        """After the loop reloaded the last checkpoint into the central actor."""
+
+    def eval_targets(self) -> list[tuple[object, list[str] | None]]:
+        """What the evaluator plays now: ``(weights, games)`` pairs, ``games=None`` for
+        every game. Default: the central actor's network on every game."""
+        return [(self.central.weights.remote(), None)]
+
+    def finish(self) -> None:
+        """After the final evaluation and checkpoint (e.g. export the experts)."""

@@ -1,0 +1,111 @@
+"""The one training loop every algorithm runs on.
+
+Until the env-step budget is spent: one iteration of the algorithm, its metrics logged
+at step = env steps per game; an evaluation of the new weights started on the
+``Evaluator`` and, with ``eval.overlap``, collected while the next iteration runs; a
+checkpoint every ``checkpoint.every_iterations``. A crash of the central actor rolls back
+to the last checkpoint and repeats the iteration; a crash of the driver is resumed by
+running the same command again (``RunSession``). The last iteration's evaluation is
+waited for, and the run ends with the per-game results table.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from byot_ray import algorithms
+from byot_ray.config import Config
+
+MAX_RESTORES_IN_A_ROW = 3  # a central actor that keeps dying is a failure, not a fault
+
+
+def train(cfg: Config, config_path: str | None = None, progress: bool = True) -> dict:
+    """Run ``cfg.algo`` to the budget (resuming an unfinished run of the same name);
+    returns the final results (per-game rows, aggregates, run folder, MLflow run id)."""
+    from tqdm import tqdm
+
+    from byot_ray.runtime.session import RunSession
+
+    algorithm_cls = algorithms.get(cfg.algo)
+    with RunSession(cfg, config_path, algorithm_cls) as run:
+        algo = algorithm_cls(run)
+        algo.start(resumed=run.ckpt is not None)
+        state, per_iter = run.state, algorithm_cls.steps_per_iteration(cfg)
+        evaluation = OverlappedEvaluation(run, algo)
+        bar = tqdm(total=cfg.env_steps_per_game, initial=min(state.env_steps_per_game, cfg.env_steps_per_game),
+                   unit=" steps/game", disable=not progress, dynamic_ncols=True, file=sys.stdout)
+        restores = 0
+        while not state.done(cfg):
+            t_iter = time.perf_counter()
+            try:
+                result = algo.iteration()
+            except run.central_lost as exc:
+                restores += 1
+                if restores > MAX_RESTORES_IN_A_ROW:
+                    raise RuntimeError(f"the central actor failed {restores} times in a row") from exc
+                run.restore_central(exc)
+                algo.restored()
+                continue
+            restores = 0
+            state.iteration += 1
+            state.env_steps_per_game += per_iter
+            step = state.env_steps_per_game
+            iter_s = time.perf_counter() - t_iter
+            logged = run.record_train_returns(result.game_metrics)
+            logged.update(result.metrics)
+            logged.update({"perf/env_steps_per_s": per_iter * len(run.games) / iter_s,
+                           "perf/iteration_s": iter_s})
+            run.tracker.log_metrics(logged, step)
+            evaluation.collect(wait=False)
+
+            last = state.done(cfg)
+            if last or state.iteration % cfg.eval.every_iterations == 0:
+                evaluation.start(step)
+                if last or not cfg.eval.overlap:
+                    evaluation.collect(wait=True)
+            if last or state.iteration % cfg.checkpoint.every_iterations == 0:
+                run.checkpoint()
+            bar.update(min(per_iter, cfg.env_steps_per_game - bar.n))
+            bar.set_postfix_str(
+                f"it {state.iteration} | {iter_s:.1f}s" + (f" ({result.summary})" if result.summary else "")
+                + f" | train return {_mean(state.train_returns):.2f}"
+                + (f" | eval {run.norm} IQM {100 * run.eval_iqm():.1f}%" if state.eval_scores else ""))
+        bar.close()
+        evaluation.collect(wait=True)
+        if state.eval_step != state.env_steps_per_game:  # resumed after the last iteration
+            evaluation.start(state.env_steps_per_game)
+            evaluation.collect(wait=True)
+            run.checkpoint()
+        algo.finish()
+        return run.finish()
+
+
+class OverlappedEvaluation:
+    """At most one evaluation in flight: started after an iteration, logged at that
+    iteration's step when it is done (while the next iteration runs, with eval.overlap)."""
+
+    def __init__(self, run, algo):
+        self.run, self.algo = run, algo
+        self.pending: tuple[list, int] | None = None  # (result refs, step)
+
+    def start(self, step: int) -> None:
+        self.collect(wait=True)
+        evaluator = self.run.actors.evaluator
+        self.pending = ([evaluator.evaluate.remote(w, games) for w, games in self.algo.eval_targets()], step)
+
+    def collect(self, wait: bool) -> None:
+        import ray
+
+        if self.pending is None:
+            return
+        refs, step = self.pending
+        if not wait and len(ray.wait(refs, num_returns=len(refs), timeout=0)[0]) < len(refs):
+            return
+        self.run.log_eval({g: r for part in ray.get(refs) for g, r in part.items()}, step)
+        self.pending = None
+
+
+def _mean(d: dict[str, float]) -> float:
+    return sum(d.values()) / len(d) if d else math.nan

@@ -1,0 +1,71 @@
+"""Bad input is one line on stderr and exit code 2, before Ray starts and before an MLflow
+run exists (no traceback, no FAILED run left behind)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from byot_ray.config import ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _cli(tmp_path, *overrides):
+    return subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
+                           f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}", *overrides],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+def _refused_before_ray(r, tmp_path, message):
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    assert message in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert "plan:" not in r.stdout  # Ray was never started
+    assert not (tmp_path / "m.db").exists()  # and no MLflow run was created
+
+
+def test_a_config_whose_base_includes_itself(tmp_path):
+    (tmp_path / "a.yaml").write_text("base: b.yaml\nseed: 1\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\n")
+    with pytest.raises(ConfigError, match=r"base: includes itself"):
+        load_config(tmp_path / "a.yaml")
+
+
+def test_repeated_games_are_refused():
+    with pytest.raises(ConfigError, match=r"games: each game once, got \['breakout'\]"):
+        load_config(ROOT / "configs/smoke.yaml", ["games=[breakout, asterix, breakout]"])
+
+
+@pytest.mark.parametrize("case", ["mixed_suites", "unwritable_output_dir", "corrupt_expert"])
+def test_bad_input_is_refused_before_ray(tmp_path, case):
+    out = [f"output_dir={tmp_path / 'runs'}"]
+    if case == "mixed_suites":
+        r = _cli(tmp_path, *out, "games=[breakout, Pong]")
+        _refused_before_ray(r, tmp_path, "games: a suite cannot mix Atari and MinAtar games")
+    elif case == "unwritable_output_dir":
+        (tmp_path / "a_file").write_text("")
+        r = _cli(tmp_path, f"output_dir={tmp_path / 'a_file' / 'runs'}")
+        _refused_before_ray(r, tmp_path, "output_dir: cannot write run folders under")
+    else:
+        (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
+        r = _cli(tmp_path, *out, "algo=offline", "games=[breakout]", f"expert_checkpoints={{breakout: {tmp_path / 'broken.pt'}}}")
+        _refused_before_ray(r, tmp_path, "broken.pt' cannot be read")
+
+
+def test_resuming_with_a_changed_config_is_refused_naming_the_keys(tmp_path, capsys):
+    import yaml
+
+    from byot_ray.runtime.session import check_resumed_config
+    from byot_ray.runtime.tracking import public_config
+
+    started = public_config(load_config(ROOT / "configs/smoke.yaml"))
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(started, sort_keys=False))
+    same = public_config(load_config(ROOT / "configs/smoke.yaml", ["runtime.num_cpus=2", "env_steps_per_game=1024"]))
+    check_resumed_config(tmp_path, same, force=False)  # where/how long it runs may change
+    changed = public_config(load_config(ROOT / "configs/smoke.yaml", ["ppo.clip=0.3", "games=[breakout]"]))
+    with pytest.raises(ConfigError, match=r"resume: .* another config \(games: \[\] -> \['breakout'\], "
+                                          r"ppo\.clip: 0\.1 -> 0\.3\).*checkpoint\.resume=force"):
+        check_resumed_config(tmp_path, changed, force=False)
+    check_resumed_config(tmp_path, changed, force=True)
+    assert "resume forced despite changed keys: games, ppo.clip" in capsys.readouterr().out

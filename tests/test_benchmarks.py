@@ -1,0 +1,69 @@
+"""Every benchmark script runs, through the library, at a tiny size (its real output
+files are never touched: each writes into the test's folder). The learning benchmark
+has its own test (test_learning_benchmark.py)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_determinism_check_passes_on_a_rerun_and_fails_on_a_change(tmp_path):
+    det = _script("determinism")
+    record = tmp_path / "det.json"
+    args = ["--suites", "smoke", "--algos", "byot"]
+    assert det.main(["--record", str(record), "--work", str(tmp_path / "a"), *args]) == 0
+    assert det.main(["--check", str(record), "--work", str(tmp_path / "b"), *args]) == 0
+    data = json.loads(record.read_text())
+    assert data["smoke"]["byot"]["weights"]["student"] and data["smoke"]["byot"]["history"]
+    now = {"smoke": {"byot": data["smoke"]["byot"]}}
+    assert det.compare(data, now) == []
+    changed = json.loads(json.dumps(data))
+    changed["smoke"]["byot"]["weights"]["student"] = "0" * 64  # one weight digest differs
+    assert det.compare(changed, now) and "weights differ" in det.compare(changed, now)[0]
+
+
+def test_experts_benchmark_trains_through_algo_ppo_experts(tmp_path):
+    bench = _script("minatar_experts")
+    ref = tmp_path / "reference.json"
+    out = bench.main(["--config", str(ROOT / "configs/smoke.yaml"), "--budget", "256", "--games", "breakout",
+                      "asterix", "--episodes", "4", "--eval-max-steps", "200", "--work", str(tmp_path / "w"),
+                      "--reference", str(ref), "--no-progress", "--set", "runtime.num_cpus=2"])
+    data = json.loads(ref.read_text())
+    assert set(data["expert"]) == {"breakout", "asterix"} and data["expert"] == json.loads(json.dumps(out))
+    for g, r in out.items():
+        assert r["episodes"] == 4 and r["env_steps"] == 256 and r["train_curve"][-1][0] == 256
+        ckpt = torch.load(r["checkpoint"], weights_only=True)  # loadable as an offline expert
+        assert ckpt["game"] == g and ckpt["student"]
+    assert data["commands"]["expert"].startswith("python benchmarks/minatar_experts.py --config")
+
+
+def test_runtime_benchmark_runs_tiny(tmp_path):
+    bench = _script("runtime")
+    out = tmp_path / "runtime.json"
+    data = bench.main(["--tiny", "--iterations", "1", "--out", str(out)])
+    assert json.loads(out.read_text()) == json.loads(json.dumps(data))
+    assert data["ship"]["atari"]["transitions"] == 8 * 16
+    assert data["loaders"]["minatar"]["arrow"]["load_s"] > 0 and data["loaders"]["minatar"]["ray_data"]["load_s"] > 0
+    assert len(data["overhead"]["iteration_s"]) == 1
+
+
+def test_component_and_random_benchmarks_run_tiny(tmp_path):
+    out = tmp_path / "components.json"
+    _script("components").main(["--seconds", "0.05", "--updates", "1", "--out", str(out)])
+    data = json.loads(out.read_text())
+    assert data["envs"] and data["ppo"]["atari/nature_cnn"]["params"] > 1_000_000
+    ref = tmp_path / "ref.json"
+    assert _script("minatar_random").main(["--games", "breakout", "--episodes", "3", "--time-cap", "20",
+                                           "--out", str(ref)]) == 0
+    assert json.loads(ref.read_text())["random"]["breakout"]["episodes"] == 3
