@@ -117,6 +117,20 @@ def run_suite(work: Path, suite: str, algos: list[str]) -> dict:
     return out
 
 
+def machine() -> dict:
+    """What bit-identical floats depend on besides the code: the CPU and the numeric stack."""
+    import numpy
+    import torch
+
+    cpu = "unknown"
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "numpy": numpy.__version__,
+            "python": sys.version.split()[0]}
+
+
 def compare(recorded: dict, now: dict) -> list[str]:
     """Every difference, as readable lines (empty: identical)."""
     diffs = []
@@ -152,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(a.record)
         old = json.loads(path.read_text()) if path.exists() else {}
         old.update(now)
-        old["command"] = "python " + " ".join([Path(sys.argv[0]).as_posix(), *(argv or sys.argv[1:])])
+        old["command"] = "python benchmarks/determinism.py " + " ".join(sys.argv[1:] if argv is None else argv)
+        old["machine"] = machine()
         old["git_head"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
                                          text=True).stdout.strip()
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -160,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[determinism] recorded {', '.join(a.suites)} in {path}")
         return 0
     recorded = json.loads(Path(a.check).read_text())
+    if recorded.get("machine") and recorded["machine"] != machine():
+        print(f"[determinism] note: recorded on {recorded['machine']}, now {machine()}: floats may differ "
+              "with the CPU or the numeric stack")
     diffs = compare(recorded, now)
     for d in diffs:
         print(f"[determinism] DIFFERENT {d}")

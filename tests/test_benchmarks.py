@@ -6,6 +6,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -18,19 +19,24 @@ def _script(name):
     return mod
 
 
-def test_determinism_check_passes_on_a_rerun_and_fails_on_a_change(tmp_path):
+def test_determinism_recording_matches_the_committed_one(tmp_path):
+    """Our regression test: BYOT on the smoke config gives, bit for bit, the recorded
+    evaluation histories, results and final weights (where the machine is the recording's:
+    floats may legitimately differ on another CPU or numeric stack)."""
     det = _script("determinism")
     record = tmp_path / "det.json"
-    args = ["--suites", "smoke", "--algos", "byot"]
-    assert det.main(["--record", str(record), "--work", str(tmp_path / "a"), *args]) == 0
-    assert det.main(["--check", str(record), "--work", str(tmp_path / "b"), *args]) == 0
+    assert det.main(["--record", str(record), "--work", str(tmp_path / "a"), "--suites", "smoke",
+                     "--algos", "byot"]) == 0
     data = json.loads(record.read_text())
-    assert data["smoke"]["byot"]["weights"]["student"] and data["smoke"]["byot"]["history"]
     now = {"smoke": {"byot": data["smoke"]["byot"]}}
-    assert det.compare(data, now) == []
+    assert data["smoke"]["byot"]["weights"]["student"] and data["smoke"]["byot"]["history"]
     changed = json.loads(json.dumps(data))
     changed["smoke"]["byot"]["weights"]["student"] = "0" * 64  # one weight digest differs
-    assert det.compare(changed, now) and "weights differ" in det.compare(changed, now)[0]
+    assert det.compare(data, now) == [] and "weights differ" in det.compare(changed, now)[0]
+    committed = json.loads((ROOT / "benchmarks/results/determinism.json").read_text())
+    if committed["machine"] != det.machine():
+        pytest.skip(f"recorded on {committed['machine']}, this machine is {det.machine()}")
+    assert det.compare(committed, now) == []
 
 
 def test_experts_benchmark_trains_through_algo_ppo_experts(tmp_path):

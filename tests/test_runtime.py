@@ -118,6 +118,36 @@ def test_a_killed_driver_resumes_into_the_same_mlflow_run(tmp_path):
     assert max(steps) == 1536
 
 
+def test_an_evaluation_in_flight_when_the_driver_dies_is_not_lost(tmp_path):
+    """Killed right after the iteration-2 checkpoint, while that iteration's overlapped
+    evaluation runs: the resumed run evaluates the checkpointed student at that step."""
+    import torch
+
+    args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
+            f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+            "runtime.num_cpus=2", "env_steps_per_game=1024", "eval.every_iterations=2", "games=[breakout, asterix]"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    deadline, at_two = time.time() + 240, False
+    while time.time() < deadline and not at_two and proc.poll() is None:
+        for ckpt in (tmp_path / "runs").glob("*/*/latest.pt"):
+            try:
+                at_two = torch.load(ckpt, weights_only=True)["iteration"] == 2
+            except Exception:  # replaced while being read
+                pass
+        time.sleep(0.05)
+    assert at_two, "no iteration-2 checkpoint appeared"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    r = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "re-running the evaluation at 512 steps/game" in r.stdout
+    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])[0]
+    steps = [m.step for m in client.get_metric_history(run.info.run_id, "eval/score/breakout")]
+    assert sorted(set(steps)) == [512, 1024]
+
+
 def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
     from byot_ray.config import to_dict
     from byot_ray.models import build_model
@@ -182,33 +212,45 @@ def test_analysis_draws_the_papers_figures_from_mlflow(tmp_path):
     assert steps == [256, 512] and len(values) == 2
 
 
-def test_a_crashed_distiller_is_restored_from_the_last_checkpoint(tmp_path, capsys):
+@pytest.mark.parametrize("victim", ["distiller", "teacher:breakout"])
+def test_a_crashed_actor_is_restored_counted_and_said(tmp_path, capfd, victim):
+    """Killed after the first checkpoint: the distiller is reloaded from it, a teacher is
+    restarted by Ray; either way the run finishes, and the fault is counted in MLflow
+    (``fault/distiller_restores``, ``fault/teacher_restarts``) and said in the output."""
     import threading
 
     cfg = _cfg(tmp_path, "configs/smoke.yaml", "env_steps_per_game=1280", "eval.every_iterations=5",
                "games=[breakout, asterix]")
     killed = []
 
-    def kill_distiller_after_first_checkpoint():
+    def kill_after_first_checkpoint():
         deadline = time.time() + 240
         while time.time() < deadline:
             ckpts = list((tmp_path / "runs").glob("*/*/latest.pt"))
             if ckpts and ray.is_initialized():
-                actor = ray.get_actor("distiller", namespace=f"byot_ray-{ckpts[0].parent.name}")
+                actor = ray.get_actor(victim, namespace=f"byot_ray-{ckpts[0].parent.name}")
                 ray.kill(actor, no_restart=False)  # Ray restarts it empty
                 killed.append(True)
                 return
             time.sleep(0.05)
 
-    thread = threading.Thread(target=kill_distiller_after_first_checkpoint, daemon=True)
+    thread = threading.Thread(target=kill_after_first_checkpoint, daemon=True)
     thread.start()
     out = train(cfg, progress=False)
     thread.join(timeout=5)
     assert killed
-    assert "restoring the last checkpoint" in capsys.readouterr().out
-    assert out["env_steps_per_game"] == 1280 and out["iterations"] == 5
+    printed = capfd.readouterr()
     client = mlflow.tracking.MlflowClient(tracking_uri=out["tracking_uri"])
-    assert client.get_run(out["mlflow_run_id"]).info.status == "FINISHED"
+    run = client.get_run(out["mlflow_run_id"])
+    assert run.info.status == "FINISHED"
+    if victim == "distiller":
+        assert "restoring the last checkpoint" in printed.out and "restores so far: 1" in printed.out
+        assert run.data.metrics["fault/distiller_restores"] == 1
+    else:
+        assert "the breakout actor was restarted by Ray" in printed.out
+        assert run.data.metrics["fault/teacher_restarts"] == 1
+        assert run.data.metrics["fault/distiller_restores"] == 0
+    assert out["env_steps_per_game"] == 1280 and out["iterations"] == 5
 
 
 def test_runs_on_an_existing_cluster_given_by_ray_address(tmp_path):

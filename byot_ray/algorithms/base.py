@@ -21,6 +21,23 @@ class IterationResult:
     summary: str = ""  # a few words for the progress bar
 
 
+def get_outputs(metrics_ref, *other_refs):
+    """``ray.get(metrics_ref)`` of a call with several returns; if it failed, the other
+    returns are fetched too (and their error dropped) so that Ray does not report them later
+    as unhandled errors on stderr. The loop handles the raised error."""
+    import ray
+
+    try:
+        return ray.get(metrics_ref)
+    except BaseException:
+        for ref in other_refs:
+            try:
+                ray.get(ref)
+            except BaseException:  # noqa: S110 - the same failure, already being raised
+                pass
+        raise
+
+
 class Algorithm:
     """One training algorithm on the shared loop.
 

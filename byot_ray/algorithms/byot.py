@@ -24,7 +24,7 @@ import time
 
 import ray
 
-from byot_ray.algorithms.base import Algorithm, IterationResult
+from byot_ray.algorithms.base import Algorithm, IterationResult, get_outputs
 from byot_ray.runtime.distiller import Distiller
 from byot_ray.runtime.teacher import Teacher
 
@@ -65,7 +65,7 @@ class BYOT(Algorithm):
         """Step 4: N_D distillation steps on the union of the B_i; the new student's
         weights stay in the object store for the next spawn."""
         self.weights_ref, metrics_ref = self.central.distill.options(num_returns=2).remote(final_batches)
-        return ray.get(metrics_ref)
+        return get_outputs(metrics_ref, self.weights_ref)
 
     def eval_targets(self):
         return [(self.weights_ref, None)]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ray
 
+from byot_ray.algorithms.base import get_outputs
 from byot_ray.algorithms.byot import BYOT
 
 
@@ -15,4 +16,4 @@ class Centroid(BYOT):
     def distill(self, final_batches: list) -> dict:
         self.weights_ref, metrics_ref = self.central.centroid.options(num_returns=2).remote(
             *[teacher.weights.remote() for teacher in self.per_game])
-        return ray.get(metrics_ref)
+        return get_outputs(metrics_ref, self.weights_ref)

@@ -34,6 +34,7 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
         algo.start(resumed=run.ckpt is not None)
         state, per_iter = run.state, algorithm_cls.steps_per_iteration(cfg)
         evaluation = OverlappedEvaluation(run, algo)
+        evaluation.resume()
         bar = tqdm(total=cfg.env_steps_per_game, initial=min(state.env_steps_per_game, cfg.env_steps_per_game),
                    unit=" steps/game", disable=not progress, dynamic_ncols=True, file=sys.stdout)
         restores = 0
@@ -54,6 +55,7 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
             step = state.env_steps_per_game
             iter_s = time.perf_counter() - t_iter
             logged = run.record_train_returns(result.game_metrics)
+            logged.update(run.record_faults(result.game_metrics))
             logged.update(result.metrics)
             logged.update({"perf/env_steps_per_s": per_iter * len(run.games) / iter_s,
                            "perf/iteration_s": iter_s})
@@ -66,6 +68,7 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
                 if last or not cfg.eval.overlap:
                     evaluation.collect(wait=True)
             if last or state.iteration % cfg.checkpoint.every_iterations == 0:
+                evaluation.before_checkpoint()
                 run.checkpoint()
             bar.update(min(per_iter, cfg.env_steps_per_game - bar.n))
             bar.set_postfix_str(
@@ -90,6 +93,24 @@ class OverlappedEvaluation:
         self.run, self.algo = run, algo
         self.pending: tuple[list, int] | None = None  # (result refs, step)
 
+    def resume(self) -> None:
+        """A checkpoint taken while its own evaluation was in flight: evaluate it again now
+        (the weights are the checkpoint's), so no evaluation step is lost to a crash."""
+        state = self.run.state
+        if state.pending_eval_step is not None and state.pending_eval_step == state.env_steps_per_game:
+            self.run.say(f"re-running the evaluation at {state.pending_eval_step:,} steps/game, "
+                         "in flight when the run stopped")
+            self.start(state.pending_eval_step)
+        state.pending_eval_step = None
+
+    def before_checkpoint(self) -> None:
+        """Only an evaluation of the weights being checkpointed may stay in flight (the
+        checkpoint records it, see ``resume``); an older one is waited for and logged."""
+        state = self.run.state
+        if self.pending is not None and self.pending[1] != state.env_steps_per_game:
+            self.collect(wait=True)
+        state.pending_eval_step = None if self.pending is None else self.pending[1]
+
     def start(self, step: int) -> None:
         self.collect(wait=True)
         evaluator = self.run.actors.evaluator
@@ -105,6 +126,7 @@ class OverlappedEvaluation:
             return
         self.run.log_eval({g: r for part in ray.get(refs) for g, r in part.items()}, step)
         self.pending = None
+        self.run.state.pending_eval_step = None
 
 
 def _mean(d: dict[str, float]) -> float:

@@ -27,7 +27,7 @@ class RolloutCollector(GameWorker):
                                ppo.gamma, ppo.gae_lambda)
         rollout = GameRollout(self.game_id, r.obs.flatten(0, 1), r.actions.flatten(), r.logprobs.flatten(),
                               r.values.flatten(), adv.flatten(), ret.flatten(), r.valid.flatten())
-        metrics = {"game": self.game, "rollout_s": time.perf_counter() - t,
+        metrics = {"game": self.game, "instance": self.instance, "rollout_s": time.perf_counter() - t,
                    "env_steps": float(r.rewards.numel())}
         returns = self.finetuner.recent_returns
         if returns:

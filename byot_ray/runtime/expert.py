@@ -25,7 +25,7 @@ class ExpertLearner(GameWorker, StatefulActor):
         """N_F (or ``updates``) more PPO updates of this game's own network (no spawn)."""
         self.require_live()  # a restarted expert must be restored, not retrained from scratch
         result = self.finetuner.run(updates)
-        return dict(result.metrics, game=self.game)
+        return dict(result.metrics, game=self.game, instance=self.instance)
 
     def get_state(self) -> dict:
         return {"weights": self.weights(), "optimizer": to_cpu(self.finetuner.optimizer.state_dict())}

@@ -8,6 +8,9 @@ game's envs and initial network do not depend on which role plays it.
 
 from __future__ import annotations
 
+import os
+import time
+
 import torch
 
 from byot_ray.envs import make_vec_env
@@ -22,6 +25,8 @@ class GameWorker:
                  torch_threads: int = 1, device: str = "cpu"):
         cfg = actor_setup(cfg_dict, torch_threads)
         self.cfg, self.game, self.game_id = cfg, game, game_id
+        # which process this is: a Ray restart builds a new one, and the driver counts it
+        self.instance = f"{os.getpid()}:{time.time_ns()}"
         self.env = make_vec_env(game, cfg.envs.num_envs, settings_for(cfg, game, train=True),
                                 seed=seed, num_threads=torch_threads)
         # A single-game expert trains from this initialisation: seed it, or the run is not

@@ -31,6 +31,9 @@ class RunState:
     train_returns: dict[str, float] = field(default_factory=dict)
     eval_scores: dict[str, float] = field(default_factory=dict)
     eval_step: int = -1
+    pending_eval_step: int | None = None  # an evaluation of the checkpointed weights was in flight
+    teacher_restarts: int = 0  # per-game actors Ray restarted (seen as a new process)
+    central_restores: int = 0  # times the central actor was reloaded from a checkpoint
 
     def done(self, cfg: Config) -> bool:
         return (self.env_steps_per_game >= cfg.env_steps_per_game
@@ -110,6 +113,7 @@ class RunSession:
         self.tracker = None
         self.started_ray = False
         self.last_eval: dict | None = None  # {"step", "games": the evaluator's per-game result}
+        self.instances: dict[str, str] = {}  # game -> the process that last answered for it
 
     def __enter__(self) -> "RunSession":
         import ray
@@ -225,6 +229,18 @@ class RunSession:
                 self.state.train_returns[g] = m["train_return"]
         return {f"train/return/{g}": v for g, v in self.state.train_returns.items()}
 
+    def record_faults(self, game_metrics: list[dict]) -> dict[str, float]:
+        """Count per-game actors that answered from a new process (Ray restarted them) and
+        say so; ``fault/*`` counters for MLflow, cumulative over the run."""
+        for g, m in zip(self.games, game_metrics):
+            instance = m.get("instance")
+            if instance is not None and self.instances.get(g) not in (None, instance):
+                self.state.teacher_restarts += 1
+                self.say(f"the {g} actor was restarted by Ray (restarts so far: {self.state.teacher_restarts})")
+            self.instances[g] = instance
+        return {"fault/teacher_restarts": self.state.teacher_restarts,
+                "fault/distiller_restores": self.state.central_restores}
+
     def checkpoint(self, extra: dict | None = None) -> None:
         """The central actor's state (student + optimizer) plus counters, atomically."""
         import ray
@@ -278,6 +294,9 @@ class RunSession:
                 time.sleep(0.5)
         saved = json.loads(ckpt["run_state"])
         self.state.iteration, self.state.env_steps_per_game = saved["iteration"], saved["env_steps_per_game"]
+        self.state.central_restores += 1
+        self.say(f"restored the central actor at iteration {self.state.iteration} "
+                 f"(restores so far: {self.state.central_restores})")
         return self.actors.central.weights.remote()
 
     # ----------------------------------------------------------------- the end

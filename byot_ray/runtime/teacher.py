@@ -38,6 +38,6 @@ class Teacher(GameWorker):
         if self.cfg.distill.ship_compression != "none":
             table = serialize_table(table, compression=self.cfg.distill.ship_compression)
             bpt = table.size / rows
-        metrics = dict(result.metrics, game=self.game, encode_s=time.perf_counter() - t,
+        metrics = dict(result.metrics, game=self.game, instance=self.instance, encode_s=time.perf_counter() - t,
                        bytes_per_transition=bpt, transitions=rows)
         return metrics, table
