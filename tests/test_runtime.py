@@ -289,3 +289,44 @@ def test_runs_on_an_existing_cluster_given_by_ray_address(tmp_path):
         except subprocess.TimeoutExpired:
             os.killpg(head.pid, signal.SIGKILL)
         shutil.rmtree(ray_tmp, ignore_errors=True)
+
+
+def test_resume_from_previous_logs_no_step_twice_and_refuses_another_store(tmp_path):
+    """Killed after the iteration-3 checkpoint with latest.pt lost: the run resumes from
+    previous.pt (iteration 2), re-runs iteration 3 without logging its step a second time;
+    resuming against an MLflow store that lacks the run is refused by name first."""
+    import torch
+
+    args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
+            f"output_dir={tmp_path / 'runs'}", "runtime.num_cpus=2", "env_steps_per_game=1280",
+            "games=[breakout, asterix]"]
+    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"
+    proc = subprocess.Popen([*args, store], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    deadline, latest = time.time() + 240, None
+    while time.time() < deadline and latest is None and proc.poll() is None:
+        for ckpt in (tmp_path / "runs").glob("*/*/latest.pt"):
+            try:
+                latest = ckpt if torch.load(ckpt, weights_only=True)["iteration"] == 3 else None
+            except Exception:  # replaced while being read
+                pass
+        time.sleep(0.05)
+    assert latest is not None, "no iteration-3 checkpoint appeared"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    latest.unlink()  # as if the crash had hit the rotation
+
+    other = subprocess.run([*args, f"mlflow.tracking_uri=sqlite:///{tmp_path / 'other.db'}"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+    assert other.returncode == 2 and "does not hold" in other.stderr and "Traceback" not in other.stderr
+
+    r = subprocess.run([*args, store], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "resuming from previous.pt" in r.stdout and "at iteration 2" in r.stdout
+    assert "logged before the crash" in r.stdout
+    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])[0]
+    assert run.info.status == "FINISHED"
+    for key in ("perf/iteration_s", "train/return/breakout", "eval/score/asterix"):
+        steps = [m.step for m in client.get_metric_history(run.info.run_id, key)]
+        assert sorted(steps) == [256, 512, 768, 1024, 1280], (key, steps)

@@ -79,7 +79,8 @@ def open_run_dir(cfg: Config, base: str) -> tuple[Path, Path | None]:
 
 
 # keys a resumed run may change: where and how it runs, how long, not what it learns
-RESUMABLE_CHANGES = ("checkpoint.", "runtime.", "env_steps_per_game", "max_iterations", "eval.overlap")
+RESUMABLE_CHANGES = ("checkpoint.", "runtime.", "env_steps_per_game", "max_iterations", "eval.overlap",
+                     "mlflow.tracking_uri")  # a moved store is checked to hold the run (require_run)
 
 
 def check_resumed_config(run_dir: Path, config: dict, force: bool) -> None:
@@ -126,7 +127,7 @@ class RunSession:
         from byot_ray.runtime.checkpoint import load_latest, set_rng_state
         from byot_ray.runtime.common import ModelShape, make_model
         from byot_ray.runtime.planner import plan_resources, reserve
-        from byot_ray.runtime.tracking import Tracker, public_config, tracking_uri
+        from byot_ray.runtime.tracking import Tracker, public_config, require_run, tracking_uri
 
         cfg = self.cfg
         try:
@@ -158,6 +159,8 @@ class RunSession:
             set_rng_state(self.ckpt["rng"])
             check_resumed_config(self.run_dir, public_config(cfg), force=cfg.checkpoint.resume == "force")
         probe(tracking_uri(cfg), "MLflow tracking server", cfg.runtime.connect_timeout_s, default_port=5000)
+        if self.state.mlflow_run_id is not None:
+            require_run(tracking_uri(cfg), self.state.mlflow_run_id, self.run_dir)
         self.started_ray = connect_ray(cfg)
         try:
             self.plan = plan_resources(alive_nodes(), len(self.games), cfg.runtime)
@@ -172,6 +175,10 @@ class RunSession:
             if self.tracker.resumed:
                 self.say(f"resuming {self.run_dir} at iteration {self.state.iteration} "
                          f"({self.state.env_steps_per_game:,} steps/game), MLflow run {self.tracker.run_id}")
+                logged = self.tracker.logged_until("perf/iteration_s")
+                if logged > self.state.env_steps_per_game:
+                    self.say(f"iterations up to {logged:,} steps/game were logged before the crash but are "
+                             "not in the checkpoint: they run again, and MLflow keeps their first values")
             (self.run_dir / "config.yaml").write_text(yaml.safe_dump(public_config(cfg), sort_keys=False))
             self.tracker.set_tags({"run_dir": str(self.run_dir), "games": " ".join(self.games),
                                    "plan": self.plan.describe(), "algo": cfg.algo})

@@ -43,9 +43,11 @@ class Tracker:
             exp_id = mlflow.create_experiment(cfg.mlflow.experiment, artifact_location=artifact_location)
         else:
             exp_id = exp.experiment_id
+        self.last_steps: dict[str, int] | None = None  # resumed: key -> last step already logged
         if run_id is not None:
             self.run = mlflow.start_run(run_id=run_id)
             self.resumed = True
+            self.last_steps = {}
         else:
             self.run = mlflow.start_run(experiment_id=exp_id, run_name=run_name)
             self.resumed = False
@@ -55,9 +57,21 @@ class Tracker:
                 mlflow.log_params(dict(items[i:i + 100]))
         self.run_id = self.run.info.run_id
 
+    def logged_until(self, key: str) -> int:
+        """The last step at which ``key`` was logged before this process (resumed runs)."""
+        if key not in self.last_steps:
+            history = self.mlflow.tracking.MlflowClient(self.uri).get_metric_history(self.run_id, key)
+            self.last_steps[key] = max((m.step for m in history), default=-1)
+        return self.last_steps[key]
+
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
+        """Log at ``step``; in a resumed run a (key, step) logged before the crash (the run
+        went back to an older checkpoint) keeps its first value instead of a second one."""
         clean = {k: float(v) for k, v in metrics.items()
                  if v is not None and not (isinstance(v, float) and math.isnan(v))}
+        if self.last_steps is not None:
+            clean = {k: v for k, v in clean.items() if step > self.logged_until(k)}
+            self.last_steps.update({k: int(step) for k in clean})
         if clean:
             self.mlflow.log_metrics(clean, step=int(step))
 
@@ -69,6 +83,22 @@ class Tracker:
 
     def finish(self, status: str = "FINISHED") -> None:
         self.mlflow.end_run(status=status)
+
+
+def require_run(uri: str, run_id: str, run_dir) -> None:
+    """A resumed run continues its MLflow run: refuse (naming both) a store that lacks it."""
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
+    from byot_ray.config import ConfigError
+    from byot_ray.runtime.connect import redact
+
+    try:
+        mlflow.tracking.MlflowClient(uri).get_run(run_id)
+    except MlflowException:
+        raise ConfigError(f"mlflow.tracking_uri: the unfinished run {str(run_dir)!r} logs to MLflow run {run_id}, "
+                          f"which the store {redact(uri)} does not hold; resume it with the store it was "
+                          "started with, or start a new run with checkpoint.resume=false") from None
 
 
 SECRET_KEYS = (("mlflow", "tracking_uri"), ("runtime", "ray_address"))  # URIs may carry a password
