@@ -113,3 +113,15 @@ def test_resume_falls_back_to_previous_when_latest_is_gone_or_unreadable(tmp_pat
     with pytest.raises(CheckpointError, match="previous.pt"):
         load_latest(tmp_path)
     assert load_latest(tmp_path / "empty") is None
+
+
+class _NotATensor:
+    pass
+
+
+def test_a_checkpoint_with_pickled_objects_is_refused_without_torchs_unsafe_advice(tmp_path):
+    torch.save({"format": 1, "student": _NotATensor()}, tmp_path / "latest.pt")
+    with pytest.raises(CheckpointError) as info:
+        load_checkpoint(tmp_path / "latest.pt")
+    assert "holds objects other than tensors" in str(info.value)
+    assert "weights_only=False" not in str(info.value)
