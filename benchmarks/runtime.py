@@ -8,7 +8,7 @@ input paths. Writes benchmarks/results/runtime.json.
 * ship: bytes per transition of real final batches (a Teacher actor on EnvPool Breakout with
   the paper's main model, 128 envs x 128 steps as in Table I/III; MinAtar breakout with
   the minatar5 config), in the object store (Arrow) and as compressed IPC.
-* overhead: BYOT iterations of configs/minatar5.yaml through ``byot_ray.main.train``; the
+* overhead: BYOT iterations of configs/minatar5.yaml through ``byot_ray.algorithms.loop.train``; the
   share of each iteration's wall time that is not env stepping, inference or gradient
   steps = 1 - (slowest teacher's rollout + update + relabel time + the distiller's
   gradient-step time) / iteration wall time.
