@@ -86,3 +86,44 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth):
                 pass
             time.sleep(2)
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def test_a_three_node_cluster_spreads_teachers_and_matches_one_node(tmp_path):
+    """Three local nodes of 1 CPU each: the two teachers land on different nodes (their
+    node ids), and the run ends with the same results and the same final weights as on
+    one 3-CPU node for the same seed (actor sizes and torch threads set equal)."""
+    import importlib.util
+
+    import ray
+    import torch
+    from ray.cluster_utils import Cluster
+    from ray.util.state import list_actors
+
+    from byot_ray.algorithms.loop import train
+    from byot_ray.config import load_config
+
+    spec = importlib.util.spec_from_file_location("determinism", ROOT / "benchmarks" / "determinism.py")
+    det = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(det)
+    common = ["games=[breakout, asterix]", "runtime.teacher_cpus=1", "runtime.distiller_cpus=0.5",
+              "runtime.evaluator_cpus=0.5", "runtime.torch_threads=1", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}"]
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    try:
+        for _ in range(2):
+            cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        multi = train(load_config(ROOT / "configs/smoke.yaml", [*common, f"output_dir={tmp_path / 'multi'}",
+                                                                f"runtime.ray_address={cluster.address}"]), progress=False)
+        assert ray.is_initialized()  # joined, not started: the cluster outlives the run
+        nodes = {a.name: a.node_id for a in list_actors(filters=[("state", "=", "DEAD")], limit=1000)
+                 if a.name in ("teacher:breakout", "teacher:asterix")}
+        assert len(nodes) == 2 and len(set(nodes.values())) == 2, nodes
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    single = train(load_config(ROOT / "configs/smoke.yaml", [*common, f"output_dir={tmp_path / 'single'}",
+                                                             "runtime.num_cpus=3"]), progress=False)
+    assert multi["rows"] == single["rows"] and multi["iterations"] == single["iterations"] == 2
+    digests = [det.weights_digest(torch.load(Path(out["run_dir"]) / "latest.pt", weights_only=True)["student"])
+               for out in (multi, single)]
+    assert digests[0] == digests[1]
