@@ -6,6 +6,7 @@ algorithm only says which actors it needs and what one iteration does with them.
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -38,7 +39,7 @@ def get_outputs(metrics_ref, *other_refs):
         raise
 
 
-class Algorithm:
+class Algorithm(abc.ABC):
     """One training algorithm on the shared loop.
 
     Class attributes declare the actors (built by ``runtime.actors.Actors`` inside the
@@ -51,6 +52,8 @@ class Algorithm:
     game_actor: ClassVar[type]
     central_actor: ClassVar[type]
     central_kwargs: ClassVar[dict] = {}
+    spawns_teachers: ClassVar[bool] = False  # teachers copied from the student (keep_optimizer_state applies)
+    trains_per_game: ClassVar[bool] = True  # its final batch comes from N_F updates (buffer_rollouts <= N_F)
 
     def __init__(self, run):
         """``run`` is the ``RunSession``: config, games, actors, state, logging."""
@@ -58,6 +61,7 @@ class Algorithm:
         self.games = run.games
         self.per_game = run.actors.per_game
         self.central = run.actors.central
+        self.inputs = run.inputs  # what ``load_inputs`` returned
 
     # ------------------------------------------------------------------ declared by the class
 
@@ -69,31 +73,29 @@ class Algorithm:
     @classmethod
     def check_config(cls, cfg: Config) -> None:
         """Refuse values this algorithm cannot honour (raise ``ConfigError`` naming the key)."""
-        if cfg.finetune.buffer_rollouts > cfg.finetune.updates:
+        if cls.trains_per_game and cfg.finetune.buffer_rollouts > cfg.finetune.updates:
             raise ConfigError(
                 f"finetune.buffer_rollouts: expected at most finetune.updates "
                 f"({cfg.finetune.updates}), got {cfg.finetune.buffer_rollouts}")
-        if cfg.finetune.keep_optimizer_state and not cls.spawns_teachers():
+        if cfg.finetune.keep_optimizer_state and not cls.spawns_teachers:
             raise ConfigError(f"finetune.keep_optimizer_state: algo={cfg.algo} spawns no teachers, "
                               "so there is no teacher optimizer to keep; leave it false")
 
     @classmethod
-    def spawns_teachers(cls) -> bool:
-        return False
-
-    @classmethod
-    def check_inputs(cls, cfg: Config, games: list[str]) -> None:
-        """Check files the algorithm reads (before Ray starts and before an MLflow run)."""
+    def load_inputs(cls, cfg: Config, games: list[str]):
+        """Read and check the files the algorithm needs, before Ray starts and before an
+        MLflow run exists; the result is ``self.inputs``."""
+        return None
 
     # ------------------------------------------------------------------ driven by the loop
 
     def start(self, resumed: bool) -> None:
         """Once, after the central actor was begun (new run) or restored (``resumed``)."""
 
+    @abc.abstractmethod
     def iteration(self) -> IterationResult:
         """One iteration. Errors in ``run.central_lost`` make the loop restore the last
         checkpoint, call ``restored()`` and repeat the iteration."""
-        raise NotImplementedError
 
     def restored(self) -> None:
         """After the loop reloaded the last checkpoint into the central actor."""

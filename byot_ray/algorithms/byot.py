@@ -33,16 +33,13 @@ class BYOT(Algorithm):
     name = "byot"
     game_actor = Teacher
     central_actor = Distiller
-
-    @classmethod
-    def spawns_teachers(cls) -> bool:
-        return True
+    spawns_teachers = True
 
     def start(self, resumed: bool) -> None:
         self.weights_ref = self.central.weights.remote()  # theta_hat, one object for every teacher
 
     def restored(self) -> None:
-        self.start(resumed=True)
+        self.weights_ref = self.central.weights.remote()
 
     def iteration(self) -> IterationResult:
         t = time.perf_counter()

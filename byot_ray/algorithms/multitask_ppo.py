@@ -26,7 +26,7 @@ class MultiTaskPPO(Algorithm):
         self.weights_ref = self.central.weights.remote()
 
     def restored(self) -> None:
-        self.start(resumed=True)
+        self.weights_ref = self.central.weights.remote()
 
     def iteration(self) -> IterationResult:
         for _ in range(self.cfg.finetune.updates):  # rollouts of every game -> one multi-game update

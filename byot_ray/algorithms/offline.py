@@ -21,41 +21,37 @@ class OfflineBYOT(BYOT):
     def steps_per_iteration(cls, cfg: Config) -> int:
         return cfg.finetune.buffer_rollouts * cfg.ppo.horizon * cfg.envs.num_envs
 
-    @classmethod
-    def spawns_teachers(cls) -> bool:
-        return False
+    spawns_teachers = False
+    trains_per_game = False  # experts only collect: buffer_rollouts may exceed N_F
 
     @classmethod
     def check_config(cls, cfg: Config) -> None:
+        super().check_config(cfg)
         if not cfg.expert_checkpoints:
             raise ConfigError("expert_checkpoints: algo=offline needs a mapping game -> checkpoint path")
         if cfg.ppo.target_kl is not None:
             raise ConfigError("ppo.target_kl: algo=offline runs no PPO updates (its experts are fixed); "
                               "leave it null")
-        if cfg.finetune.keep_optimizer_state:
-            raise ConfigError("finetune.keep_optimizer_state: algo=offline trains no teachers; leave it false")
 
     @classmethod
-    def check_inputs(cls, cfg: Config, games: list[str]) -> None:
+    def load_inputs(cls, cfg: Config, games: list[str]) -> list[dict]:
+        """Each game's expert weights, read once and checked before Ray starts."""
         from byot_ray.runtime.checkpoint import load_checkpoint
 
         missing = [g for g in games if g not in cfg.expert_checkpoints]
         if missing:
             raise ConfigError(f"expert_checkpoints: no checkpoint for {missing}")
-        for g in games:
-            if not load_checkpoint(cfg.expert_checkpoints[g])["student"]:
+        experts = [load_checkpoint(cfg.expert_checkpoints[g])["student"] for g in games]
+        for g, weights in zip(games, experts):
+            if not weights:
                 raise ConfigError(f"expert_checkpoints.{g}: {cfg.expert_checkpoints[g]!r} holds no network "
                                   "(expected an expert exported by algo=ppo_experts)")
+        return experts
 
     def start(self, resumed: bool) -> None:
-        from byot_ray.runtime.checkpoint import load_checkpoint
-
         super().start(resumed)
-        self.expert_refs = [ray.put(load_checkpoint(self.cfg.expert_checkpoints[g])["student"])
-                            for g in self.games]
-
-    def restored(self) -> None:
-        self.weights_ref = self.central.weights.remote()
+        self.expert_refs = [ray.put(weights) for weights in self.inputs]  # one object per expert
+        self.inputs = None  # the object store holds them now
 
     def fine_tune(self) -> tuple[list[dict], list]:
         """Steps 1-3 without training: every expert collects its final batch."""

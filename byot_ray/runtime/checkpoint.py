@@ -121,23 +121,22 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return state
 
 
+def _candidates(directory: str | Path) -> tuple[Path, Path]:
+    """The checkpoints of a run folder, newest first."""
+    return Path(directory) / LATEST, Path(directory) / PREVIOUS
+
+
 def find_latest(directory: str | Path) -> Path | None:
     """``latest.pt``, else ``previous.pt`` (a crash can leave only the older one)."""
-    for name in (LATEST, PREVIOUS):
-        path = Path(directory) / name
-        if path.exists():
-            return path
-    return None
+    return next((p for p in _candidates(directory) if p.exists()), None)
 
 
 def load_latest(directory: str | Path) -> tuple[dict[str, Any], Path] | None:
     """The newest readable checkpoint of a run folder and its path: ``latest.pt``, or
     ``previous.pt`` when latest is unreadable (said on stderr); None when there is none.
     A run folder whose checkpoints are all unreadable raises ``CheckpointError``."""
-    directory = Path(directory)
-    paths = [p for p in (directory / LATEST, directory / PREVIOUS) if p.exists()]
     errors = []
-    for path in paths:
+    for path in (p for p in _candidates(directory) if p.exists()):
         try:
             return load_checkpoint(path), path
         except CheckpointError as exc:

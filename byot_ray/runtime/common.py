@@ -4,6 +4,7 @@ actor's state is what a checkpoint holds)."""
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 
 import torch
@@ -72,7 +73,7 @@ class StatefulActor:
                               "restore it from the last checkpoint")
 
 
-class CentralActor(StatefulActor):
+class CentralActor(StatefulActor, abc.ABC):
     """The one actor that holds a run's learned state (the Distiller's student, the
     multi-game learner, the experts' keeper). The loop checkpoints ``get_state()``,
     restores with ``set_state()`` after a crash, and hands ``weights()`` to the
@@ -81,14 +82,17 @@ class CentralActor(StatefulActor):
 
     role = "central"  # the actor's name in the Ray dashboard
 
+    @abc.abstractmethod
     def weights(self) -> dict[str, torch.Tensor]:
-        raise NotImplementedError
+        """The network the evaluator plays (empty when there is no shared one)."""
 
+    @abc.abstractmethod
     def get_state(self) -> dict:
-        raise NotImplementedError
+        """Everything a checkpoint needs to restore this actor."""
 
+    @abc.abstractmethod
     def set_state(self, state: dict) -> None:
-        raise NotImplementedError
+        """Load ``get_state()``'s dict (a checkpoint) and become live."""
 
 
 def state_dict_cpu(model: torch.nn.Module) -> dict[str, torch.Tensor]:

@@ -47,8 +47,8 @@ def run_base_name(cfg: Config, config_path: str | None) -> str:
     return f"{stem}-{cfg.algo}-seed{cfg.seed}"
 
 
-def open_run_dir(cfg: Config, base: str) -> tuple[Path, Path | None]:
-    """The run's folder and, when an unfinished run of that name exists, its checkpoint.
+def open_run_dir(cfg: Config, base: str) -> tuple[Path, bool]:
+    """The run's folder and whether it resumes an unfinished run of that name (one with a checkpoint).
 
     ``<output_dir>/<base>/CURRENT`` names the active run; a finished run (``DONE``) is
     never resumed, so re-running a command after success starts a new run.
@@ -66,16 +66,15 @@ def open_run_dir(cfg: Config, base: str) -> tuple[Path, Path | None]:
     current = root / "CURRENT"
     if cfg.checkpoint.resume and current.exists():
         run_dir = root / current.read_text().strip()
-        ckpt = find_latest(run_dir)
-        if run_dir.is_dir() and not (run_dir / "DONE").exists() and ckpt is not None:
-            return run_dir, ckpt
+        if run_dir.is_dir() and not (run_dir / "DONE").exists() and find_latest(run_dir) is not None:
+            return run_dir, True
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S-%f")
     run_dir = root / stamp
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = root / f".CURRENT.{os.getpid()}.tmp"
     tmp.write_text(stamp)
     os.replace(tmp, current)
-    return run_dir, None
+    return run_dir, False
 
 
 # keys a resumed run may change: where and how it runs, how long, not what it learns
@@ -113,6 +112,7 @@ class RunSession:
         self.cfg, self.config_path, self.algorithm = cfg, config_path, algorithm
         self.tracker = None
         self.started_ray = False
+        self.inputs = None  # what the algorithm's load_inputs read
         self.last_eval: dict | None = None  # {"step", "games": the evaluator's per-game result}
         self.instances: dict[str, str] = {}  # game -> the process that last answered for it
 
@@ -142,25 +142,26 @@ class RunSession:
             self.shape = ModelShape.for_games(cfg, self.games)
         except ValueError as exc:  # e.g. Atari mixed with MinAtar
             raise ConfigError(f"games: {exc}") from None
-        self.algorithm.check_inputs(cfg, self.games)  # e.g. offline's expert checkpoints, before Ray
+        self.inputs = self.algorithm.load_inputs(cfg, self.games)  # e.g. offline's experts, before Ray
         try:  # the network must take these observations: say so before Ray starts
             make_model(cfg, self.shape)
         except ValueError as exc:
             raise ConfigError(f"model.kind: {exc}") from None
         torch.manual_seed(cfg.seed)
         self.base = run_base_name(cfg, self.config_path)
-        self.run_dir, ckpt_path = open_run_dir(cfg, self.base)
+        self.run_dir, resuming = open_run_dir(cfg, self.base)
         self.state, self.ckpt = RunState(), None
-        if ckpt_path is not None:
+        public, uri = public_config(cfg), tracking_uri(cfg)
+        if resuming:
             self.ckpt, ckpt_path = load_latest(self.run_dir)
             if ckpt_path.name != "latest.pt":
                 self.say(f"resuming from {ckpt_path.name}: latest.pt is missing or unreadable")
             self.state = RunState(**json.loads(self.ckpt["run_state"]))
             set_rng_state(self.ckpt["rng"])
-            check_resumed_config(self.run_dir, public_config(cfg), force=cfg.checkpoint.resume == "force")
-        probe(tracking_uri(cfg), "MLflow tracking server", cfg.runtime.connect_timeout_s, default_port=5000)
+            check_resumed_config(self.run_dir, public, force=cfg.checkpoint.resume == "force")
+        probe(uri, "MLflow tracking server", cfg.runtime.connect_timeout_s, default_port=5000)
         if self.state.mlflow_run_id is not None:
-            require_run(tracking_uri(cfg), self.state.mlflow_run_id, self.run_dir)
+            require_run(uri, self.state.mlflow_run_id, self.run_dir)
         self.started_ray = connect_ray(cfg)
         try:
             self.plan = plan_resources(alive_nodes(), len(self.games), cfg.runtime)
@@ -179,7 +180,7 @@ class RunSession:
                 if logged > self.state.env_steps_per_game:
                     self.say(f"iterations up to {logged:,} steps/game were logged before the crash but are "
                              "not in the checkpoint: they run again, and MLflow keeps their first values")
-            (self.run_dir / "config.yaml").write_text(yaml.safe_dump(public_config(cfg), sort_keys=False))
+            (self.run_dir / "config.yaml").write_text(yaml.safe_dump(public, sort_keys=False))
             self.tracker.set_tags({"run_dir": str(self.run_dir), "games": " ".join(self.games),
                                    "plan": self.plan.describe(), "algo": cfg.algo})
             self.actors = Actors(cfg, self.games, self.shape, self.plan, self.pg,
