@@ -8,13 +8,22 @@ final per-game evaluation score; 0 = the stored uniform-random reference), aggre
 over games and seeds as IQM / median / mean / capped mean with stratified-bootstrap 95%
 confidence intervals (rliable conventions, ``byot_ray.metrics``).
 
-    python benchmarks/learning_minatar.py                       # 327,680 steps/game, 3 seeds, 8 methods: ~80 min
-    python benchmarks/learning_minatar.py --budget 200000 --seeds 1 --methods byot ppo_experts
+    python benchmarks/learning_minatar.py --methods byot_nd300 byot multitask_ppo pcgrad ppo_experts
+    python benchmarks/learning_minatar.py --budget 327680 --out benchmarks/results/learning_minatar_327k.json
     python benchmarks/learning_minatar.py --from-cache          # re-render JSON + PNG only
 
-Resumable: each finished (method, seed) is stored in ``<work>/partial.json`` and skipped
-on a re-run with the same settings; an interrupted run continues from its last checkpoint
-(``byot_ray`` resumes an unfinished run of the same name in ``<work>/runs``).
+The default budget is 983,040 steps/game (12 minatar5 iterations, ~1M: where single-game
+experts are meaningful); one (method, seed) takes ~10 min on 2 cores, so 3 seeds of
+every method is a multi-session job:
+
+* each finished (method, seed) is stored in ``<work>/partial.json``, ``--work`` defaulting to
+  ``~/.cache/byot_ray/learning_minatar`` (outside the work tree), and skipped on a re-run
+  with the same settings; an interrupted run continues from its last checkpoint
+  (``byot_ray`` resumes an unfinished run of the same name in ``<work>/runs``);
+* ``--snapshot`` (default ``benchmarks/results/learning_minatar.cache.json``, committed)
+  carries the finished units from one machine to the next: its entries are imported when
+  the work cache lacks them, and ``--write-snapshot`` writes it after every finished unit.
+
 Outputs: ``--out`` (JSON), ``--plot`` (PNG). Run folders and the MLflow store
 (``sqlite:///<work>/mlflow.db``) stay under ``--work``.
 """
@@ -44,24 +53,33 @@ class Method(NamedTuple):
     color: str
 
 
+# "byot" is the paper's setting (N_D = 100 gradient steps, the first reading of "distillation
+# steps 100, minibatches 64"); byot_nd300 is the best N_D found so far (3x the steps);
+# byot_epochs is the second reading (100 passes over the 64 minibatches = 6,400 steps);
+# byot_stop_kl stops distilling once the KL to every teacher is below 0.002 (<= 1,000 steps).
 # byot_keep_adam is the option SPEC.md asks us to measure beside the paper's
 # fresh-Adam-per-spawn BYOT (each game's teacher keeps its Adam state across phases);
-# byot_nf5 / byot_nd300 probe the N_F / N_D trade-off: half the fine-tuning updates per
-# phase (so twice the distillation rounds), or three times the distillation steps per round.
+# byot_nf5 halves the fine-tuning updates per phase (so twice the distillation rounds).
+# multitask_ppo_sum / pcgrad_sum: the old gradient rule (the summed gradient's norm clipped)
+# beside the default per-game clipping.
 METHOD_SPECS = {
-    "byot": Method("byot", (), "BYOT", "tab:blue"),
+    "byot": Method("byot", (), "BYOT (paper: N_D = 100 steps)", "tab:blue"),
+    "byot_nd300": Method("byot", ("distill.steps=300",), "BYOT, N_D = 300 steps", "tab:brown"),
+    "byot_epochs": Method("byot", ("distill.steps=null", "distill.epochs=100"), "BYOT, N_D = 100 passes", "tab:pink"),
+    "byot_stop_kl": Method("byot", ("distill.steps=1000", "distill.stop_kl=0.002"), "BYOT, KL < 0.002 (<= 1000 steps)", "tab:red"),
     "byot_keep_adam": Method("byot", ("finetune.keep_optimizer_state=true",), "BYOT, teacher Adam kept", "tab:cyan"),
     "byot_nf5": Method("byot", ("finetune.updates=5",), "BYOT, N_F = 5", "tab:olive"),
-    "byot_nd300": Method("byot", ("distill.steps=300",), "BYOT, N_D = 300", "tab:brown"),
     "multitask_ppo": Method("multitask_ppo", (), "multi-task PPO", "tab:orange"),
+    "multitask_ppo_sum": Method("multitask_ppo", ("finetune.multigame_clip=sum",), "multi-task PPO, sum clipped", "navajowhite"),
     "pcgrad": Method("pcgrad", (), "PCGrad", "tab:green"),
+    "pcgrad_sum": Method("pcgrad", ("finetune.multigame_clip=sum",), "PCGrad, sum clipped", "palegreen"),
     "centroid": Method("centroid", (), "centroid (ablation)", "tab:purple"),
     "ppo_experts": Method("ppo_experts", (), "PPO experts", "tab:gray"),
 }
 METHODS = tuple(METHOD_SPECS)
 HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/")
 HISTORY_KEYS = ("perf/iteration_s",)
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: the whole-game evaluation protocol (issue 8); version-1 results are not comparable
 
 
 # --------------------------------------------------------------------------- command line
@@ -70,18 +88,21 @@ CACHE_VERSION = 1
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="benchmarks/learning_minatar.py",
                                 description=__doc__.splitlines()[0])
-    p.add_argument("--budget", type=int, default=327_680,
-                   help="env steps per game (rounded up to whole iterations); the default, 4 "
-                        "minatar5 iterations, keeps 8 methods x 3 seeds at ~80 min on 2 cores "
-                        "(1M takes ~4 h)")
+    p.add_argument("--budget", type=int, default=983_040,
+                   help="env steps per game (rounded up to whole iterations); the default is 12 "
+                        "minatar5 iterations (~10 min per method and seed on 2 cores)")
     p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. K-1 per method")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     p.add_argument("--config", default="configs/minatar5.yaml")
     p.add_argument("--eval-every", type=int, default=2, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per game")
     p.add_argument("--out", default="benchmarks/results/learning_minatar.json")
-    p.add_argument("--work", default="runs/learning_minatar",
-                   help="run folders, MLflow store and partial.json (not committed)")
+    p.add_argument("--work", default=str(Path.home() / ".cache" / "byot_ray" / "learning_minatar"),
+                   help="run folders, MLflow store and partial.json (outside the work tree)")
+    p.add_argument("--snapshot", default="benchmarks/results/learning_minatar.cache.json",
+                   help="committed copy of the finished units: imported where the work cache lacks them")
+    p.add_argument("--write-snapshot", action="store_true",
+                   help="write --snapshot after every finished unit")
     p.add_argument("--plot", default="benchmarks/results/learning_minatar.png")
     p.add_argument("--from-cache", action="store_true",
                    help="only re-render the JSON and PNG from <work>/partial.json")
@@ -341,7 +362,7 @@ def diagnostics(entries: list[dict], games: list[str], expert: dict, random: dic
         "distill_gap = student's eval at s - train/return at s. Caveat: train/return is the "
         "mean of the last max(num_envs, 16) finished training episodes (stochastic policy, "
         "training env settings, episodes that may have started before the spawn or in an "
-        "earlier phase), while eval is greedy on fresh evaluation envs with eval.max_steps; "
+        "earlier phase), while eval is greedy whole games on the evaluation envs; "
         "so the two are not strictly comparable. ENS units use the same expert reference as "
         "the scores. Values are means over seeds.")
     return out
@@ -531,6 +552,17 @@ def main(argv: list[str] | None = None) -> dict:
     work = _path(args.work).resolve()
     cache_path = work / "partial.json"
     cache = load_cache(cache_path)
+    snapshot = _path(args.snapshot)
+    if snapshot.exists() and snapshot.resolve() != cache_path.resolve():
+        want = settings(args)
+        snap = load_cache(snapshot)["entries"]
+        imported = [k for k, e in snap.items() if e.get("settings") == want
+                    and cache["entries"].get(k, {}).get("settings") != want]
+        for k in imported:
+            cache["entries"][k] = snap[k]
+        if imported:
+            save_cache(cache_path, cache)
+            print(f"[learning_minatar] imported {len(imported)} finished unit(s) from {snapshot}", flush=True)
 
     if not args.from_cache:
         from byot_ray.config import load_config
@@ -558,6 +590,9 @@ def main(argv: list[str] | None = None) -> dict:
                 print(f"[learning_minatar] {key}: training", flush=True)
                 cache["entries"][key] = run_one(args, method, seed, work)
                 save_cache(cache_path, cache)
+                if args.write_snapshot:
+                    save_cache(snapshot, {"version": CACHE_VERSION, "entries": {
+                        k: e for k, e in cache["entries"].items() if e.get("settings") == want}})
                 print(f"[learning_minatar] {key}: done in {cache['entries'][key]['wall_s']:.0f} s", flush=True)
                 try:  # the partial results so far, so a long run can be looked at
                     render(cache, args, command)

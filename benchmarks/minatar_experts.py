@@ -39,7 +39,7 @@ def train_experts(a: argparse.Namespace, work: Path) -> dict[str, dict]:
 
     cfg = load_config(a.config, [
         "algo=ppo_experts", f"seed={a.seed}", f"env_steps_per_game={a.budget}",
-        f"games=[{', '.join(a.games)}]", f"eval.episodes={a.episodes}", f"eval.max_steps={a.eval_max_steps}",
+        f"games=[{', '.join(a.games)}]", f"eval.episodes={a.episodes}",
         "eval.every_iterations=1000000",  # only the final evaluation
         f"output_dir={work / 'runs'}", f"mlflow.tracking_uri=sqlite:///{work / 'mlflow.db'}",
         "mlflow.experiment=minatar_experts", *a.set])
@@ -53,6 +53,9 @@ def train_experts(a: argparse.Namespace, work: Path) -> dict[str, dict]:
         scores = evaluation[g]["scores"]
         curve = sorted(client.get_metric_history(out["mlflow_run_id"], f"train/return/{g}"), key=lambda m: m.step)
         results[g] = {"score": evaluation[g]["score"], "std": evaluation[g]["std"],
+                      "ci_low": evaluation[g]["ci_low"], "ci_high": evaluation[g]["ci_high"],
+                      "mean_length": sum(evaluation[g]["lengths"]) / len(scores),
+                      "truncated": evaluation[g]["truncated"],
                       "stderr": evaluation[g]["std"] / max(1, len(scores)) ** 0.5,
                       "episodes": evaluation[g]["episodes"], "env_steps": out["env_steps_per_game"],
                       "seed": a.seed, "train_s": round(train_s, 1),
@@ -65,7 +68,6 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--budget", type=int, default=1_000_000, help="env steps per game")
     p.add_argument("--episodes", type=int, default=256)
-    p.add_argument("--eval-max-steps", type=int, default=20_000, help="eval.max_steps of the final evaluation")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", default=str(ROOT / "configs" / "minatar5.yaml"))
     p.add_argument("--games", nargs="+", default=GAMES)

@@ -111,13 +111,25 @@ class FinetuneConfig:
     adam_eps: float = 1e-5
     max_grad_norm: float = 0.5
     buffer_rollouts: int = 1  # rollouts of the phase kept as the final batch B_i
+    # multitask_ppo / pcgrad: "per_game": each game's gradient is clipped at max_grad_norm
+    # and the games' gradients are averaged, so a game's step does not shrink as games are
+    # added; "sum": the norm of the summed gradient is clipped (the old behaviour)
+    multigame_clip: Literal["per_game", "sum"] = "per_game"
     keep_optimizer_state: bool = False  # paper: fresh Adam at every spawn
 
 
 @dataclass
 class DistillConfig:
-    steps: int = 100  # N_D
+    """N_D, the paper's "distillation steps 100, minibatches 64", read one of two ways:
+    ``steps`` gradient steps in all (each on one of the ``minibatches`` game-balanced
+    minibatches of B), or ``epochs`` passes over all of them (``epochs x minibatches``
+    steps). Set one, the other null. ``stop_kl``: also stop early, at the end of a pass
+    over B, once the KL to every teacher is below it (the steps are then a cap)."""
+
+    steps: int | None = 100  # N_D as gradient steps
+    epochs: int | None = None  # N_D as passes over the minibatches of B
     minibatches: int = 64  # B split into this many game-balanced minibatches
+    stop_kl: float | None = None  # stop once max over games of KL(teacher || student) < this
     lr: float = 5e-4
     adam_eps: float = 1e-5
     max_grad_norm: float | None = None
@@ -129,10 +141,13 @@ class DistillConfig:
 
 @dataclass
 class EvalConfig:
+    """Paper Appendix B: ``episodes`` whole games per title, split evenly over
+    ``envs.eval_num_envs`` envs, each capped only by the env's own episode limit
+    (``byot_ray.evaluation``). There is no step bound: no partial game is ever counted."""
+
     every_iterations: int = 1
     episodes: int = 256  # per game (paper Appendix B)
     greedy: bool = True
-    max_steps: int = 27000  # per env, a bound on one evaluation's length
     overlap: bool = True  # evaluate while the next fine-tuning phase runs
 
 
@@ -198,8 +213,8 @@ class Config:
 
 _POSITIVE_INT = [
     "env_steps_per_game", "envs.num_envs", "envs.eval_num_envs", "ppo.horizon", "ppo.epochs",
-    "ppo.minibatches", "finetune.updates", "finetune.buffer_rollouts", "distill.steps",
-    "distill.minibatches", "eval.every_iterations", "eval.episodes", "eval.max_steps",
+    "ppo.minibatches", "finetune.updates", "finetune.buffer_rollouts",
+    "distill.minibatches", "eval.every_iterations", "eval.episodes",
     "checkpoint.every_iterations", "envs.atari_train.max_episode_steps",
     "envs.atari_eval.max_episode_steps", "envs.minatar.max_episode_steps",
     "envs.atari_train.stack_num", "envs.atari_eval.stack_num",
@@ -213,6 +228,33 @@ _UNIT_INTERVAL = ["ppo.gamma", "ppo.gae_lambda", "envs.minatar.sticky_action_pro
                   "envs.minatar_eval_sticky_action_prob",
                   "envs.atari_train.repeat_action_probability",
                   "envs.atari_eval.repeat_action_probability"]
+
+
+def _check_distill_budget(d: DistillConfig) -> None:
+    if (d.steps is None) == (d.epochs is None):
+        raise ConfigError(f"distill.steps / distill.epochs: set exactly one (the other null), got "
+                          f"steps={d.steps!r}, epochs={d.epochs!r}")
+    for key in ("steps", "epochs"):
+        v = getattr(d, key)
+        if v is not None and v <= 0:
+            raise ConfigError(f"distill.{key}: expected a value > 0 or null, got {v!r}")
+    if d.stop_kl is not None and not d.stop_kl > 0:
+        raise ConfigError(f"distill.stop_kl: expected null (no early stop) or a value > 0, got {d.stop_kl!r}")
+
+
+def _check_seed_ranges(cfg: Config) -> None:
+    """The limits that keep training and evaluation seeds apart (``byot_ray.seeding``)."""
+    from byot_ray import seeding
+
+    if not 0 <= cfg.seed <= seeding.MAX_SEED:
+        raise ConfigError(f"seed: expected a value in [0, {seeding.MAX_SEED}] (environment seeds are "
+                          f"laid out in disjoint ranges per run seed, byot_ray/seeding.py), got {cfg.seed!r}")
+    if cfg.envs.eval_num_envs > seeding.MAX_ENVS:
+        raise ConfigError(f"envs.eval_num_envs: expected at most {seeding.MAX_ENVS}, got {cfg.envs.eval_num_envs}")
+    if cfg.envs.num_envs > seeding.MAX_TRAIN_ENVS:
+        raise ConfigError(f"envs.num_envs: expected at most {seeding.MAX_TRAIN_ENVS}, got {cfg.envs.num_envs}")
+    if len(cfg.games) > seeding.MAX_GAMES:
+        raise ConfigError(f"games: at most {seeding.MAX_GAMES} games, got {len(cfg.games)}")
 
 
 def get_dotted(cfg: Any, key: str) -> Any:
@@ -253,6 +295,8 @@ def _check_ranges(cfg: Config) -> None:
         v = get_dotted(cfg, key)
         if v is not None and not v > 0:
             raise ConfigError(f"{key}: expected null (no clipping) or a value > 0, got {v!r}")
+    _check_distill_budget(cfg.distill)
+    _check_seed_ranges(cfg)
     if cfg.runtime.num_cpus is not None and cfg.runtime.num_cpus < 1:
         raise ConfigError(f"runtime.num_cpus: expected null (all cores) or a value >= 1, got {cfg.runtime.num_cpus!r}")
     repeated = sorted({g for g in cfg.games if cfg.games.count(g) > 1})
@@ -363,6 +407,13 @@ def _coerce(value: Any, tp: Any, key: str, default: Any = None) -> Any:
     raise bad
 
 
+REMOVED_KEYS = {
+    "eval.max_steps": "evaluation plays whole games, each capped only by the env's own limit "
+                      "(envs.minatar.max_episode_steps, envs.atari_eval.max_episode_steps); "
+                      "delete the key",
+}
+
+
 def _build(cls: type, data: dict, prefix: str = "", base: Any = None) -> Any:
     """A ``cls`` instance: ``base`` (default: ``cls()``) with the keys of ``data`` replaced."""
     base = cls() if base is None else base
@@ -371,6 +422,8 @@ def _build(cls: type, data: dict, prefix: str = "", base: Any = None) -> Any:
     kwargs = {}
     for k, v in data.items():
         key = f"{prefix}.{k}" if prefix else str(k)
+        if key in REMOVED_KEYS:
+            raise ConfigError(f"{key}: removed; {REMOVED_KEYS[key]}")
         if k not in names:
             close = difflib.get_close_matches(str(k), names, n=3)
             hint = f"; did you mean {', '.join(close)}?" if close else f"; valid keys: {', '.join(names)}"

@@ -105,7 +105,8 @@ class BalancedMinibatches:
 
 class PolicyDistiller:
     """Runs N_D game-balanced distillation steps on the student; keeps its Adam state
-    across iterations (SPEC: student optimizer state kept across calls)."""
+    across iterations (SPEC: student optimizer state kept across calls). N_D is read as
+    ``distill.steps`` gradient steps or ``distill.epochs`` passes over B (``DistillConfig``)."""
 
     def __init__(self, model: nn.Module, cfg: DistillConfig, device: str | torch.device = "cpu",
                  seed: int = 0):
@@ -139,17 +140,25 @@ class PolicyDistiller:
             vls.append(((v.float() - d.values[idx].to(self.device)) ** 2).mean().item())
         return np.array(kls), np.array(vls)
 
+    def step_budget(self) -> int:
+        """N_D in gradient steps: ``distill.steps``, or ``distill.epochs`` passes over the
+        ``distill.minibatches`` minibatches of B."""
+        return self.cfg.steps if self.cfg.steps is not None else self.cfg.epochs * self.cfg.minibatches
+
     def distill(self, data: list[GameData], steps: int | None = None) -> dict[str, object]:
-        """N_D gradient steps; returns per-game KL / value loss before and after."""
-        steps = self.cfg.steps if steps is None else steps
+        """Up to N_D gradient steps (``steps`` overrides the config's budget); with
+        ``distill.stop_kl``, stops at the end of the first pass over B after which the KL
+        to every teacher is below it. Returns per-game KL / value loss before and after."""
+        steps = self.step_budget() if steps is None else steps
         t0 = time.perf_counter()
         kl_before, _ = self.measure(data)
         t_steps = time.perf_counter()
         batches = BalancedMinibatches(data, self.cfg.minibatches, self.generator)
-        self.model.train()
-        samples = 0
-        for _ in range(steps):
-            idx, _ = next(batches)
+        samples, done, check_s = 0, 0, 0.0
+        kl_after = v_after = None
+        while done < steps:
+            self.model.train()
+            idx, j = next(batches)
             obs, t_logits, t_values, game_index, game_ids = self._minibatch(data, idx)
             s_logits, s_values = self.model(obs, game_ids)
             loss, _, _ = distill_loss(s_logits, s_values, t_logits, t_values, game_index,
@@ -160,12 +169,22 @@ class PolicyDistiller:
                 nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.max_grad_norm)
             self.optimizer.step()
             samples += obs.shape[0]
-        step_s = time.perf_counter() - t_steps
-        kl_after, v_after = self.measure(data)
+            done += 1
+            if self.cfg.stop_kl is not None and j == self.cfg.minibatches - 1 and done < steps:
+                t_check = time.perf_counter()  # end of a pass over B: close enough to every teacher?
+                kl_after, v_after = self.measure(data)
+                check_s += time.perf_counter() - t_check
+                if float(kl_after.max()) < self.cfg.stop_kl:
+                    break
+                kl_after = None
+        step_s = time.perf_counter() - t_steps - check_s
+        if kl_after is None:
+            kl_after, v_after = self.measure(data)
         total_s = time.perf_counter() - t0
         return {
             "games": [d.game for d in data],
             "kl_before": kl_before, "kl": kl_after, "value_loss": v_after,
+            "steps": done, "stopped_early": done < steps,
             "samples": samples, "distill_s": total_s, "step_s": step_s,
             "measure_s": total_s - step_s, "samples_per_s": samples / max(step_s, 1e-9),
         }

@@ -1,14 +1,27 @@
-"""Evaluate a policy on one game: greedy actions, true scores (paper Appendix B).
+"""Evaluate a policy on one game: greedy actions, whole games, true scores (paper App. B).
 
-Each of the N envs contributes its first ``ceil(episodes / N)`` episodes, and exactly
-``episodes`` are kept: stopping at the first ``episodes`` to finish would favour short
-(usually bad) episodes. The evaluation settings have no reward clipping and no episodic
-life (Table III), so a step's reward is the game's score and an episode is a whole game.
+The protocol (SPEC.md, "Environments"):
+
+* ``episodes`` games per title, split evenly over the N envs: env ``i`` plays the first
+  ``episodes // N`` (+1 for ``i < episodes % N``) games it starts, each a whole game from
+  reset. An env that has played its share keeps being stepped (a vector env steps all
+  its envs) but nothing more of it is counted, so long games weigh as much as short ones.
+* A game ends only at game over or at the env's own episode limit (27,000 agent steps on
+  Atari, ``envs.minatar.max_episode_steps`` on MinAtar); a game cut by that limit is a
+  finished game at the score it had. Nothing else cuts a game short: no unfinished game
+  is ever counted.
+* The evaluation settings have no reward clipping and no episodic life (Table III), so a
+  step's reward is the game's score and an episode is a whole game.
+
+Every game needs at most ``max_episode_steps`` steps plus one autoreset step, so an
+evaluation that has not finished after ``share x (max_episode_steps + 1)`` steps is an env
+that does not honour its own limit: that raises :class:`EvaluationError` instead of
+counting partial games.
 """
 
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -17,21 +30,57 @@ import torch.nn as nn
 from byot_ray.envs import VecEnv
 
 
+class EvaluationError(RuntimeError):
+    """An evaluation that cannot give whole-game scores (an env that never ends a game)."""
+
+
+@dataclass(frozen=True)
+class EvalEpisodes:
+    """The counted games, env-major round robin: game k of every env, then game k+1.
+
+    ``lengths`` are agent steps; ``truncated`` marks games ended by the env's episode limit
+    rather than by game over."""
+
+    scores: np.ndarray  # float64 [episodes]
+    lengths: np.ndarray  # int64 [episodes]
+    truncated: np.ndarray  # bool [episodes]
+
+    def __len__(self) -> int:
+        return int(self.scores.shape[0])
+
+
+def episode_shares(episodes: int, num_envs: int) -> list[int]:
+    """How many games each env plays: ``episodes`` split as evenly as possible."""
+    if episodes < 1 or num_envs < 1:
+        raise ValueError(f"episodes and num_envs must be >= 1, got {episodes} and {num_envs}")
+    base, extra = divmod(episodes, num_envs)
+    return [base + (i < extra) for i in range(num_envs)]
+
+
+def step_bound(shares: list[int], max_episode_steps: int) -> int:
+    """Vector steps after which every env has surely played its share: each game takes at
+    most ``max_episode_steps`` steps plus the autoreset step before the next one."""
+    return max(shares) * (int(max_episode_steps) + 1)
+
+
 @torch.no_grad()
 def evaluate_policy(model: nn.Module, env: VecEnv, episodes: int, game_id: int = 0,
-                    greedy: bool = True, max_steps: int = 27000, seed: int = 0,
-                    device: str | torch.device = "cpu") -> np.ndarray:
-    """Returns the scores of ``episodes`` whole-game episodes (fewer only if every env hit
-    ``max_steps`` first; unfinished episodes are then counted with their partial score)."""
+                    greedy: bool = True, seed: int = 0,
+                    device: str | torch.device = "cpu") -> EvalEpisodes:
+    """Plays exactly ``episodes`` whole games of ``env`` (see the module doc) and returns
+    their scores. ``seed`` drives the action sampling when ``greedy`` is False."""
     n = env.num_envs
-    quota = math.ceil(episodes / n)
-    per_env: list[list[float]] = [[] for _ in range(n)]
+    shares = episode_shares(episodes, n)
+    bound = step_bound(shares, env.max_episode_steps)
+    games: list[list[tuple[float, int, bool]]] = [[] for _ in range(n)]
     running = np.zeros(n, dtype=np.float64)
+    length = np.zeros(n, dtype=np.int64)
+    autoreset = np.zeros(n, dtype=np.bool_)  # this step's action is ignored: a new game starts
     generator = torch.Generator().manual_seed(seed)
     ids = torch.full((n,), game_id, dtype=torch.long, device=device)
     obs = env.reset()
     model.eval()
-    for _ in range(max_steps):
+    for _ in range(bound):
         logits, _ = model(torch.from_numpy(obs).to(device), ids)
         if greedy:
             actions = logits.argmax(-1).cpu()
@@ -40,16 +89,41 @@ def evaluate_policy(model: nn.Module, env: VecEnv, episodes: int, game_id: int =
                                         generator=generator).squeeze(1)
         obs, reward, terminated, truncated = env.step(actions.numpy())
         running += reward
-        for i in np.flatnonzero(terminated | truncated):
-            if len(per_env[i]) < quota:
-                per_env[i].append(float(running[i]))
-            running[i] = 0.0
-        if all(len(s) >= quota for s in per_env):
+        length += ~autoreset
+        done = terminated | truncated
+        for i in np.flatnonzero(done):
+            if len(games[i]) < shares[i]:
+                games[i].append((float(running[i]), int(length[i]), bool(truncated[i])))
+        running[done] = 0.0
+        length[done] = 0
+        autoreset = done
+        if all(len(g) == s for g, s in zip(games, shares)):
             break
-    else:  # step bound reached: count unfinished episodes with their partial score
-        for i in range(n):
-            if len(per_env[i]) < quota:
-                per_env[i].append(float(running[i]))
-    # keep exactly `episodes`, taking each env's episodes round-robin
-    scores = [per_env[i][k] for k in range(quota) for i in range(n) if k < len(per_env[i])]
-    return np.asarray(scores[:episodes], dtype=np.float64)
+    else:
+        missing = sum(s - len(g) for g, s in zip(games, shares))
+        raise EvaluationError(
+            f"{env!r}: {missing} of {episodes} games unfinished after {bound:,} steps, although "
+            f"every game ends within max_episode_steps={env.max_episode_steps:,}: the env does "
+            "not honour its episode limit (no partial game is counted)")
+    order = [games[i][k] for k in range(max(shares)) for i in range(n) if k < shares[i]]
+    return EvalEpisodes(scores=np.array([g[0] for g in order], dtype=np.float64),
+                        lengths=np.array([g[1] for g in order], dtype=np.int64),
+                        truncated=np.array([g[2] for g in order], dtype=np.bool_))
+
+
+def score_summary(scores: np.ndarray, confidence: float = 0.95) -> dict[str, float]:
+    """Mean, std and the Student-t confidence interval of the mean over episodes.
+
+    With one episode the interval is undefined: ``ci_low``/``ci_high`` are NaN."""
+    from scipy import stats
+
+    x = np.asarray(scores, dtype=np.float64)
+    n = len(x)
+    if n == 0:
+        raise ValueError("no episode scores")
+    mean = float(x.mean())
+    if n < 2:
+        return {"score": mean, "std": 0.0, "ci_low": float("nan"), "ci_high": float("nan")}
+    sem = float(x.std(ddof=1)) / np.sqrt(n)
+    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * sem
+    return {"score": mean, "std": float(x.std()), "ci_low": mean - half, "ci_high": mean + half}

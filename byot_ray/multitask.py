@@ -1,7 +1,8 @@
 """Gradient-space multi-game baselines the paper compares BYOT against.
 
-* ``multitask_ppo``: one shared network, each update's loss is the sum of the per-game
-  PPO losses on that update's rollouts of every game.
+* ``multitask_ppo``: one shared network, each update steps along the games' per-game
+  PPO gradients on that update's rollouts of every game: each clipped on its own, then
+  averaged (``finetune.multigame_clip``).
 * ``pcgrad``: the same, but each game's gradient is projected onto the normal plane of
   every other game's gradient it conflicts with before they are summed (Yu et al. 2020,
   "Gradient Surgery for Multi-Task Learning", Alg. 1). The paper's re-implementation
@@ -39,6 +40,30 @@ def pcgrad_combine(grads: list[torch.Tensor], generator: torch.Generator | None 
                 g -= dot / (grads[j].dot(grads[j]) + eps) * grads[j]
         out += g
     return out
+
+
+def clip_norm(grad: torch.Tensor, max_norm: float) -> torch.Tensor:
+    """``grad`` scaled to norm ``max_norm`` if longer (``clip_grad_norm_``'s rule, flat)."""
+    norm = grad.norm()
+    return grad * (max_norm / (norm + 1e-6)).clamp(max=1.0)
+
+
+def combine_game_gradients(grads: list[torch.Tensor], method: str, clip: str, max_norm: float,
+                           generator: torch.Generator | None = None) -> torch.Tensor:
+    """One step's gradient from the games' flat gradients.
+
+    ``clip="per_game"``: each game's gradient is clipped to ``max_norm`` on its own, then
+    the games are averaged (PCGrad: projected first), so every game weighs the same in the
+    step's direction and the step's norm stays <= ``max_norm`` for any number of games.
+    ``clip="sum"``: the games are summed (projected) and the sum's norm is clipped, so a
+    game with larger gradients dominates and clipping tightens as games are added.
+    """
+    if clip == "per_game":
+        grads = [clip_norm(g, max_norm) for g in grads]
+    combined = pcgrad_combine(grads, generator) if method == "pcgrad" else torch.stack(grads).sum(0)
+    if clip == "per_game":
+        return combined / len(grads)
+    return clip_norm(combined, max_norm)
 
 
 # --------------------------------------------------------------------------- learner
@@ -83,9 +108,25 @@ class MultiTaskPPOLearner:
         return ppo_loss(logits, values, mb["actions"], mb["logprobs"], mb["values"],
                         mb["advantages"], mb["returns"], mb["valid"], self.ppo)
 
+    def _flat_grad(self, loss: torch.Tensor) -> torch.Tensor:
+        g = torch.autograd.grad(loss, self.params, allow_unused=True)
+        return torch.cat([(x if x is not None else torch.zeros_like(p)).reshape(-1)
+                          for x, p in zip(g, self.params)])
+
+    def _set_grad(self, flat: torch.Tensor) -> None:
+        offset = 0
+        for p in self.params:
+            n = p.numel()
+            p.grad = flat[offset:offset + n].view_as(p).clone()
+            offset += n
+
     def update(self, rollouts: list[GameRollout]) -> dict[str, float]:
         """``epochs`` x ``minibatches`` steps; each step holds a 1/minibatches slice of
-        every game's rollout, and its loss is the sum of the per-game PPO losses."""
+        every game's rollout. With ``finetune.multigame_clip=per_game`` (default) each
+        game's gradient is clipped at ``max_grad_norm`` on its own and the step follows the
+        games' mean (PCGrad: of the projected gradients), so a game's step is bounded as in
+        single-game PPO whatever the number of games; with ``sum``, the summed gradient's
+        norm is clipped."""
         stats: dict[str, list[float]] = {}
         conflicts = []
         per_epoch = self.ppo.minibatches * len(rollouts)  # approx_kl values one epoch adds
@@ -100,24 +141,17 @@ class MultiTaskPPOLearner:
                     for k, v in info.items():
                         stats.setdefault(k, []).append(v)
                 self.optimizer.zero_grad(set_to_none=True)
-                if self.method == "sum":
-                    torch.stack(per_game).sum().backward()
+                if self.method == "sum" and self.cfg.multigame_clip == "sum":
+                    torch.stack(per_game).sum().backward()  # the old rule: clip the sum's norm
+                    nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.max_grad_norm)
                 else:
-                    flat = []
-                    for loss in per_game:
-                        g = torch.autograd.grad(loss, self.params, retain_graph=False, allow_unused=True)
-                        flat.append(torch.cat([(x if x is not None else torch.zeros_like(p)).reshape(-1)
-                                               for x, p in zip(g, self.params)]))
-                    G = torch.stack(flat)
-                    dots = G @ G.T
-                    conflicts.append(float((dots < 0).float().sum() / max(1, len(flat) * (len(flat) - 1))))
-                    combined = pcgrad_combine(flat, self.generator)
-                    offset = 0
-                    for p in self.params:
-                        n = p.numel()
-                        p.grad = combined[offset:offset + n].view_as(p).clone()
-                        offset += n
-                nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.max_grad_norm)
+                    flat = [self._flat_grad(loss) for loss in per_game]
+                    if self.method == "pcgrad":
+                        G = torch.stack(flat)
+                        dots = G @ G.T
+                        conflicts.append(float((dots < 0).float().sum() / max(1, len(flat) * (len(flat) - 1))))
+                    self._set_grad(combine_game_gradients(flat, self.method, self.cfg.multigame_clip,
+                                                          self.cfg.max_grad_norm, self.generator))
                 self.optimizer.step()
             # early stop as the single-game PPO does: the epoch's mean KL over every game
             if self.ppo.target_kl is not None and np.mean(stats["approx_kl"][-per_epoch:]) > self.ppo.target_kl:

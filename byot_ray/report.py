@@ -41,8 +41,10 @@ def normalizer(games: list[str], expert: dict[str, float] | None = None,
 
 
 def results_rows(games: list[str], eval_scores: dict[str, float],
-                 train_returns: dict[str, float]) -> tuple[list[dict], dict[str, float]]:
-    """Per-game rows (score, normalised score, teacher training return) and aggregates."""
+                 train_returns: dict[str, float], eval_ci: dict[str, list[float]] | None = None
+                 ) -> tuple[list[dict], dict[str, float]]:
+    """Per-game rows (score with its 95% interval over episodes, normalised score, teacher
+    training return) and aggregates."""
     name = norm_name(games)
     norm = normalizer(games)
     rows, normed = [], {}
@@ -51,7 +53,8 @@ def results_rows(games: list[str], eval_scores: dict[str, float],
         n = norm(g, score) if not math.isnan(score) else math.nan
         if not math.isnan(n):
             normed[g] = n
-        rows.append({"game": g, "eval_score": score, name: n,
+        low, high = (eval_ci or {}).get(g, (math.nan, math.nan))
+        rows.append({"game": g, "eval_score": score, "ci_low": low, "ci_high": high, name: n,
                      "train_return": train_returns.get(g, math.nan)})
     agg = metrics.aggregate(normed) if normed else {}
     return rows, {f"{name}_{k}": v for k, v in agg.items()}
@@ -61,14 +64,17 @@ def format_table(rows: list[dict], aggregates: dict[str, float]) -> str:
     if not rows:
         return "(no results)"
     name = [k for k in rows[0] if k in ("hns", "ens")][0]
-    lines = [f"{'game':<16} {'eval score':>12} {name.upper():>9} {'teacher train return':>21}",
-             "-" * 61]
+    width = 81
+    lines = [f"{'game':<16} {'eval score':>10} {'95% CI over episodes':>20} {name.upper():>9} "
+             f"{'teacher train return':>21}", "-" * width]
     for r in rows:
-        lines.append(f"{r['game']:<16} {r['eval_score']:>12.2f} {100 * r[name]:>8.1f}% "
+        low, high = r.get("ci_low", math.nan), r.get("ci_high", math.nan)
+        ci = f"[{low:.2f}, {high:.2f}]" if math.isfinite(low) else "-"
+        lines.append(f"{r['game']:<16} {r['eval_score']:>10.2f} {ci:>20} {100 * r[name]:>8.1f}% "
                      f"{r['train_return']:>21.2f}")
-    lines.append("-" * 61)
+    lines.append("-" * width)
     for k, v in aggregates.items():
-        lines.append(f"{k.upper():<16} {100 * v:>21.1f}%")
+        lines.append(f"{k.upper():<16} {100 * v:>41.1f}%")
     return "\n".join(lines)
 
 

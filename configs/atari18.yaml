@@ -6,3 +6,4 @@ envs:
   num_envs: 64                      # Table V (training); evaluation stays 32
 ppo:
   horizon: 64                       # Table V
+# distill: N_D = 100 gradient steps, as atari40.yaml (its header says why that reading).

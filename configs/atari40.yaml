@@ -5,8 +5,13 @@
 #   game and the 2e8 budget is ~122 iterations. (Table I's "n-iterations 2e6" cannot be
 #   reconciled with 2e8 steps; we count env steps explicitly instead.)
 # * "PPO epochs" is garbled ("2.0 x 10 4"); we read 4 epochs x 4 minibatches.
-# * "Distillation minibatches 64": B (all games' final batches) is split into 64
-#   game-balanced minibatches; N_D = 100 gradient steps cycle through them.
+# * "Distillation steps 100, minibatches 64": B (all games' final batches) is split into 64
+#   game-balanced minibatches and N_D = 100 is read as 100 *gradient steps* cycling through
+#   them (~1.6 passes over B), not 100 passes (distill.epochs: 100, 6,400 steps). Why: it
+#   is the literal reading of "steps", and with N_F = 100 long phases (1.6M env steps) the
+#   teachers move further per phase than on MinAtar, where N_D = 300 steps measured best
+#   (README, learning benchmark). Neither reading has been measured on Atari here (no
+#   GPU); distill.stop_kl can end distillation by the KL left instead.
 # * Teachers start every phase with a fresh Adam (the paper copies parameters only).
 algo: byot
 suite: atari40
@@ -65,15 +70,16 @@ finetune:
   buffer_rollouts: 1                # Table I "Fine-tuning steps used for buffer"
   keep_optimizer_state: false
 distill:
-  steps: 100                        # N_D
+  steps: 100                        # N_D, read as gradient steps (see the header)
+  epochs: null                      # the other reading: passes over the 64 minibatches
   minibatches: 64
+  stop_kl: null                     # no early stop
   lr: 5.0e-4
   loader: arrow
 eval:
   every_iterations: 5
-  episodes: 256                     # Appendix B
+  episodes: 256                     # Appendix B: 8 whole games on each of the 32 envs
   greedy: true
-  max_steps: 27000
   overlap: true
 checkpoint:
   every_iterations: 1

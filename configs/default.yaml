@@ -11,4 +11,3 @@ distill:
 eval:
   every_iterations: 3
   episodes: 32
-  max_steps: 3000

@@ -36,12 +36,11 @@ finetune:
   max_grad_norm: 0.5
   buffer_rollouts: 1
 distill:
-  steps: 100
+  steps: 100                        # the paper's N_D, read as gradient steps (default.yaml: 300)
   minibatches: 64
   lr: 5.0e-4
 eval:
   every_iterations: 2
-  episodes: 64
-  max_steps: 5000
+  episodes: 64                      # 4 whole games on each of the 16 envs
 checkpoint:
   every_iterations: 1

@@ -16,6 +16,5 @@ distill:
 eval:
   every_iterations: 1
   episodes: 4
-  max_steps: 200
 mlflow:
   experiment: byot_ray_smoke

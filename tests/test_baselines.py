@@ -54,3 +54,25 @@ def test_ppo_experts_feed_offline_byot(tmp_path):
     assert {"distill/kl/breakout", "eval/score/space_invaders", "eval/ens_iqm"} <= keys
     # offline teachers only collect: buffer_rollouts x horizon x envs = 1 x 16 x 8 per iteration
     assert out["iterations"] == 4
+
+
+def test_per_game_clipping_weighs_every_game_the_same():
+    from byot_ray.multitask import combine_game_gradients
+
+    big, small = torch.tensor([3.0, 4.0]), torch.tensor([0.0, 0.1])  # norms 5 and 0.1
+    per_game = combine_game_gradients([big, small], "sum", "per_game", 0.5)
+    assert per_game.tolist() == pytest.approx([0.15, 0.25])  # mean of [0.3, 0.4] and [0, 0.1]
+    summed = combine_game_gradients([big, small], "sum", "sum", 0.5)
+    assert summed.tolist() == pytest.approx((torch.tensor([3.0, 4.1]) * 0.5 / (25.81 ** 0.5 + 1e-6)).tolist())
+    # eight conflicting-free unit-norm games: per-game clipping keeps the step at their mean
+    eye = list(torch.eye(8))
+    assert combine_game_gradients(eye, "sum", "per_game", 0.5).tolist() == pytest.approx([0.5 / 8] * 8)
+    assert combine_game_gradients(eye, "pcgrad", "per_game", 0.5).tolist() == pytest.approx([0.5 / 8] * 8)
+
+
+def test_multigame_clip_is_refused_where_no_learner_combines_games():
+    from byot_ray.config import ConfigError
+
+    with pytest.raises(ConfigError, match="^finetune.multigame_clip: algo=byot does not combine"):
+        load_config(ROOT / "configs/smoke.yaml", ["finetune.multigame_clip=sum"])
+    assert load_config(ROOT / "configs/smoke.yaml", ["algo=pcgrad", "finetune.multigame_clip=sum"])

@@ -43,7 +43,7 @@ def test_experts_benchmark_trains_through_algo_ppo_experts(tmp_path):
     bench = _script("minatar_experts")
     ref = tmp_path / "reference.json"
     out = bench.main(["--config", str(ROOT / "configs/smoke.yaml"), "--budget", "256", "--games", "breakout",
-                      "asterix", "--episodes", "4", "--eval-max-steps", "200", "--work", str(tmp_path / "w"),
+                      "asterix", "--episodes", "4", "--work", str(tmp_path / "w"),
                       "--reference", str(ref), "--no-progress", "--set", "runtime.num_cpus=2"])
     data = json.loads(ref.read_text())
     assert set(data["expert"]) == {"breakout", "asterix"} and data["expert"] == json.loads(json.dumps(out))
@@ -70,6 +70,7 @@ def test_component_and_random_benchmarks_run_tiny(tmp_path):
     data = json.loads(out.read_text())
     assert data["envs"] and data["ppo"]["atari/nature_cnn"]["params"] > 1_000_000
     ref = tmp_path / "ref.json"
-    assert _script("minatar_random").main(["--games", "breakout", "--episodes", "3", "--time-cap", "20",
+    assert _script("minatar_random").main(["--games", "breakout", "--episodes", "3", "--num-envs", "2",
                                            "--out", str(ref)]) == 0
-    assert json.loads(ref.read_text())["random"]["breakout"]["episodes"] == 3
+    breakout = json.loads(ref.read_text())["random"]["breakout"]
+    assert breakout["episodes"] == 3 and breakout["truncated"] == 0 and breakout["mean_length"] > 1

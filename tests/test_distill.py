@@ -103,3 +103,47 @@ def test_student_optimizer_state_is_kept_across_calls():
     step_after_first = next(iter(distiller.optimizer.state.values()))["step"].item()
     distiller.distill(data)
     assert next(iter(distiller.optimizer.state.values()))["step"].item() == step_after_first + 3
+
+
+def _steps_taken(distiller):
+    return int(next(iter(distiller.optimizer.state.values()))["step"].item())
+
+
+def test_n_d_read_as_steps_or_as_passes_over_the_minibatches():
+    data = [GameData("breakout", 0, _real_states("breakout", 64, 0), torch.randn(64, 6), torch.randn(64))]
+    as_steps = PolicyDistiller(build_model("minatar_cnn", (10, 10, 10), 6),
+                               DistillConfig(steps=5, minibatches=4), seed=0)
+    assert as_steps.distill(data)["steps"] == 5 and _steps_taken(as_steps) == 5
+    as_passes = PolicyDistiller(build_model("minatar_cnn", (10, 10, 10), 6),
+                                DistillConfig(steps=None, epochs=3, minibatches=4), seed=0)
+    out = as_passes.distill(data)
+    assert out["steps"] == 12 and not out["stopped_early"] and _steps_taken(as_passes) == 12
+
+
+def test_stop_kl_ends_at_the_first_pass_below_the_threshold():
+    torch.manual_seed(0)
+    obs = _real_states("breakout", 64, 0)
+    student = build_model("minatar_cnn", (10, 10, 10), 6)
+    with torch.no_grad():
+        logits, values = copy.deepcopy(student)(obs)
+    data = [GameData("breakout", 0, obs, logits, values)]  # the teacher is the student: KL 0
+    d = PolicyDistiller(student, DistillConfig(steps=400, minibatches=4, stop_kl=1e-3), seed=0)
+    out = d.distill(data)
+    assert out["steps"] == 4 and out["stopped_early"] and out["kl"].max() < 1e-3  # one pass of 4
+    far = [GameData("breakout", 0, obs, torch.randn(64, 6) * 5, values)]  # cannot get below 1e-9
+    d = PolicyDistiller(build_model("minatar_cnn", (10, 10, 10), 6),
+                        DistillConfig(steps=10, minibatches=4, stop_kl=1e-9), seed=0)
+    out = d.distill(far)
+    assert out["steps"] == 10 and not out["stopped_early"]  # the step cap holds
+
+
+def test_distill_budget_config_is_one_reading_at_a_time():
+    from byot_ray.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match="^distill.steps / distill.epochs: set exactly one"):
+        load_config("configs/smoke.yaml", ["distill.epochs=2"])
+    with pytest.raises(ConfigError, match="^distill.epochs: expected a value > 0"):
+        load_config("configs/smoke.yaml", ["distill.steps=null", "distill.epochs=0"])
+    with pytest.raises(ConfigError, match="^distill.stop_kl: algo=centroid does not distill"):
+        load_config("configs/smoke.yaml", ["algo=centroid", "distill.stop_kl=0.01"])
+    assert load_config("configs/smoke.yaml", ["distill.steps=null", "distill.epochs=2"]).distill.epochs == 2

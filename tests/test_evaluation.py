@@ -1,41 +1,170 @@
-"""Evaluation counts whole games from every env equally, on real MinAtar."""
+"""The evaluation protocol (paper Appendix B), checked against answers known in advance.
+
+A fake vector env whose games have fixed lengths and fixed scores: the evaluation must
+return exactly those scores, exactly ``episodes`` of them, each env its even share, and
+no game cut short. The old protocol (one step bound for the whole evaluation, unfinished
+games counted at their partial score) fails these tests.
+"""
+
+import math
 
 import numpy as np
+import pytest
 import torch
+import torch.nn as nn
 
-from byot_ray.config import MinAtarSettings
+from byot_ray import seeding
+from byot_ray.config import ConfigError, MinAtarSettings, load_config
 from byot_ray.envs import make_vec_env
-from byot_ray.evaluation import evaluate_policy
+from byot_ray.envs.base import EnvSpec, VecEnv
+from byot_ray.evaluation import EvaluationError, episode_shares, evaluate_policy, score_summary
 from byot_ray.models import build_model
 from byot_ray.report import format_table, results_rows
 
 
-def test_exactly_the_asked_episodes_with_a_quota_per_env():
-    env = make_vec_env("breakout", 4, MinAtarSettings(), seed=0)
-    model = build_model("minatar_cnn", env.spec.obs_shape, 6)
-    scores = evaluate_policy(model, env, episodes=10, greedy=False, max_steps=5000, seed=0)
-    assert scores.shape == (10,)
-    assert np.all(scores >= 0) and np.all(scores == np.round(scores))  # breakout: whole points
+class FixedGames(VecEnv):
+    """Env ``i`` plays games of ``lengths[i]`` agent steps; game k of env i scores
+    ``score(i, k)``: 1 point on its first step, the rest on its last (so a game cut short
+    shows a partial score). Next-step autoreset as in ``envs.base``. A game longer than
+    ``max_episode_steps`` is truncated there, with what it has scored."""
+
+    def __init__(self, lengths: list[int], max_episode_steps: int = 100_000, never_ends: bool = False):
+        self.num_envs = len(lengths)
+        self.lengths = lengths
+        self.max_episode_steps = max_episode_steps
+        self.never_ends = never_ends
+        self.spec = EnvSpec("fake", "minatar", (1, 2, 2), 3, 1, 1)
+
+    @staticmethod
+    def score(i: int, k: int) -> float:
+        return 100.0 * i + k + 1.0
+
+    def reset(self):
+        self.t = np.zeros(self.num_envs, np.int64)
+        self.k = np.zeros(self.num_envs, np.int64)
+        self.pending_reset = np.zeros(self.num_envs, np.bool_)
+        self.got = np.zeros(self.num_envs)
+        return np.zeros((self.num_envs, 1, 2, 2), np.uint8)
+
+    def step(self, actions):
+        n = self.num_envs
+        reward = np.zeros(n, np.float32)
+        term, trunc = np.zeros(n, np.bool_), np.zeros(n, np.bool_)
+        for i in range(n):
+            if self.pending_reset[i]:  # autoreset step: action ignored, reward 0
+                self.pending_reset[i], self.t[i], self.got[i] = False, 0, 0.0
+                self.k[i] += 1
+                continue
+            self.t[i] += 1
+            full = self.score(i, int(self.k[i]))
+            last = self.t[i] == self.lengths[i] and not self.never_ends
+            reward[i] = 1.0 if self.t[i] == 1 else (full - 1.0 if last else 0.0)
+            term[i] = last
+            trunc[i] = not last and self.t[i] >= self.max_episode_steps and not self.never_ends
+            self.pending_reset[i] = term[i] or trunc[i]
+        return np.zeros((n, 1, 2, 2), np.uint8), reward, term, trunc
+
+
+class ConstantPolicy(nn.Module):
+    def forward(self, obs, game_ids):
+        return torch.zeros(obs.shape[0], 3), torch.zeros(obs.shape[0])
+
+
+def test_every_game_is_whole_and_each_env_plays_its_share():
+    # 4 envs, 10 games -> shares 3, 3, 2, 2. The long env's games (10,000 steps) outlast any
+    # per-game share of the old 27,000-step bound (27,000 / 3 = 9,000 steps a game).
+    lengths = [10_000, 7, 3, 10_000]
+    played = evaluate_policy(ConstantPolicy(), FixedGames(lengths), episodes=10)
+    want = [(i, k) for k in range(3) for i in range(4) if k < [3, 3, 2, 2][i]]
+    assert played.scores.tolist() == [FixedGames.score(i, k) for i, k in want]
+    assert played.lengths.tolist() == [lengths[i] for i, _ in want]
+    assert len(played) == 10 and not played.truncated.any()
+
+
+def test_a_short_game_env_is_not_counted_more_often_than_its_share():
+    # env 0's games are 100x shorter; it must still contribute only its share
+    played = evaluate_policy(ConstantPolicy(), FixedGames([50, 5000]), episodes=6)
+    assert sorted(played.scores.tolist()) == [1.0, 2.0, 3.0, 101.0, 102.0, 103.0]
+
+
+def test_a_game_cut_by_the_envs_own_limit_counts_as_finished_at_its_score():
+    played = evaluate_policy(ConstantPolicy(), FixedGames([30, 8], max_episode_steps=20), episodes=4)
+    # env 0's games hit the 20-step limit having scored only their first point
+    assert played.scores.tolist() == [1.0, 101.0, 1.0, 102.0]
+    assert played.truncated.tolist() == [True, False, True, False]
+    assert played.lengths.tolist() == [20, 8, 20, 8]
+
+
+def test_an_env_that_never_ends_a_game_fails_loudly_instead_of_counting_partial_games():
+    with pytest.raises(EvaluationError, match="unfinished.*does not honour its episode limit"):
+        evaluate_policy(ConstantPolicy(), FixedGames([5, 5], never_ends=True, max_episode_steps=1000),
+                        episodes=2)
+
+
+def test_shares_split_evenly():
+    assert episode_shares(10, 4) == [3, 3, 2, 2]
+    assert episode_shares(256, 32) == [8] * 32
+    assert episode_shares(3, 8) == [1, 1, 1, 0, 0, 0, 0, 0]
+
+
+def test_score_interval_is_the_student_t_interval_of_the_mean():
+    s = score_summary(np.array([1.0, 2.0, 3.0, 4.0]))
+    half = 3.182446305284263 * np.std([1, 2, 3, 4], ddof=1) / 2  # t_{0.975, 3}
+    assert s["score"] == 2.5 and math.isclose(s["ci_low"], 2.5 - half) and math.isclose(s["ci_high"], 2.5 + half)
+    assert score_summary(np.array([7.0, 7.0]))["ci_low"] == 7.0
+    assert math.isnan(score_summary(np.array([7.0]))["ci_low"])
+
+
+def test_real_minatar_games_are_whole_games():
+    # freeway: every game lasts exactly 2,501 actions (its timer; also the stored random reference)
+    env = make_vec_env("freeway", 2, MinAtarSettings(), seed=0)
+    played = evaluate_policy(build_model("minatar_cnn", env.spec.obs_shape, 6), env, episodes=3)
+    assert played.lengths.tolist() == [2501, 2501, 2501]
 
 
 def test_greedy_evaluation_is_deterministic_given_the_env_seed():
     model = build_model("minatar_cnn", (10, 10, 10), 6)
     runs = [evaluate_policy(model, make_vec_env("space_invaders", 4, MinAtarSettings(sticky_action_prob=0.0), seed=1),
-                            episodes=4, max_steps=3000) for _ in range(2)]
+                            episodes=4).scores for _ in range(2)]
     assert np.array_equal(runs[0], runs[1])
 
 
-def test_the_step_bound_counts_unfinished_games_with_their_partial_score():
-    env = make_vec_env("freeway", 2, MinAtarSettings(), seed=0)  # freeway games last ~2,500 steps
-    scores = evaluate_policy(build_model("minatar_cnn", (10, 10, 10), 6), env, episodes=2, max_steps=50)
-    assert scores.shape == (2,)
+def test_evaluation_seeds_are_apart_from_training_and_across_run_seeds():
+    def env_range(start, n):
+        return set(range(start, start + n))
+
+    train, evals = set(), {}
+    for s in list(range(0, 12)) + [seeding.MAX_SEED]:
+        for g in (0, 1, 39, seeding.MAX_GAMES - 1):
+            block = env_range(seeding.eval_seed(s, g), seeding.MAX_ENVS)
+            assert not any(block & other for other in evals.values()), (s, g)
+            evals[(s, g)] = block
+            train |= env_range(seeding.train_seed(s, g), seeding.MAX_TRAIN_ENVS)
+    assert not train & set().union(*evals.values())
+    assert max(max(b) for b in evals.values()) < 2**31  # EnvPool's seed is an int32
+    # one game's training envs in seed s and s+1 never share a seed either
+    assert not env_range(seeding.train_seed(0, 5), seeding.MAX_TRAIN_ENVS) & env_range(seeding.train_seed(1, 5), 1)
 
 
-def test_results_table_normalises_by_random_and_expert():
+def test_config_refuses_seeds_and_sizes_outside_the_disjoint_ranges():
+    with pytest.raises(ConfigError, match=r"^seed: expected a value in \[0, 8191\]"):
+        load_config("configs/smoke.yaml", ["seed=8192"])
+    with pytest.raises(ConfigError, match="^envs.eval_num_envs: expected at most 1024"):
+        load_config("configs/smoke.yaml", ["envs.eval_num_envs=2000"])
+
+
+def test_the_removed_step_bound_is_refused_with_the_reason():
+    with pytest.raises(ConfigError, match="^eval.max_steps: removed; evaluation plays whole games"):
+        load_config("configs/smoke.yaml", ["eval.max_steps=100"])
+
+
+def test_results_table_normalises_by_random_and_expert_and_shows_the_interval():
     from byot_ray.references import minatar_reference_scores
     rnd, exp = minatar_reference_scores("random"), minatar_reference_scores("expert")
     games = ["breakout", "seaquest"]
-    rows, agg = results_rows(games, {"breakout": exp["breakout"], "seaquest": rnd["seaquest"]}, {})
+    rows, agg = results_rows(games, {"breakout": exp["breakout"], "seaquest": rnd["seaquest"]}, {},
+                             {"breakout": [1.25, 2.5], "seaquest": [math.nan, math.nan]})
     assert [r["ens"] for r in rows] == [1.0, 0.0]
     assert agg["ens_mean"] == 0.5
-    assert "ENS_IQM" in format_table(rows, agg)
+    table = format_table(rows, agg)
+    assert "ENS_IQM" in table and "[1.25, 2.50]" in table

@@ -17,7 +17,6 @@ def test_ppo_lifts_breakout_clearly_above_random():
     model = build_model("minatar_cnn", env.spec.obs_shape, 6)
     tuner = PPOFineTuner(model, env, PPOConfig(horizon=128), FinetuneConfig(updates=20), "breakout", 0, seed=0)
     tuner.run()  # 20 updates x 128 steps x 64 envs = 163,840 env steps
-    scores = evaluate_policy(model, make_vec_env("breakout", 16, MinAtarSettings(), seed=99), episodes=32,
-                             max_steps=5000)
+    scores = evaluate_policy(model, make_vec_env("breakout", 16, MinAtarSettings(), seed=99), episodes=32).scores
     random_score = minatar_reference_scores("random")["breakout"]  # 0.52
     assert scores.mean() > 3 * random_score, (scores.mean(), random_score)

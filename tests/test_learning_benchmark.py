@@ -25,13 +25,14 @@ def _argv(tmp_path, *extra):
     return ["--config", "configs/smoke.yaml", "--methods", "byot", "ppo_experts", "--seeds", "1",
             "--budget", "512", "--eval-every", "1", "--eval-episodes", "4", "--no-progress",
             "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out.json"),
-            "--plot", str(tmp_path / "out.png"), "--set", "runtime.num_cpus=2", GAMES, *extra]
+            "--plot", str(tmp_path / "out.png"), "--snapshot", str(tmp_path / "snapshot.json"),
+            "--set", "runtime.num_cpus=2", GAMES, *extra]
 
 
 def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     bench = _load_script()
     t0 = time.perf_counter()
-    first = bench.main(_argv(tmp_path))
+    first = bench.main(_argv(tmp_path, "--write-snapshot"))
     first_s = time.perf_counter() - t0
 
     data = json.loads((tmp_path / "out.json").read_text())
@@ -82,6 +83,12 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
         assert {k: a[k] for k in AGG_KEYS} == {k: b[k] for k in AGG_KEYS}
     assert json.loads((tmp_path / "work" / "partial.json").read_text()) == cache
 
+    # another machine: no work cache, only the committed snapshot -> still nothing trained
+    (tmp_path / "work" / "partial.json").unlink()
+    moved = bench.main(_argv(tmp_path))
+    assert moved["methods"]["byot"]["iqm"] == first["methods"]["byot"]["iqm"]
+    assert json.loads((tmp_path / "snapshot.json").read_text())["entries"] == cache["entries"]
+
     # --from-cache re-renders without touching the runs
     (tmp_path / "out.png").unlink()
     third = bench.main(_argv(tmp_path, "--from-cache"))
@@ -91,12 +98,13 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     table = bench.markdown_table(third)
     rows = table.splitlines()
     assert rows[0].startswith("| method | IQM ENS") and "breakout" in rows[0]
-    assert rows[2].startswith("| BYOT |") and f"{100 * third['methods']['byot']['iqm']:.1f}%" in rows[2]
+    assert rows[2].startswith("| BYOT (paper: N_D = 100 steps) |") and f"{100 * third['methods']['byot']['iqm']:.1f}%" in rows[2]
     assert len(rows) == 2 + len(third["methods"]) + 1  # header, rule, methods, random
 
 
 def test_variant_is_its_algo_plus_its_overrides(tmp_path):
-    """byot_keep_adam runs BYOT with each teacher's Adam kept across spawns; nothing else differs."""
+    """byot_keep_adam runs BYOT with each teacher's Adam kept across spawns; nothing else differs.
+    The other variants are valid configs of their algo."""
     from byot_ray.config import load_config
 
     bench = _load_script()
@@ -108,6 +116,11 @@ def test_variant_is_its_algo_plus_its_overrides(tmp_path):
     variant.finetune.keep_optimizer_state = False
     variant.mlflow.run_name = base.mlflow.run_name
     assert variant == base
+    for name in bench.METHODS:
+        cfg = load_config(ROOT / "configs/smoke.yaml", bench.overrides(args, name, 0, tmp_path))
+        assert cfg.algo == bench.METHOD_SPECS[name].algo
+    epochs = load_config(ROOT / "configs/smoke.yaml", bench.overrides(args, "byot_epochs", 0, tmp_path))
+    assert (epochs.distill.steps, epochs.distill.epochs) == (None, 100)
     # the N_F probe halves the steps of an iteration: twice the distillation rounds per budget
     from byot_ray.algorithms import steps_per_iteration
 

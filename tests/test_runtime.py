@@ -1,5 +1,6 @@
 """The Ray runtime end to end: real local Ray, real MinAtar / EnvPool, real MLflow store."""
 
+import json
 import os
 import shutil
 import signal
@@ -36,9 +37,17 @@ def test_smoke_run_logs_every_key_for_every_game(tmp_path):
     out = train(_cfg(tmp_path), progress=False)
     client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])
     for g in MINATAR:
-        for key in (f"eval/score/{g}", f"eval/ens/{g}", f"train/return/{g}", f"distill/kl/{g}",
-                    f"distill/value_loss/{g}"):
+        for key in (f"eval/score/{g}", f"eval/score_ci_low/{g}", f"eval/score_ci_high/{g}", f"eval/ens/{g}",
+                    f"train/return/{g}", f"distill/kl/{g}", f"distill/value_loss/{g}"):
             assert key in keys, key
+        m = run_metrics = client.get_run(out["mlflow_run_id"]).data.metrics
+        assert m[f"eval/score_ci_low/{g}"] <= m[f"eval/score/{g}"] <= m[f"eval/score_ci_high/{g}"]
+    assert run_metrics["distill/steps"] == 4  # smoke: N_D = 4
+    evaluation = json.loads((Path(out["run_dir"]) / "evaluation.json").read_text())
+    for g in MINATAR:  # 4 whole games per game: every one ended by game over or the 24-step limit
+        assert evaluation["games"][g]["episodes"] == 4 and max(evaluation["games"][g]["lengths"]) <= 24
+    row = out["rows"][0]
+    assert row["ci_low"] <= row["eval_score"] <= row["ci_high"]
     for key in ("eval/ens_iqm", "eval/ens_median", "eval/ens_mean", "eval/ens_capped_mean",
                 "perf/env_steps_per_s", "perf/finetune_s", "perf/distill_s", "perf/ship_s",
                 "perf/bytes_per_transition"):
@@ -59,9 +68,9 @@ def test_smoke_run_logs_every_key_for_every_game(tmp_path):
 def test_tiny_atari_run_end_to_end(tmp_path):
     cfg = _cfg(tmp_path, "configs/atari40.yaml", "games=[Pong, Breakout]", "env_steps_per_game=128",
                "envs.num_envs=4", "envs.eval_num_envs=2", "ppo.horizon=16", "finetune.updates=2",
-               "distill.steps=2", "distill.minibatches=4", "eval.episodes=2", "eval.max_steps=50",
-               "eval.every_iterations=1",
-               "envs.atari_train.max_episode_steps=20")  # so training episodes end (truncated)
+               "distill.steps=2", "distill.minibatches=4", "eval.episodes=2", "eval.every_iterations=1",
+               "envs.atari_train.max_episode_steps=20",  # so training episodes end (truncated)
+               "envs.atari_eval.max_episode_steps=50")  # and evaluation games too
     out = train(cfg, progress=False)
     client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])
     for g in ("Pong", "Breakout"):

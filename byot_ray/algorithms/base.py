@@ -54,6 +54,8 @@ class Algorithm(abc.ABC):
     central_kwargs: ClassVar[dict] = {}
     spawns_teachers: ClassVar[bool] = False  # teachers copied from the student (keep_optimizer_state applies)
     trains_per_game: ClassVar[bool] = True  # its final batch comes from N_F updates (buffer_rollouts <= N_F)
+    combines_game_gradients: ClassVar[bool] = False  # one learner steps on every game's gradient
+    distills: ClassVar[bool] = False  # runs the distiller (distill.* applies)
 
     def __init__(self, run):
         """``run`` is the ``RunSession``: config, games, actors, state, logging."""
@@ -80,6 +82,11 @@ class Algorithm(abc.ABC):
         if cfg.finetune.keep_optimizer_state and not cls.spawns_teachers:
             raise ConfigError(f"finetune.keep_optimizer_state: algo={cfg.algo} spawns no teachers, "
                               "so there is no teacher optimizer to keep; leave it false")
+        if cfg.finetune.multigame_clip != "per_game" and not cls.combines_game_gradients:
+            raise ConfigError(f"finetune.multigame_clip: algo={cfg.algo} does not combine games' "
+                              "gradients in one learner (only multitask_ppo and pcgrad do); leave it per_game")
+        if cfg.distill.stop_kl is not None and not cls.distills:
+            raise ConfigError(f"distill.stop_kl: algo={cfg.algo} does not distill; leave it null")
 
     @classmethod
     def load_inputs(cls, cfg: Config, games: list[str]):

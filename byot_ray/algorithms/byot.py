@@ -8,9 +8,10 @@
 3. **Final batch.** Each teacher returns its metrics and its final batch B_i (its last
    ``finetune.buffer_rollouts`` rollouts with the final teacher's logits and values) as
    an Arrow table that stays in the object store; only references reach the driver.
-4. **Distill.** The ``Distiller`` reads every B_i and runs N_D = ``distill.steps``
-   game-balanced steps of KL + value regression into the student; its new weights are
-   the next iteration's object.
+4. **Distill.** The ``Distiller`` reads every B_i and runs N_D game-balanced steps of
+   KL + value regression into the student (N_D = ``distill.steps``, or ``distill.epochs``
+   passes over B; ``distill.stop_kl`` ends it early once the student is that close to
+   every teacher); its new weights are the next iteration's object.
 5. **Evaluate, log, checkpoint.** Done by the loop (``loop.py``) for every algorithm: the
    ``Evaluator`` plays the new student beside the next fine-tuning phase.
 
@@ -34,6 +35,7 @@ class BYOT(Algorithm):
     game_actor = Teacher
     central_actor = Distiller
     spawns_teachers = True
+    distills = True
 
     def start(self, resumed: bool) -> None:
         self.weights_ref = self.central.weights.remote()  # theta_hat, one object for every teacher
@@ -77,6 +79,8 @@ def phase_metrics(teacher_metrics: list[dict], distill_metrics: dict, finetune_s
         out.update({f"train/{k}/{m['game']}": v for k, v in m.items() if k.startswith("ppo/")})
     out.update({f"distill/{k}": v for k, v in distill_metrics.items()
                 if k.startswith(("kl/", "kl_before/", "value_loss/"))})
+    if "steps" in distill_metrics:  # N_D actually run (less than the budget with distill.stop_kl)
+        out["distill/steps"] = distill_metrics["steps"]
     out.update({
         "perf/finetune_s": finetune_s,
         "perf/distill_s": distill_s,

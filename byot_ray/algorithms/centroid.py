@@ -12,6 +12,7 @@ from byot_ray.algorithms.byot import BYOT
 
 class Centroid(BYOT):
     name = "centroid"
+    distills = False  # the teachers are averaged, not distilled
 
     def distill(self, final_batches: list) -> dict:
         self.weights_ref, metrics_ref = self.central.centroid.options(num_returns=2).remote(

@@ -1,6 +1,7 @@
 """Naive multi-task PPO (the paper's gradient-space baseline): one shared network; every
 update plays the current weights on every game (``RolloutCollector``s, in parallel) and
-takes PPO steps on the sum of the per-game losses (``MultiGameLearner``).
+takes PPO steps on the mean of the per-game gradients, each clipped on its own
+(``MultiGameLearner``, ``finetune.multigame_clip``).
 
 An iteration is N_F = ``finetune.updates`` such updates, so evaluation and checkpoints
 fall on the same env-step marks as BYOT's; ``finetune.lr`` / ``max_grad_norm`` are the
@@ -21,6 +22,7 @@ class MultiTaskPPO(Algorithm):
     game_actor = RolloutCollector
     central_actor = MultiGameLearner
     central_kwargs = {"method": "sum"}
+    combines_game_gradients = True
 
     def start(self, resumed: bool) -> None:
         self.weights_ref = self.central.weights.remote()

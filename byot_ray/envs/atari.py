@@ -47,6 +47,7 @@ class AtariVecEnv(VecEnv):
 
         self.spec = atari_spec(game, settings)
         self.num_envs = int(num_envs)
+        self.max_episode_steps = int(settings.max_episode_steps)
         self._env = envpool.make(_task_id(game), env_type="gymnasium", num_envs=self.num_envs,
                                  batch_size=self.num_envs, seed=int(seed),
                                  num_threads=int(num_threads), **asdict(settings))

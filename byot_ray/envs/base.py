@@ -74,6 +74,7 @@ class VecEnv(abc.ABC):
 
     spec: EnvSpec
     num_envs: int
+    max_episode_steps: int  # applied actions after which a game is truncated (its own limit)
 
     @abc.abstractmethod
     def reset(self) -> np.ndarray:

@@ -10,6 +10,7 @@ task retried; the central actor holds the run's state, so the loop restores it.
 from __future__ import annotations
 
 from byot_ray.config import Config, to_dict
+from byot_ray.seeding import train_seed
 
 
 class Actors:
@@ -27,7 +28,7 @@ class Actors:
             ray.remote(game_cls).options(
                 name=f"{game_cls.role}:{g}", namespace=tag, num_cpus=t.num_cpus, num_gpus=t.num_gpus,
                 max_restarts=3, max_task_retries=3, scheduling_strategy=strategy(i),
-            ).remote(g, i, cfg_dict, shape, cfg.seed * 1000 + i, t.torch_threads,
+            ).remote(g, i, cfg_dict, shape, train_seed(cfg.seed, i), t.torch_threads,
                      "cuda" if t.num_gpus else "cpu")
             for i, g in enumerate(games)]
         d, central_cls = plan.distiller, algorithm.central_actor

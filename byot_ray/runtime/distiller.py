@@ -93,6 +93,7 @@ class Distiller(CentralActor):
         metrics = {"load_s": load_s, "distill_s": out["distill_s"], "step_s": out["step_s"],
                    "measure_s": out["measure_s"],
                    "samples_per_s": out["samples_per_s"], "samples": out["samples"],
+                   "steps": out["steps"], "stopped_early": float(out["stopped_early"]),
                    "transitions": int(sum(len(d) for d in data))}
         for g, game in enumerate(out["games"]):
             metrics[f"kl/{game}"] = float(out["kl"][g])

@@ -1,19 +1,22 @@
 """Evaluator actor: plays the greedy student on the evaluation settings, game by game.
 
 It runs beside the next fine-tuning phase (the driver collects its result later), so
-evaluation costs wall time only where the cores are short.
+evaluation costs wall time only where the cores are short. Every evaluation of a game
+starts from the same freshly seeded envs (``byot_ray.seeding.eval_seed``), so its scores
+are a function of the weights alone: two evaluations play the same starting conditions,
+and a resumed run evaluates exactly as an uninterrupted one.
 """
 
 from __future__ import annotations
 
 import time
 
-import numpy as np
 import torch
 
 from byot_ray.envs import make_vec_env
-from byot_ray.evaluation import evaluate_policy
+from byot_ray.evaluation import evaluate_policy, score_summary
 from byot_ray.runtime.common import ModelShape, actor_setup, make_model, settings_for
+from byot_ray.seeding import eval_seed
 
 
 class Evaluator:
@@ -24,29 +27,24 @@ class Evaluator:
         self.cfg = actor_setup(cfg_dict, torch_threads)
         self.games = games
         self.seed = seed
-        self.model = make_model(self.cfg, shape)
-        self.envs = {}
 
-    def _env(self, game: str):
-        if game not in self.envs:  # built lazily, kept: EnvPool pools are costly to create
-            gid = self.games.index(game)
-            self.envs[game] = make_vec_env(game, self.cfg.envs.eval_num_envs,
-                                           settings_for(self.cfg, game, train=False),
-                                           seed=self.seed + 10_000 + gid)
-        return self.envs[game]
+        self.model = make_model(self.cfg, shape)
 
     def evaluate(self, weights: dict[str, torch.Tensor], games: list[str] | None = None,
                  episodes: int | None = None) -> dict[str, dict]:
-        """Per game: mean score, std, the episode scores and the wall time."""
+        """Per game: mean score, its 95% interval over episodes, every episode's score and
+        length, and the wall time."""
         self.model.load_state_dict(weights)
         out = {}
         for game in games or self.games:
             t = time.perf_counter()
-            scores = evaluate_policy(self.model, self._env(game), episodes or self.cfg.eval.episodes,
-                                     game_id=self.games.index(game), greedy=self.cfg.eval.greedy,
-                                     max_steps=self.cfg.eval.max_steps, seed=self.seed)
-            out[game] = {"score": float(np.mean(scores)) if len(scores) else float("nan"),
-                         "std": float(np.std(scores)) if len(scores) else float("nan"),
-                         "episodes": int(len(scores)), "scores": scores.tolist(),
+            gid = self.games.index(game)
+            with make_vec_env(game, self.cfg.envs.eval_num_envs, settings_for(self.cfg, game, train=False),
+                              seed=eval_seed(self.seed, gid)) as env:
+                played = evaluate_policy(self.model, env, episodes or self.cfg.eval.episodes,
+                                         game_id=gid, greedy=self.cfg.eval.greedy, seed=self.seed)
+            out[game] = {**score_summary(played.scores), "episodes": len(played),
+                         "scores": played.scores.tolist(), "lengths": played.lengths.tolist(),
+                         "truncated": int(played.truncated.sum()),
                          "eval_s": time.perf_counter() - t}
         return out

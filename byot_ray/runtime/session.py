@@ -30,6 +30,7 @@ class RunState:
     mlflow_run_id: str | None = None
     train_returns: dict[str, float] = field(default_factory=dict)
     eval_scores: dict[str, float] = field(default_factory=dict)
+    eval_ci: dict[str, list[float]] = field(default_factory=dict)  # 95% interval over episodes
     eval_step: int = -1
     pending_eval_step: int | None = None  # an evaluation of the checkpointed weights was in flight
     teacher_restarts: int = 0  # per-game actors Ray restarted (seen as a new process)
@@ -216,13 +217,17 @@ class RunSession:
         from byot_ray.report import results_rows
 
         scores = {g: r["score"] for g, r in result.items()}
+        ci = {g: [r["ci_low"], r["ci_high"]] for g, r in result.items()}
         rows, agg = results_rows(self.games, scores, self.state.train_returns)
         m = {f"eval/score/{g}": s for g, s in scores.items()}
+        for g, (low, high) in ci.items():
+            if math.isfinite(low):  # one episode has no interval
+                m[f"eval/score_ci_low/{g}"], m[f"eval/score_ci_high/{g}"] = low, high
         m.update({f"eval/{self.norm}/{r['game']}": r[self.norm] for r in rows})
         m.update({f"eval/{k}": v for k, v in agg.items()})
         m["perf/eval_s"] = sum(r["eval_s"] for r in result.values())
         self.tracker.log_metrics(m, step)
-        self.state.eval_scores, self.state.eval_step = scores, step
+        self.state.eval_scores, self.state.eval_ci, self.state.eval_step = scores, ci, step
         self.last_eval = {"step": step, "games": result}
 
     def eval_iqm(self) -> float:
@@ -313,7 +318,8 @@ class RunSession:
         from byot_ray.report import format_table, results_rows, write_csv
         from byot_ray.runtime.connect import redact
 
-        rows, agg = results_rows(self.games, self.state.eval_scores, self.state.train_returns)
+        rows, agg = results_rows(self.games, self.state.eval_scores, self.state.train_returns,
+                                 self.state.eval_ci)
         self.say(f"results after {self.state.env_steps_per_game:,} env steps per game "
                  f"({self.state.iteration} iterations):\n{format_table(rows, agg)}\n")
         csv_path = write_csv(self.run_dir / "results.csv", rows)
