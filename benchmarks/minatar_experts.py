@@ -32,8 +32,6 @@ GAMES = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
 
 def train_experts(a: argparse.Namespace, work: Path) -> dict[str, dict]:
     """The run, through the library; returns the per-game entries of the reference."""
-    import mlflow
-
     from byot_ray.algorithms.loop import train
     from byot_ray.config import load_config
 
@@ -45,23 +43,47 @@ def train_experts(a: argparse.Namespace, work: Path) -> dict[str, dict]:
         "mlflow.experiment=minatar_experts", *a.set])
     t0 = time.perf_counter()
     out = train(cfg, a.config, progress=not a.no_progress)
-    train_s = time.perf_counter() - t0
-    evaluation = json.loads((Path(out["run_dir"]) / "evaluation.json").read_text())["games"]
-    client = mlflow.tracking.MlflowClient(out["tracking_uri"])
+    return reference_entries(Path(out["run_dir"]), out["tracking_uri"], out["mlflow_run_id"],
+                             round(time.perf_counter() - t0, 1))
+
+
+def reference_entries(run_dir: Path, tracking_uri: str, run_id: str, train_s: float | None) -> dict[str, dict]:
+    """Per game: the final evaluation of a finished ``ppo_experts`` run (its
+    ``evaluation.json``) with the expert's training curve and checkpoint."""
+    import mlflow
+    import yaml
+
+    evaluation = json.loads((run_dir / "evaluation.json").read_text())
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    if config["algo"] != "ppo_experts":
+        raise SystemExit(f"{run_dir}: algo={config['algo']}, not ppo_experts")
+    client = mlflow.tracking.MlflowClient(tracking_uri)
     results = {}
-    for g in a.games:
-        scores = evaluation[g]["scores"]
-        curve = sorted(client.get_metric_history(out["mlflow_run_id"], f"train/return/{g}"), key=lambda m: m.step)
-        results[g] = {"score": evaluation[g]["score"], "std": evaluation[g]["std"],
-                      "ci_low": evaluation[g]["ci_low"], "ci_high": evaluation[g]["ci_high"],
-                      "mean_length": sum(evaluation[g]["lengths"]) / len(scores),
-                      "truncated": evaluation[g]["truncated"],
-                      "stderr": evaluation[g]["std"] / max(1, len(scores)) ** 0.5,
-                      "episodes": evaluation[g]["episodes"], "env_steps": out["env_steps_per_game"],
-                      "seed": a.seed, "train_s": round(train_s, 1),
+    for g, ev in evaluation["games"].items():
+        scores = ev["scores"]
+        curve = sorted(client.get_metric_history(run_id, f"train/return/{g}"), key=lambda m: m.step)
+        results[g] = {"score": ev["score"], "std": ev["std"], "ci_low": ev["ci_low"], "ci_high": ev["ci_high"],
+                      "stderr": ev["std"] / max(1, len(scores)) ** 0.5, "episodes": ev["episodes"],
+                      "mean_length": sum(ev["lengths"]) / len(scores), "truncated": ev["truncated"],
+                      "env_steps": evaluation["step"], "seed": config["seed"], "train_s": train_s,
                       "train_curve": [[m.step, m.value] for m in curve],
-                      "checkpoint": str(Path(out["run_dir"]) / "experts" / g / "latest.pt")}
+                      "checkpoint": str(run_dir / "experts" / g / "latest.pt")}
     return results
+
+
+def finished_run(run_dir: Path) -> tuple[str, str]:
+    """(tracking URI, MLflow run id) of a finished run folder."""
+    import torch
+    import yaml
+
+    if not (run_dir / "DONE").exists():
+        raise SystemExit(f"{run_dir}: not a finished run (no DONE file)")
+    ckpt = torch.load(run_dir / "latest.pt", weights_only=True, map_location="cpu")
+    uri = yaml.safe_load((run_dir / "config.yaml").read_text())["mlflow"]["tracking_uri"]
+    uri = uri or os.environ.get("MLFLOW_TRACKING_URI")
+    if not uri:
+        raise SystemExit(f"{run_dir}: its config names no MLflow store; set MLFLOW_TRACKING_URI")
+    return uri, ckpt["mlflow_run_id"]
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -73,13 +95,21 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--games", nargs="+", default=GAMES)
     p.add_argument("--set", nargs="*", default=[], metavar="key=value", help="more config overrides")
     p.add_argument("--work", help="run folder and MLflow store (default: a new temporary folder)")
+    p.add_argument("--from-run", metavar="RUN_DIR",
+                   help="take the experts of a finished algo=ppo_experts run folder instead of training "
+                        "(e.g. the learning benchmark's ppo_experts-seed0 run)")
     p.add_argument("--reference", default=str(REFERENCE), help="JSON whose 'expert' section is replaced")
     p.add_argument("--no-write", action="store_true", help=f"do not update --reference")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     work = Path(a.work or tempfile.mkdtemp(prefix="byot_experts_"))
     t0 = time.perf_counter()
-    results = train_experts(a, work)
+    if a.from_run:
+        run_dir = Path(a.from_run)
+        results = reference_entries(run_dir, *finished_run(run_dir), train_s=None)
+        a.budget = next(iter(results.values()))["env_steps"]
+    else:
+        results = train_experts(a, work)
     for g, r in results.items():
         print(f"{g:<16} {r['score']:8.2f} +- {r['stderr']:.2f}  ({r['env_steps']:,} steps)")
     if a.no_write:

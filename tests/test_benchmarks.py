@@ -52,6 +52,11 @@ def test_experts_benchmark_trains_through_algo_ppo_experts(tmp_path):
         ckpt = torch.load(r["checkpoint"], weights_only=True)  # loadable as an offline expert
         assert ckpt["game"] == g and ckpt["student"]
     assert data["commands"]["expert"].startswith("python benchmarks/minatar_experts.py --config")
+    # the same reference read back from the finished run folder, without training
+    run_dir = Path(out["breakout"]["checkpoint"]).parents[2]
+    again = bench.main(["--from-run", str(run_dir), "--reference", str(tmp_path / "again.json")])
+    assert {g: {k: v for k, v in r.items() if k != "train_s"} for g, r in again.items()} == \
+        {g: {k: v for k, v in r.items() if k != "train_s"} for g, r in json.loads(json.dumps(out)).items()}
 
 
 def test_runtime_benchmark_runs_tiny(tmp_path):
