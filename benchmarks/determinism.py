@@ -131,6 +131,17 @@ def machine() -> dict:
             "python": sys.version.split()[0]}
 
 
+NORMALISED = ("ens", "hns")  # from the stored references (data, not computation)
+
+
+def _computed(case: dict, part: str):
+    """What the code computed: the results table without its normalised columns, so an
+    updated reference table (e.g. re-measured experts) does not read as a changed result."""
+    if part != "results":
+        return case[part]
+    return [{k: v for k, v in row.items() if k not in NORMALISED} for row in case[part]]
+
+
 def compare(recorded: dict, now: dict) -> list[str]:
     """Every difference, as readable lines (empty: identical)."""
     diffs = []
@@ -141,7 +152,7 @@ def compare(recorded: dict, now: dict) -> list[str]:
                 diffs.append(f"{suite}/{algo}: not in the recording")
                 continue
             for part in ("results", "history", "weights"):
-                if ref[part] != case[part]:
+                if _computed(ref, part) != _computed(case, part):
                     diffs.append(f"{suite}/{algo}: {part} differ:\n  recorded {json.dumps(ref[part])[:800]}"
                                  f"\n  now      {json.dumps(case[part])[:800]}")
     return diffs

@@ -33,6 +33,9 @@ def test_determinism_recording_matches_the_committed_one(tmp_path):
     changed = json.loads(json.dumps(data))
     changed["smoke"]["byot"]["weights"]["student"] = "0" * 64  # one weight digest differs
     assert det.compare(data, now) == [] and "weights differ" in det.compare(changed, now)[0]
+    renormed = json.loads(json.dumps(data))  # a re-measured reference changes only the ENS column
+    renormed["smoke"]["byot"]["results"][0]["ens"] = "0.123"
+    assert det.compare(renormed, now) == []
     committed = json.loads((ROOT / "benchmarks/results/determinism.json").read_text())
     if committed["machine"] != det.machine():
         pytest.skip(f"recorded on {committed['machine']}, this machine is {det.machine()}")
