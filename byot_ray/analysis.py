@@ -1,20 +1,64 @@
-"""Read MLflow runs and draw the paper's figures (used by ``notebooks/analysis.ipynb``).
+"""Read byot_ray runs from MLflow and draw the paper's figures.
 
-* :func:`learning_curves`: per game, the teachers' training return (training settings:
-  episodic life, as the paper's Fig. 10 left axis) and the student's evaluation score
-  (right axis) against env steps per game.
-* :func:`aggregate_curve`: the student's IQM of the normalised score over env steps
-  (paper Fig. 9 / Fig. 5a).
-* :func:`results_table`: the last evaluation per game next to the paper's own numbers,
-  in the layout of Tables VI/VII.
+One home for reading runs and for figures; the tables and the ``python -m
+byot_ray.report`` command that writes them all are in ``byot_ray.report``, and
+``notebooks/analysis.ipynb`` calls the same functions interactively.
+
+* :func:`load_runs`: runs by id or by experiment, as :class:`RunRecord` (bad input is a
+  :class:`ReportError` naming it);
+* :func:`aggregates_figure`: IQM, median, mean, capped mean with 95% intervals (Fig. 2/3);
+* :func:`per_game_figure`: normalised score per game against the experts (Fig. 4);
+* :func:`curves_figure`: per game, the teachers' training return and the student's
+  evaluation score on two y-axes, and the aggregate curve (Fig. 9/10);
+* :func:`time_profile_figure`: time per iteration by phase;
+* :func:`performance_profile_figure`: fraction of games above each normalised score
+  (rliable's performance profile).
+
+Every figure gives a method (``algo``) the same colour (:func:`method_color`).
 """
 
 from __future__ import annotations
 
+import json
 import math
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
 
-from byot_ray import paper_tables
+import numpy as np
+
+from byot_ray import metrics
 from byot_ray.report import norm_name
+
+#: One colour per method, the same in every figure (paper methods as ``paper:<column>``).
+METHOD_COLORS = {
+    "byot": "#d62728", "offline": "#9467bd", "centroid": "#8c564b", "multitask_ppo": "#1f77b4",
+    "pcgrad": "#2ca02c", "ppo_experts": "#7f7f7f",
+    "paper:online_byot": "#ff9896", "paper:offline_byot": "#c5b0d5", "paper:pcgrad_a2c": "#98df8a",
+    "paper:mt_impala": "#aec7e8", "paper:mgdt": "#dbdb8d", "paper:scaled_ql": "#9edae5",
+    "paper:ppo_expert": "#000000", "expert": "#000000",
+}
+_SPARE_COLORS = ["#e377c2", "#bcbd22", "#17becf", "#ff7f0e"]
+#: Runs of one method are told apart by these (bars) and line styles (curves).
+_HATCHES = ["", "//", "..", "xx", "\\\\", "++"]
+_LINESTYLES = ["-", "--", ":", "-."]
+NORM_LABEL = {"hns": "human-normalised score (%)", "ens": "expert-normalised score (%)"}
+PERF_PARTS = (("perf/finetune_s", "fine-tuning"), ("perf/ship_s", "shipping"),
+              ("perf/distill_s", "distillation"))
+PAPER_BASELINES = ("online_byot", "pcgrad_a2c", "mt_impala", "offline_byot", "mgdt", "scaled_ql")
+
+
+class ReportError(ValueError):
+    """Input a report cannot be made from (unknown run, empty experiment, no evaluation)."""
+
+
+def method_color(method: str) -> str:
+    if method in METHOD_COLORS:
+        return METHOD_COLORS[method]
+    return _SPARE_COLORS[sum(map(ord, method)) % len(_SPARE_COLORS)]
+
+
+# ----------------------------------------------------------------------------- reading
 
 
 def _client(tracking_uri: str):
@@ -23,9 +67,58 @@ def _client(tracking_uri: str):
     return mlflow.tracking.MlflowClient(tracking_uri=tracking_uri)
 
 
-def run_games(tracking_uri: str, run_id: str) -> list[str]:
-    tags = _client(tracking_uri).get_run(run_id).data.tags
-    return tags.get("games", "").split()
+@dataclass
+class RunRecord:
+    """One MLflow run as the report sees it: the last value of every metric, the games,
+    and (from the ``evaluation.json`` artifact) every episode of the last evaluation."""
+
+    tracking_uri: str
+    run_id: str
+    run_name: str
+    algo: str
+    games: list[str]
+    metrics: dict[str, float]
+    params: dict[str, str]
+    episodes: dict[str, list[float]] | None = None  # game -> raw episode scores (last eval)
+    label: str = ""
+    index_in_method: int = 0  # k-th run of the same algo in this report (hatch / line style)
+    _histories: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def norm(self) -> str:
+        return norm_name(self.games)
+
+    @property
+    def suite(self) -> str:
+        """The suite of ``suites.csv`` with exactly these games, else kind + game list."""
+        from byot_ray.references import _suites
+
+        for name, games in _suites().items():
+            if sorted(games) == sorted(self.games):
+                return name
+        kind = "atari" if self.norm == "hns" else "minatar"
+        return f"{kind}[{' '.join(self.games)}]"
+
+    def history(self, key: str) -> tuple[list[int], list[float]]:
+        """``(steps, values)`` of one metric, in step order."""
+        if key not in self._histories:
+            self._histories[key] = history(self.tracking_uri, self.run_id, key)
+        return self._histories[key]
+
+    def score(self, game: str) -> float:
+        return self.metrics.get(f"eval/score/{game}", math.nan)
+
+    def normalised(self, game: str) -> float:
+        return self.metrics.get(f"eval/{self.norm}/{game}", math.nan)
+
+    def normalised_episodes(self) -> dict[str, list[float]] | None:
+        """{game: normalised score per episode of the last evaluation}, or None."""
+        from byot_ray.report import normalizer
+
+        if not self.episodes or set(self.episodes) != set(self.games):
+            return None
+        norm = normalizer(self.games)
+        return {g: [norm(g, s) for s in self.episodes[g]] for g in self.games}
 
 
 def history(tracking_uri: str, run_id: str, key: str) -> tuple[list[int], list[float]]:
@@ -34,61 +127,388 @@ def history(tracking_uri: str, run_id: str, key: str) -> tuple[list[int], list[f
     return [m.step for m in ms], [m.value for m in ms]
 
 
-def learning_curves(tracking_uri: str, run_id: str, games: list[str] | None = None, path: str | None = None):
-    """Figure: one panel per game, teacher training return and student eval on two y-axes."""
+def run_games(tracking_uri: str, run_id: str) -> list[str]:
+    tags = _client(tracking_uri).get_run(run_id).data.tags
+    return tags.get("games", "").split()
+
+
+def _episodes(client, run_id: str) -> dict[str, list[float]] | None:
+    import os
+
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = client.download_artifacts(run_id, "evaluation.json", tmp)
+            data = json.loads(Path(path).read_text())
+    except Exception:  # a run still training has none yet: the intervals are then left out
+        return None
+    return {g: list(r["scores"]) for g, r in data.get("games", {}).items() if r.get("scores")}
+
+
+def load_run(tracking_uri: str, run_id: str, require_eval: bool = True) -> RunRecord:
+    from mlflow.exceptions import MlflowException
+
+    from byot_ray.runtime.connect import redact
+
+    client = _client(tracking_uri)
+    try:
+        run = client.get_run(run_id)
+    except MlflowException:
+        raise ReportError(f"unknown run id {run_id!r} in the store {redact(tracking_uri)}") from None
+    games = run.data.tags.get("games", "").split()
+    if not games:
+        raise ReportError(f"run {run_id} ({run.info.run_name}) is not a byot_ray run: it has no 'games' tag")
+    if require_eval and not any(f"eval/score/{g}" in run.data.metrics for g in games):
+        raise ReportError(f"run {run_id} ({run.info.run_name}) has no evaluation yet")
+    return RunRecord(tracking_uri=tracking_uri, run_id=run_id, run_name=run.info.run_name or run_id,
+                     algo=run.data.tags.get("algo", run.data.params.get("algo", "?")), games=games,
+                     metrics=dict(run.data.metrics), params=dict(run.data.params),
+                     episodes=_episodes(client, run_id))
+
+
+def experiment_run_ids(tracking_uri: str, experiment: str) -> list[str]:
+    """Every run of an experiment, oldest first (a run without evaluation is skipped)."""
+    from byot_ray.runtime.connect import redact
+
+    client = _client(tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        raise ReportError(f"no experiment named {experiment!r} in the store {redact(tracking_uri)}")
+    runs = client.search_runs([exp.experiment_id], order_by=["attributes.start_time ASC"],
+                              max_results=1000)
+    if not runs:
+        raise ReportError(f"experiment {experiment!r} has no runs")
+    with_eval = [r.info.run_id for r in runs
+                 if any(k.startswith("eval/score/") for k in r.data.metrics)]
+    if not with_eval:
+        raise ReportError(f"experiment {experiment!r} has no run with an evaluation yet")
+    return with_eval
+
+
+def _labels(runs: list[RunRecord]) -> None:
+    """Label = the run name's base (``<config>-<algo>-seed<k>``), made unique by the id."""
+    bases = [r.run_name.split("/")[0] for r in runs]
+    for r, base in zip(runs, bases):
+        r.label = base if bases.count(base) == 1 else f"{base} ({r.run_id[:6]})"
+    seen: dict[str, int] = {}
+    for r in runs:
+        r.index_in_method = seen.get(r.algo, 0)
+        seen[r.algo] = r.index_in_method + 1
+
+
+def load_runs(tracking_uri: str, run_ids: list[str] | None = None,
+              experiment: str | None = None) -> list[RunRecord]:
+    """The runs of a report, refusing runs of different suites (naming them)."""
+    ids = list(run_ids or [])
+    if experiment:
+        ids += [i for i in experiment_run_ids(tracking_uri, experiment) if i not in ids]
+    if not ids:
+        raise ReportError("no runs given: pass --run-id or --experiment")
+    runs = [load_run(tracking_uri, i) for i in dict.fromkeys(ids)]
+    suites: dict[str, list[str]] = {}
+    for r in runs:
+        suites.setdefault(r.suite, []).append(r.run_id[:8])
+    if len(suites) > 1:
+        detail = "; ".join(f"{s} (runs {', '.join(ids)})" for s, ids in suites.items())
+        raise ReportError(f"runs of different suites cannot be compared: {detail}")
+    _labels(runs)
+    return runs
+
+
+# ----------------------------------------------------------------------------- statistics
+
+
+def aggregate_estimates(runs: list[RunRecord], reps: int = 2000, seed: int = 0) -> list[dict]:
+    """Per run, and per method with several runs (its seeds), each aggregate's point and
+    95% interval: {"label", "method", "runs", stat: (point, lo, hi)}.
+
+    A run: the point is the logged ``eval/<norm>_<stat>``, the interval a bootstrap over
+    its evaluation episodes per game (``metrics.episode_bootstrap_ci``; NaN without the
+    episodes). Several runs of one method: rliable's stratified bootstrap over runs."""
+    norm = runs[0].norm
+    out = []
+    for r in runs:
+        row = {"label": r.label, "method": r.algo, "runs": 1, "index": r.index_in_method}
+        episodes = r.normalised_episodes()
+        for i, stat in enumerate(metrics.AGGREGATES):
+            point = r.metrics.get(f"eval/{norm}_{stat}", math.nan)
+            lo = hi = math.nan
+            if episodes:
+                _, lo, hi = metrics.episode_bootstrap_ci(episodes, stat, reps=reps, seed=seed + i)
+            row[stat] = (point, lo, hi)
+        out.append(row)
+    by_method: dict[str, list[RunRecord]] = {}
+    for r in runs:
+        by_method.setdefault(r.algo, []).append(r)
+    for method, group in by_method.items():
+        if len(group) < 2:
+            continue
+        scores = {g: [r.normalised(g) for r in group] for g in group[0].games}
+        if any(not np.all(np.isfinite(v)) for v in scores.values()):
+            continue
+        ci = metrics.aggregate_with_ci(scores, reps=reps, seed=seed)
+        out.append({"label": f"{method} ({len(group)} runs)", "method": method, "runs": len(group),
+                    "index": 0, **{s: (ci[s]["point"], *ci[s]["ci"]) for s in metrics.AGGREGATES}})
+    return out
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def _plt():
     import matplotlib
 
-    matplotlib.use("Agg")
+    if not _in_notebook():  # scripts and the report: files only
+        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    games = games or run_games(tracking_uri, run_id)
-    cols = min(5, len(games))
-    rows = math.ceil(len(games) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.8 * rows), squeeze=False)
-    for ax, game in zip(axes.flat, games):
-        s, v = history(tracking_uri, run_id, f"train/return/{game}")
-        ax.plot(s, v, color="tab:blue", label="teachers (train)")
+    return plt
+
+
+def _in_notebook() -> bool:
+    import sys
+
+    return "ipykernel" in sys.modules
+
+
+def _finish(fig, path):
+    if path:
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+    return fig
+
+
+def aggregates_figure(runs: list[RunRecord], path: str | Path | None = None, reps: int = 2000):
+    """Paper Fig. 2/3: each aggregate a panel, each run (and each method's runs together)
+    a horizontal bar with its 95% interval."""
+    plt = _plt()
+    est = aggregate_estimates(runs, reps=reps)
+    norm = runs[0].norm
+    fig, axes = plt.subplots(1, 4, figsize=(13, 0.6 * len(est) + 1.8), sharey=True, squeeze=False)
+    y = np.arange(len(est))[::-1]
+    for ax, stat in zip(axes[0], metrics.AGGREGATES):
+        for yi, e in zip(y, est):
+            p, lo, hi = (100 * v for v in e[stat])
+            err = None if math.isnan(lo) else [[p - lo], [hi - p]]
+            ax.barh(yi, p, color=method_color(e["method"]), hatch=_HATCHES[e["index"] % len(_HATCHES)],
+                    edgecolor="white", alpha=1.0 if e["runs"] == 1 else 0.75)
+            if err is not None:
+                ax.errorbar(p, yi, xerr=err, color="black", capsize=4, lw=1.2)
+        ax.set_title(stat.replace("_", " ").replace("iqm", "IQM").capitalize()
+                     if stat != "iqm" else "IQM")
+        ax.set_xlabel(NORM_LABEL[norm])
+        ax.axvline(100, color="gray", lw=0.8, ls=":")
+        ax.grid(axis="x", alpha=0.3)
+    axes[0][0].set_yticks(y, [e["label"] for e in est])
+    fig.suptitle(f"Aggregate {norm.upper()} over {len(runs[0].games)} games ({runs[0].suite}) "
+                 "with 95% stratified-bootstrap intervals")
+    fig.text(0.5, 0.01, "one run: its evaluation episodes resampled per game; a method's runs together: "
+                        "runs resampled per game (rliable)", ha="center", fontsize=8, color="dimgray")
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return _finish(fig, path)
+
+
+def per_game_figure(runs: list[RunRecord], path: str | Path | None = None):
+    """Paper Fig. 4: the normalised score per game, runs side by side, and the experts
+    (Atari: the paper's single-game PPO experts; MinAtar: ours, 100% by definition)."""
+    from byot_ray import references
+
+    plt = _plt()
+    games, norm = runs[0].games, runs[0].norm
+    experts = {}
+    if norm == "hns":
+        paper = references.paper_scores("ppo_expert")
+        for g in games:
+            try:
+                key = references.canonical_game(g)
+                if key in paper:
+                    experts[g] = references.human_normalized(key, paper[key])
+            except KeyError:
+                pass
+    bars = len(runs) + (1 if experts else 0)
+    height = 0.8 / bars
+    fig, ax = plt.subplots(figsize=(8, max(3.0, 1.2 + len(games) * (0.25 + 0.18 * bars))))
+    y = np.arange(len(games))[::-1]
+    for k, r in enumerate(runs):
+        ax.barh(y + (bars / 2 - k - 0.5) * height, [100 * r.normalised(g) for g in games], height,
+                color=method_color(r.algo), hatch=_HATCHES[r.index_in_method % len(_HATCHES)],
+                edgecolor="white", label=r.label)
+    if experts:
+        ax.barh(y + (bars / 2 - len(runs) - 0.5) * height, [100 * experts.get(g, np.nan) for g in games],
+                height, color=method_color("paper:ppo_expert"), label="PPO expert (paper)")
+        ax.set_xscale("symlog", linthresh=100)
+        ax.axvline(100, color="gray", lw=0.8, ls=":", label="human")
+    else:
+        ax.axvline(100, color=method_color("expert"), lw=1.2, ls="--", label="single-game PPO expert")
+    ax.axvline(0, color="gray", lw=0.6)
+    ax.set_yticks(y, games)
+    ax.set_xlabel(NORM_LABEL[norm])
+    ax.set_title(f"Per-game {norm.upper()} at the last evaluation, against the experts")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=8)
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+def curves_figure(runs: list[RunRecord], path: str | Path | None = None):
+    """Paper Fig. 9/10: per game the teachers' training return (left axis, solid) and the
+    student's evaluation score (right axis, markers); last panel the aggregate IQM."""
+    plt = _plt()
+    games, norm = runs[0].games, runs[0].norm
+    panels = len(games) + 1
+    cols = min(4, panels)
+    rows = math.ceil(panels / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows + 0.6), squeeze=False)
+    flat = list(axes.flat)
+    for ax, game in zip(flat, games):
+        twin = ax.twinx()
+        for r in runs:
+            c, ls = method_color(r.algo), _LINESTYLES[r.index_in_method % len(_LINESTYLES)]
+            s, v = r.history(f"train/return/{game}")
+            ax.plot(s, v, color=c, ls=ls, alpha=0.45, lw=1.2)
+            s, v = r.history(f"eval/score/{game}")
+            twin.plot(s, v, color=c, ls=ls, marker="o", ms=3.5, lw=1.6)
         ax.set_title(game)
         ax.set_xlabel("env steps per game")
-        ax.tick_params(axis="y", labelcolor="tab:blue")
-        twin = ax.twinx()
-        s, v = history(tracking_uri, run_id, f"eval/score/{game}")
-        twin.plot(s, v, color="tab:red", marker="o", ms=3, label="student (eval)")
-        twin.tick_params(axis="y", labelcolor="tab:red")
-    for ax in list(axes.flat)[len(games):]:
-        ax.axis("off")
-    fig.legend(["teachers' training return", "student's evaluation score"], loc="lower center", ncol=2)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
-    if path:
-        fig.savefig(path, dpi=110)
-    return fig
+        ax.set_ylabel("teachers' training return", fontsize=8)
+        twin.set_ylabel("student's evaluation score", fontsize=8)
+    ax = flat[len(games)]
+    for r in runs:
+        s, v = r.history(f"eval/{norm}_iqm")
+        ax.plot(s, [100 * x for x in v], color=method_color(r.algo),
+                ls=_LINESTYLES[r.index_in_method % len(_LINESTYLES)], marker="o", ms=3.5, label=r.label)
+    ax.set_title(f"student IQM {norm.upper()}")
+    ax.set_xlabel("env steps per game")
+    ax.set_ylabel(NORM_LABEL[norm], fontsize=8)
+    for extra in flat[panels:]:
+        extra.axis("off")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=method_color(r.algo), ls=_LINESTYLES[r.index_in_method % len(_LINESTYLES)],
+                      label=r.label) for r in runs]
+    life = ", episodic life" if norm == "hns" else ""
+    handles += [Line2D([], [], color="gray", alpha=0.45, label=f"teachers' training return (left axis{life})"),
+                Line2D([], [], color="gray", marker="o", ms=3.5, label="student's evaluation score (right axis)")]
+    fig.legend(handles=handles, loc="lower center", ncol=min(4, len(handles)), fontsize=8)
+    fig.suptitle("Learning curves")
+    fig.tight_layout(rect=(0, 0.04 + 0.03 * math.ceil(len(handles) / 4), 1, 1))
+    return _finish(fig, path)
+
+
+def time_profile(run: RunRecord) -> dict[str, list[float]]:
+    """Per iteration: env steps and seconds of each phase; "other" is the rest of
+    ``perf/iteration_s``. Evaluation runs beside the next iteration when
+    ``eval.overlap`` is on, so it is kept apart from the stacked parts."""
+    steps, total = run.history("perf/iteration_s")
+    out = {"steps": list(steps), "iteration": list(total)}
+    parts_sum = np.zeros(len(steps))
+    for key, name in PERF_PARTS:
+        s, v = run.history(key)
+        by_step = dict(zip(s, v))
+        out[name] = [by_step.get(st, 0.0) for st in steps]
+        parts_sum += np.array(out[name])
+    out["other"] = list(np.maximum(np.array(total) - parts_sum, 0.0))
+    s, v = run.history("perf/eval_s")
+    by_step = dict(zip(s, v))
+    out["evaluation"] = [by_step.get(st, math.nan) for st in steps]
+    return out
+
+
+def time_profile_figure(runs: list[RunRecord], path: str | Path | None = None):
+    """Time per iteration, one panel per run: fine-tuning, shipping, distillation and the
+    rest stacked; evaluation beside them."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 3.6), squeeze=False, sharey=True)
+    colors = {"fine-tuning": "#4c72b0", "shipping": "#dd8452", "distillation": "#55a868",
+              "other": "#cccccc", "evaluation": "#c44e52"}
+    for ax, r in zip(axes[0], runs):
+        prof = time_profile(r)
+        x = np.arange(len(prof["steps"]))
+        bottom = np.zeros(len(x))
+        for name in [n for _, n in PERF_PARTS] + ["other"]:
+            ax.bar(x - 0.2, prof[name], 0.4, bottom=bottom, color=colors[name], label=name)
+            bottom += np.array(prof[name])
+        overlap = r.params.get("eval.overlap", "True") == "True"
+        ax.bar(x + 0.2, prof["evaluation"], 0.4, color=colors["evaluation"],
+               label="evaluation" + (" (beside the next iteration)" if overlap else ""))
+        ax.set_xticks(x, [f"{s:,}" for s in prof["steps"]], rotation=30, fontsize=7)
+        ax.set_xlabel("env steps per game (end of iteration)")
+        ax.set_title(f"{r.label}: {np.mean(prof['iteration']) if prof['iteration'] else math.nan:.1f} s "
+                     "per iteration", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("seconds")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=8)
+    fig.suptitle("Time per iteration by phase")
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    return _finish(fig, path)
+
+
+def performance_profile_figure(runs: list[RunRecord], path: str | Path | None = None,
+                               reps: int = 2000):
+    """rliable's performance profile: the fraction of games whose normalised score is
+    above tau, per run; a method with several runs gets its 95% stratified-bootstrap band."""
+    plt = _plt()
+    norm = runs[0].norm
+    scores = {r.run_id: np.array([r.normalised(g) for g in r.games]) for r in runs}
+    top = max(1.0, max(float(np.nanmax(v)) for v in scores.values()))
+    taus = np.linspace(min(0.0, min(float(np.nanmin(v)) for v in scores.values())), top * 1.05, 201)
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for r in runs:
+        v = scores[r.run_id]
+        v = v[np.isfinite(v)]
+        if v.size:
+            ax.step(100 * taus, metrics.performance_profile(v, taus), where="post", color=method_color(r.algo),
+                    ls=_LINESTYLES[r.index_in_method % len(_LINESTYLES)], label=r.label)
+    by_method: dict[str, list[RunRecord]] = {}
+    for r in runs:
+        by_method.setdefault(r.algo, []).append(r)
+    for method, group in by_method.items():
+        if len(group) < 2:
+            continue
+        x = np.array([[r.normalised(g) for g in group[0].games] for r in group])
+        if not np.all(np.isfinite(x)):
+            continue
+        lo, hi = metrics.performance_profile_ci(x, taus, reps=reps)
+        ax.fill_between(100 * taus, lo, hi, step="post", color=method_color(method), alpha=0.2,
+                        label=f"{method}: 95% interval over {len(group)} runs")
+    ax.set_xlabel(f"{NORM_LABEL[norm]} threshold \u03c4")
+    ax.set_ylabel(f"fraction of games with {norm.upper()} > \u03c4")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("Performance profile")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+# ----------------------------------------------------------------------------- one run (notebook)
+
+
+def learning_curves(tracking_uri: str, run_id: str, games: list[str] | None = None, path: str | None = None):
+    """:func:`curves_figure` of one run."""
+    return curves_figure([load_run(tracking_uri, run_id)], path)
 
 
 def aggregate_curve(tracking_uri: str, run_id: str, norm: str | None = None, path: str | None = None):
     """Figure: the student's IQM (and median) of the normalised score over env steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     games = run_games(tracking_uri, run_id)
     norm = norm or norm_name(games)
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    for stat in ("iqm", "median"):
+    for stat, ls in (("iqm", "-"), ("median", "--")):
         s, v = history(tracking_uri, run_id, f"eval/{norm}_{stat}")
-        ax.plot(s, [100 * x for x in v], marker="o", ms=3, label=stat.upper())
+        ax.plot(s, [100 * x for x in v], marker="o", ms=3, ls=ls, label=stat.upper())
     ax.set_xlabel("env steps per game")
-    ax.set_ylabel(f"{norm.upper()} (%)")
+    ax.set_ylabel(NORM_LABEL[norm])
+    ax.set_title("Student's aggregate score")
     ax.legend()
     fig.tight_layout()
-    if path:
-        fig.savefig(path, dpi=110)
-    return fig
+    return _finish(fig, path)
 
 
 def results_table(tracking_uri: str, run_id: str, column: str = "online_byot") -> str:
-    """Markdown: our last evaluation score per game next to the paper's column (Atari)."""
-    games = run_games(tracking_uri, run_id)
-    run = _client(tracking_uri).get_run(run_id)
-    ours = {g: run.data.metrics[f"eval/score/{g}"] for g in games if f"eval/score/{g}" in run.data.metrics}
-    return paper_tables.paper_table_markdown(ours, column)
+    """Markdown: the per-game table of one run (see ``byot_ray.report.per_game_markdown``)."""
+    from byot_ray.report import per_game_markdown, per_game_table
+
+    runs = load_runs(tracking_uri, [run_id])
+    return per_game_markdown(runs, per_game_table(runs))

@@ -182,6 +182,9 @@ class MLflowConfig:
     tracking_uri: str | None = None  # else $MLFLOW_TRACKING_URI, else sqlite:///mlruns/mlflow.db
     experiment: str = "byot_ray"
     run_name: str | None = None
+    # at the end of a run, write its report (python -m byot_ray.report: per-game table and
+    # figures) into <run folder>/report and log it as the run's report/ artifacts
+    report: bool = True
 
 
 @dataclass

@@ -172,3 +172,67 @@ def aggregate_with_ci(scores: Mapping[str, Sequence[float]], reps: int = 2000,
         out[stat] = {"point": p, "ci": [lo, hi]}
     return out
 
+
+
+# ---------------------------------------------------------------------------------------
+# one run: intervals over its evaluation episodes
+# ---------------------------------------------------------------------------------------
+def episode_bootstrap_ci(episodes: Mapping[str, Sequence[float]], statistic="iqm",
+                         reps: int = 2000, confidence: float = 0.95, seed: int = 0
+                         ) -> tuple[float, float, float]:
+    """(point, lo, hi) of an aggregate of one run whose games each have several episodes.
+
+    With one seed, rliable's resampling of runs has nothing to resample; what is uncertain
+    is each game's mean over its episodes. So each game is its own stratum: a replicate
+    resamples that game's episodes with replacement, takes their mean, and applies
+    ``statistic`` to the per-game means. The point estimate is ``statistic`` of the
+    per-game means, the number logged as ``eval/<norm>_<stat>``. ``episodes``:
+    {game: [normalised score per episode]}; games may have different episode counts.
+    """
+    if not 0.0 < confidence < 1.0:
+        raise ValueError("confidence must be in (0, 1)")
+    if not episodes:
+        raise ValueError("no scores given")
+    fn, _ = _statistic_fn(statistic)
+    cols = [np.asarray(v, dtype=float).ravel() for v in episodes.values()]
+    if any(c.size == 0 or not np.all(np.isfinite(c)) for c in cols):
+        bad = [g for g, c in zip(episodes, cols) if c.size == 0 or not np.all(np.isfinite(c))]
+        raise ValueError(f"games without finite episode scores: {bad}")
+    point = float(fn(np.array([[c.mean() for c in cols]])))
+    rng = np.random.default_rng(seed)
+    means = np.stack([c[rng.integers(0, c.size, size=(int(reps), c.size))].mean(axis=1)
+                      for c in cols], axis=1)  # [reps, games]
+    dist = np.array([float(fn(m[None, :])) for m in means]) if callable(statistic) \
+        else fn(means[:, None, :])
+    alpha = 100.0 * (1.0 - confidence) / 2.0
+    lo, hi = np.percentile(dist, [alpha, 100.0 - alpha])
+    return point, float(lo), float(hi)
+
+
+# ---------------------------------------------------------------------------------------
+# performance profiles (rliable's score distributions)
+# ---------------------------------------------------------------------------------------
+def performance_profile(scores, taus: Sequence[float]) -> np.ndarray:
+    """Fraction of all (run, game) normalised scores above each threshold in ``taus``:
+    rliable's ``score_distributions`` (``create_performance_profile`` default), the
+    paper-style "fraction of games with score > tau" when there is one run."""
+    x, _ = _as_matrix(scores)
+    t = np.asarray(taus, dtype=float)
+    return (x[None, :, :] > t[:, None, None]).mean(axis=(1, 2))
+
+
+def performance_profile_ci(scores, taus: Sequence[float], reps: int = 2000,
+                           confidence: float = 0.95, seed: int = 0
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) [len(taus)] percentile stratified-bootstrap band of
+    :func:`performance_profile` (runs resampled per game, as rliable does)."""
+    x, _ = _as_matrix(scores)
+    n, m = x.shape
+    t = np.asarray(taus, dtype=float)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(int(reps), n, m))
+    resampled = x[idx, np.arange(m)]  # [reps, n, m]
+    dist = (resampled[:, None, :, :] > t[None, :, None, None]).mean(axis=(2, 3))  # [reps, taus]
+    alpha = 100.0 * (1.0 - confidence) / 2.0
+    lo, hi = np.percentile(dist, [alpha, 100.0 - alpha], axis=0)
+    return lo, hi

@@ -314,9 +314,27 @@ class RunSession:
 
     # ----------------------------------------------------------------- the end
 
+    def write_report(self) -> Path | None:
+        """The run's report (``byot_ray.report``) into ``<run folder>/report``, also logged as
+        its ``report/`` artifacts. A report that fails is said and does not fail the run."""
+        from byot_ray.report import write_report
+        from byot_ray.runtime.connect import redact
+
+        out = self.run_dir / "report"
+        again = (f"python -m byot_ray.report --run-id {self.tracker.run_id} "
+                 f"--tracking-uri {redact(self.tracker.uri)} --out DIR")
+        try:
+            write_report(self.tracker.uri, [self.tracker.run_id], out)
+        except Exception as exc:  # the results are already stored; the figures are extra
+            self.say(f"report not written ({type(exc).__name__}: {exc}); make it later with {again}")
+            return None
+        self.say(f"report: {out} (per_game.md and figures; again with {again})")
+        return out
+
     def finish(self) -> dict:
         from byot_ray.report import format_table, results_rows, write_csv
         from byot_ray.runtime.connect import redact
+        from byot_ray.runtime.tracking import ui_hint
 
         rows, agg = results_rows(self.games, self.state.eval_scores, self.state.train_returns,
                                  self.state.eval_ci)
@@ -332,8 +350,11 @@ class RunSession:
         (self.run_dir / "DONE").write_text(datetime.now(timezone.utc).isoformat())
         self.tracker.finish()
         self.say(f"run folder {self.run_dir}; MLflow run {self.tracker.run_id} at {redact(self.tracker.uri)}")
+        report_dir = self.write_report() if self.cfg.mlflow.report else None
+        self.say(ui_hint(self.tracker.uri, self.tracker.run.info.experiment_id))
         out = {"rows": rows, "aggregates": agg, "run_dir": str(self.run_dir),
                "mlflow_run_id": self.tracker.run_id, "iterations": self.state.iteration,
-               "env_steps_per_game": self.state.env_steps_per_game, "tracking_uri": self.tracker.uri}
+               "env_steps_per_game": self.state.env_steps_per_game, "tracking_uri": self.tracker.uri,
+               "report_dir": str(report_dir) if report_dir else None}
         self.tracker = None
         return out

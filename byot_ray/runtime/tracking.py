@@ -15,6 +15,15 @@ from typing import Any
 from byot_ray.config import Config, flatten, to_dict
 
 DEFAULT_STORE = Path("mlruns")
+#: MLflow 3 opens an experiment without a kind in its GenAI view ("Evaluations", traces);
+#: this kind opens it on the "Model training" view: the runs table and the metric charts.
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_TAGS = {EXPERIMENT_KIND_TAG: "custom_model_development",
+                   "mlflow.note.content": (
+                       "byot_ray runs. Compare first: eval/hns_iqm or eval/ens_iqm (aggregate "
+                       "normalised score, step = env steps per game) and the per-game eval/hns/<game> "
+                       "or eval/ens/<game>; figures and the per-game table are each run's report/ "
+                       "artifacts (python -m byot_ray.report).")}
 
 
 def tracking_uri(cfg: Config) -> str:
@@ -40,9 +49,13 @@ class Tracker:
             artifact_location = None
             if self.uri.startswith("sqlite:///") and not os.environ.get("MLFLOW_TRACKING_URI"):
                 artifact_location = (Path(self.uri[len("sqlite:///"):]).parent / "artifacts").as_uri()
-            exp_id = mlflow.create_experiment(cfg.mlflow.experiment, artifact_location=artifact_location)
+            exp_id = mlflow.create_experiment(cfg.mlflow.experiment, artifact_location=artifact_location,
+                                              tags=EXPERIMENT_TAGS)
         else:
             exp_id = exp.experiment_id
+            missing = {k: v for k, v in EXPERIMENT_TAGS.items() if k not in exp.tags}
+            for k, v in missing.items():  # a store made before these tags
+                mlflow.tracking.MlflowClient(self.uri).set_experiment_tag(exp_id, k, v)
         self.last_steps: dict[str, int] | None = None  # resumed: key -> last step already logged
         if run_id is not None:
             self.run = mlflow.start_run(run_id=run_id)
@@ -83,6 +96,22 @@ class Tracker:
 
     def finish(self, status: str = "FINISHED") -> None:
         self.mlflow.end_run(status=status)
+
+
+def ui_link(base_url: str, experiment_id: str) -> str:
+    """The MLflow UI address of an experiment on its "Model training" view (MLflow 3.18's
+    per-browser GenAI/Model training switch otherwise wins over the experiment's kind)."""
+    return f"{base_url.rstrip('/')}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+
+
+def ui_hint(uri: str, experiment_id: str) -> str:
+    """How to look at a run's experiment in the MLflow UI, for the end of a run."""
+    from byot_ray.runtime.connect import redact
+
+    if uri.startswith(("http://", "https://")):
+        return f"MLflow UI: {ui_link(redact(uri), experiment_id)}"
+    return (f"MLflow UI: mlflow ui --backend-store-uri {redact(uri)} --host 127.0.0.1, then "
+            f"{ui_link('http://127.0.0.1:5000', experiment_id)}")
 
 
 def require_run(uri: str, run_id: str, run_dir) -> None:
