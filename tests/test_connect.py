@@ -51,6 +51,47 @@ def test_a_closed_port_is_refused_within_the_deadline():
     assert time.perf_counter() - t < 5
 
 
+def test_an_address_that_never_answers_is_refused_within_the_deadline():
+    """A port whose listen queue is full drops new connections without a reply (as a
+    firewalled host does): the probe gives up at its deadline instead of hanging."""
+    import threading
+
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(0)
+        port = server.getsockname()[1]
+        fillers = []
+        for _ in range(4):  # fill the accept queue (never accepted)
+            s = socket.socket()
+            s.setblocking(False)
+            s.connect_ex(("127.0.0.1", port))
+            fillers.append(s)
+        errors = []
+
+        def run_probe():
+            try:
+                probe(f"127.0.0.1:{port}", "Ray cluster", 1.0, 6379)
+            except UnreachableError as exc:
+                errors.append(str(exc))
+
+        t = time.perf_counter()
+        thread = threading.Thread(target=run_probe, daemon=True)
+        thread.start()
+        thread.join(timeout=10)
+        try:
+            assert not thread.is_alive(), "the probe did not give up within 10 s"
+            assert time.perf_counter() - t < 5
+            assert errors and f"Ray cluster 127.0.0.1:{port} is unreachable" in errors[0] and "within 1 s" in errors[0]
+        finally:
+            for s in fillers:
+                s.close()
+
+
+def test_the_default_connect_deadline_is_at_most_30_s():
+    assert 0 < load_config(ROOT / "configs/default.yaml").runtime.connect_timeout_s <= 30
+    assert 0 < load_config(ROOT / "configs/smoke.yaml").runtime.connect_timeout_s <= 30
+
+
 def test_an_unreachable_ray_address_is_an_error_naming_it(tmp_path):
     port = _closed_port()
     t = time.perf_counter()

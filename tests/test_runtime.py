@@ -158,17 +158,21 @@ def test_an_evaluation_in_flight_when_the_driver_dies_is_not_lost(tmp_path):
 
 
 def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
-    from byot_ray.config import to_dict
+    from byot_ray.algorithms.byot import BYOT
     from byot_ray.models import build_model
+    from byot_ray.runtime.actors import Actors
     from byot_ray.runtime.common import ModelShape
-    from byot_ray.runtime.teacher import Teacher
+    from byot_ray.runtime.connect import alive_nodes
+    from byot_ray.runtime.planner import plan_resources, reserve
 
     cfg = _cfg(tmp_path)
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="ERROR")
     try:
         shape = ModelShape((10, 10, 10), 6, 1)
-        actor = ray.remote(Teacher).options(num_cpus=0.5, max_restarts=3, max_task_retries=3).remote(
-            "breakout", 0, to_dict(cfg), shape, 0, 1)
+        plan = plan_resources(alive_nodes(), 1, cfg.runtime)
+        actors = Actors(cfg, ["breakout"], shape, plan, reserve(plan, 60), tag="byot_ray-teacher-test",
+                        algorithm=BYOT)
+        actor = actors.per_game[0]  # the teacher as a run places it, with the run's restart options
         ray.get(actor.ping.remote())
         student = build_model("minatar_cnn", (10, 10, 10), 6).state_dict()
         metrics_ref, table_ref = actor.finetune.options(num_returns=2).remote(student, 150)
@@ -260,6 +264,56 @@ def test_a_crashed_actor_is_restored_counted_and_said(tmp_path, capfd, victim):
         assert run.data.metrics["fault/teacher_restarts"] == 1
         assert run.data.metrics["fault/distiller_restores"] == 0
     assert out["env_steps_per_game"] == 1280 and out["iterations"] == 5
+
+
+# The driver for the test below: BYOT whose distiller is killed (as in the test above) after the
+# first checkpoint, just before the second distillation, and which waits until Ray has
+# restarted it empty, so that the distillation call reaches the fresh actor and fails with
+# StudentLost (a distiller still restarting fails with ActorUnavailableError instead).
+_KILL_THE_DISTILLER_THEN_RUN = """
+import sys, time
+import ray
+from byot_ray import main
+from byot_ray.algorithms.byot import BYOT
+
+distill, killed = BYOT.distill, []
+
+def distill_after_a_kill(self, final_batches):
+    if not killed and self.run.state.iteration >= 1:  # iteration 1 is checkpointed
+        killed.append(True)
+        ray.kill(self.central, no_restart=False)  # Ray restarts it empty
+        deadline = time.time() + 180
+        while True:
+            try:  # answered by the restarted process, which holds no student yet
+                if not ray.get(self.central.__ray_call__.remote(lambda actor: actor.live)):
+                    break
+            except ray.exceptions.RayActorError:  # still restarting
+                pass
+            if time.time() > deadline:
+                raise TimeoutError("the distiller was not restarted within 180 s")
+            time.sleep(0.2)
+        print("[test] the distiller was killed and restarted", flush=True)
+    return distill(self, final_batches)
+
+BYOT.distill = distill_after_a_kill
+sys.exit(main.cli(sys.argv[1:]))
+"""
+
+
+def test_a_restored_distiller_leaves_no_unhandled_error_on_stderr(tmp_path):
+    """A distillation call that fails (StudentLost) fails in both of its returns; the
+    weights return, never fetched, used to be reported by Ray as an "Unhandled error ...
+    StudentLost" traceback on stderr when it was dropped (``algorithms.base.get_outputs``)."""
+    r = subprocess.run([sys.executable, "-c", _KILL_THE_DISTILLER_THEN_RUN, "--config", "configs/smoke.yaml",
+                        "--no-progress", f"output_dir={tmp_path / 'runs'}",
+                        f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "runtime.num_cpus=2",
+                        "env_steps_per_game=768", "eval.every_iterations=5", "games=[breakout, asterix]"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=400)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "[test] the distiller was killed and restarted" in r.stdout
+    assert "the central actor failed (RayTaskError(StudentLost))" in r.stdout  # the path under test
+    assert "restores so far: 1" in r.stdout
+    assert "Unhandled error" not in r.stderr and "StudentLost" not in r.stderr, r.stderr[-3000:]
 
 
 def test_runs_on_an_existing_cluster_given_by_ray_address(tmp_path):
