@@ -45,7 +45,6 @@ _LINESTYLES = ["-", "--", ":", "-."]
 NORM_LABEL = {"hns": "human-normalised score (%)", "ens": "expert-normalised score (%)"}
 PERF_PARTS = (("perf/finetune_s", "fine-tuning"), ("perf/ship_s", "shipping"),
               ("perf/distill_s", "distillation"))
-PAPER_BASELINES = ("online_byot", "pcgrad_a2c", "mt_impala", "offline_byot", "mgdt", "scaled_ql")
 
 
 class ReportError(ValueError):

@@ -101,6 +101,8 @@ def write_csv(path: str | Path, rows: list[dict]) -> Path:
 
 # ----------------------------------------------------------------------------- the report
 
+#: The paper's methods beside ours (Table VII online, Table VI offline), then its PPO experts.
+PAPER_BASELINES = ("online_byot", "pcgrad_a2c", "mt_impala", "offline_byot", "mgdt", "scaled_ql")
 #: Files a report writes, in the order they are made.
 REPORT_FILES = ("per_game.md", "per_game.csv", "aggregates.png", "per_game.png", "curves.png",
                 "profile.png", "performance_profile.png")
@@ -112,8 +114,6 @@ def _reference_columns(games: list[str]) -> dict[str, dict[str, float]]:
     if norm_name(games) == "ens":
         return {"random": references.minatar_reference_scores("random"),
                 "PPO expert (ours)": references.minatar_reference_scores("expert")}
-    from byot_ray.analysis import PAPER_BASELINES
-
     cols: dict[str, dict[str, float]] = {}
     for column in (*PAPER_BASELINES, "ppo_expert"):
         paper = references.paper_scores(column)

@@ -70,8 +70,10 @@ def test_tiny_atari_run_end_to_end(tmp_path):
                "envs.num_envs=4", "envs.eval_num_envs=2", "ppo.horizon=16", "finetune.updates=2",
                "distill.steps=2", "distill.minibatches=4", "eval.episodes=2", "eval.every_iterations=1",
                "envs.atari_train.max_episode_steps=20",  # so training episodes end (truncated)
-               "envs.atari_eval.max_episode_steps=50")  # and evaluation games too
+               "envs.atari_eval.max_episode_steps=50",  # and evaluation games too
+               "mlflow.report=false")  # the switch: no report at the end (tests/test_report.py has one)
     out = train(cfg, progress=False)
+    assert out["report_dir"] is None and not (Path(out["run_dir"]) / "report").exists()
     client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])
     for g in ("Pong", "Breakout"):
         assert {f"eval/score/{g}", f"eval/hns/{g}", f"train/return/{g}", f"distill/kl/{g}",

@@ -174,6 +174,7 @@ class RunSession:
             self.tracker = Tracker(cfg, run_id=self.state.mlflow_run_id,
                                    run_name=f"{self.base}/{self.run_dir.name}")
             self.state.mlflow_run_id = self.tracker.run_id
+            self.tracker.set_primary_metric(f"eval/{self.norm}_iqm")
             if self.tracker.resumed:
                 self.say(f"resuming {self.run_dir} at iteration {self.state.iteration} "
                          f"({self.state.env_steps_per_game:,} steps/game), MLflow run {self.tracker.run_id}")

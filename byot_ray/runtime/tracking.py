@@ -18,6 +18,7 @@ DEFAULT_STORE = Path("mlruns")
 #: MLflow 3 opens an experiment without a kind in its GenAI view ("Evaluations", traces);
 #: this kind opens it on the "Model training" view: the runs table and the metric charts.
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+PRIMARY_METRIC_TAG = "mlflow.experiment.primaryMetric.name"  # set per suite: eval/<hns|ens>_iqm
 EXPERIMENT_TAGS = {EXPERIMENT_KIND_TAG: "custom_model_development",
                    "mlflow.note.content": (
                        "byot_ray runs. Compare first: eval/hns_iqm or eval/ens_iqm (aggregate "
@@ -69,6 +70,14 @@ class Tracker:
             for i in range(0, len(items), 100):  # MLflow's batch limit
                 mlflow.log_params(dict(items[i:i + 100]))
         self.run_id = self.run.info.run_id
+
+    def set_primary_metric(self, key: str) -> None:
+        """The metric the MLflow UI puts first (its section leads the charts view), unless
+        the experiment already names one."""
+        client = self.mlflow.tracking.MlflowClient(self.uri)
+        exp_id = self.run.info.experiment_id
+        if PRIMARY_METRIC_TAG not in client.get_experiment(exp_id).tags:
+            client.set_experiment_tag(exp_id, PRIMARY_METRIC_TAG, key)
 
     def logged_until(self, key: str) -> int:
         """The last step at which ``key`` was logged before this process (resumed runs)."""

@@ -1,0 +1,242 @@
+"""The report (``python -m byot_ray.report``), the end-of-run report and the notebook,
+against one real smoke run (module fixture) and a few runs written straight to MLflow."""
+
+import csv
+import math
+import os
+from pathlib import Path
+
+import mlflow
+import pytest
+
+from byot_ray import report
+from byot_ray.algorithms.loop import train
+from byot_ray.config import ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parent.parent
+GAMES = ["breakout", "space_invaders"]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """One real training run (MinAtar breakout + space_invaders), with its report on."""
+    tmp = tmp_path_factory.mktemp("report")
+    cfg = load_config(ROOT / "configs/smoke.yaml", [
+        f"output_dir={tmp / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}",
+        "runtime.num_cpus=2", f"games=[{', '.join(GAMES)}]"])
+    out = train(cfg, progress=False)
+    out["tmp"] = tmp
+    return out
+
+
+def _client(uri):
+    return mlflow.tracking.MlflowClient(tracking_uri=uri)
+
+
+def _fake_run(uri, experiment, games, algo, scores=None, name=None):
+    """A run as byot_ray logs one (tags and last-evaluation metrics), without training."""
+    client = _client(uri)
+    exp = client.get_experiment_by_name(experiment)
+    exp_id = exp.experiment_id if exp else client.create_experiment(experiment)
+    run = client.create_run(exp_id, run_name=name or f"fake-{algo}-seed0/1",
+                            tags={"games": " ".join(games), "algo": algo})
+    for step, factor in ((256, 0.5), (512, 1.0)):
+        for g, s in (scores or {}).items():
+            client.log_metric(run.info.run_id, f"eval/score/{g}", s * factor, step=step)
+    client.set_terminated(run.info.run_id)
+    return run.info.run_id
+
+
+def _read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _check_files(folder):
+    for name in report.REPORT_FILES:
+        path = Path(folder) / name
+        assert path.exists() and path.stat().st_size > 0, name
+        if name.endswith(".png"):
+            data = path.read_bytes()
+            assert data.startswith(PNG_MAGIC) and len(data) > 10_000, name  # a drawn figure, not blank
+
+
+def test_training_run_writes_its_report_and_logs_it(smoke):
+    assert smoke["report_dir"] == str(Path(smoke["run_dir"]) / "report")
+    _check_files(smoke["report_dir"])
+    logged = {a.path for a in _client(smoke["tracking_uri"]).list_artifacts(smoke["mlflow_run_id"], "report")}
+    assert {f"report/{n}" for n in report.REPORT_FILES} <= logged
+
+
+def test_report_command_table_equals_the_mlflow_metrics(smoke, tmp_path, capsys):
+    uri, run_id = smoke["tracking_uri"], smoke["mlflow_run_id"]
+    out = tmp_path / "rep"
+    assert report.main(["--run-id", run_id, "--tracking-uri", uri, "--out", str(out)]) == 0
+    assert str(out.resolve()) in capsys.readouterr().out
+    _check_files(out)
+    metrics = _client(uri).get_run(run_id).data.metrics
+    rows = _read_csv(out / "per_game.csv")
+    label = "config-byot-seed0"
+    by_game = {r["game"]: r for r in rows}
+    for g in GAMES:
+        row = by_game[g]
+        assert float(row[f"{label} score"]) == metrics[f"eval/score/{g}"]
+        assert float(row[f"{label} ci_low"]) == metrics[f"eval/score_ci_low/{g}"]
+        assert float(row[f"{label} ci_high"]) == metrics[f"eval/score_ci_high/{g}"]
+        assert float(row[f"{label} ens"]) == metrics[f"eval/ens/{g}"]
+        assert float(row["random"]) < float(row["PPO expert (ours)"])  # the ENS references
+    for stat in ("iqm", "median", "mean", "capped_mean"):
+        assert float(by_game[f"ENS {stat}"][f"{label} ens"]) == metrics[f"eval/ens_{stat}"]
+    # the same numbers as the end-of-run results table
+    for r in smoke["rows"]:
+        assert float(by_game[r["game"]][f"{label} score"]) == r["eval_score"]
+    md = (out / "per_game.md").read_text()
+    for g in GAMES:
+        assert f"| {g} | {metrics[f'eval/score/{g}']:,.1f} [" in md
+        assert f"{100 * metrics[f'eval/ens/{g}']:.1f}%" in md
+    assert f"| **ENS iqm** |  | {100 * metrics['eval/ens_iqm']:.1f}% |" in md
+
+
+def test_runs_side_by_side_and_an_experiment(smoke, tmp_path):
+    """Two runs of the smoke experiment (the real one and one written to MLflow) compare in
+    one table and one set of figures; --experiment takes every run of it."""
+    uri = smoke["tracking_uri"]
+    other = _fake_run(uri, "byot_ray_smoke", GAMES, "pcgrad", {"breakout": 2.0, "space_invaders": 9.0})
+    client = _client(uri)
+    for g in GAMES:  # the normalised scores and aggregates, as the session logs them
+        s = client.get_run(other).data.metrics[f"eval/score/{g}"]
+        client.log_metric(other, f"eval/ens/{g}", report.normalizer(GAMES)(g, s), step=512)
+    for stat in ("iqm", "median", "mean", "capped_mean"):
+        client.log_metric(other, f"eval/ens_{stat}", 0.1, step=512)
+    out = tmp_path / "both"
+    paths = report.write_report(uri, [smoke["mlflow_run_id"], other], out, log_artifacts=False)
+    assert set(paths) == set(report.REPORT_FILES)
+    _check_files(out)
+    header = list(_read_csv(out / "per_game.csv")[0])
+    assert "config-byot-seed0 score" in header and "fake-pcgrad-seed0 score" in header
+    rows = {r["game"]: r for r in _read_csv(out / "per_game.csv")}
+    assert float(rows["breakout"]["fake-pcgrad-seed0 score"]) == 2.0
+    exp_out = tmp_path / "exp"
+    assert report.main(["--experiment", "byot_ray_smoke", "--tracking-uri", uri, "--out", str(exp_out),
+                        "--no-log"]) == 0
+    header = list(_read_csv(exp_out / "per_game.csv")[0])
+    assert "config-byot-seed0 score" in header and "fake-pcgrad-seed0 score" in header
+
+
+def _fails(capsys, argv, *words):
+    assert report.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+def test_bad_input_is_one_line_and_exit_code_2(smoke, tmp_path, capsys):
+    uri = smoke["tracking_uri"]
+    out = str(tmp_path / "bad")
+    _fails(capsys, ["--run-id", "0123456789abcdef", "--tracking-uri", uri, "--out", out],
+           "unknown run id", "0123456789abcdef")
+    _client(uri).create_experiment("nothing_yet")
+    _fails(capsys, ["--experiment", "nothing_yet", "--tracking-uri", uri, "--out", out], "nothing_yet", "no runs")
+    _fails(capsys, ["--experiment", "no_such_experiment", "--tracking-uri", uri, "--out", out],
+           "no_such_experiment")
+    fresh = _fake_run(uri, "fresh", GAMES, "byot", scores=None, name="fresh-byot-seed0/1")
+    _fails(capsys, ["--run-id", fresh, "--tracking-uri", uri, "--out", out], fresh, "no evaluation yet")
+    _fails(capsys, ["--run-id", smoke["mlflow_run_id"], "--tracking-uri", f"sqlite:///{tmp_path / 'none.db'}",
+                    "--out", out], "no MLflow store")
+    atari = _fake_run(uri, "atari", ["Pong", "Breakout"], "byot", {"Pong": -20.0, "Breakout": 2.0})
+    err = _fails(capsys, ["--run-id", smoke["mlflow_run_id"], "--run-id", atari, "--tracking-uri", uri,
+                          "--out", out], "different suites")
+    assert "minatar[breakout space_invaders]" in err and "atari[Pong Breakout]" in err
+    assert not (tmp_path / "bad" / "per_game.csv").exists()
+
+
+def test_atari_table_has_the_paper_columns(smoke, tmp_path):
+    """Atari: the paper's online BYOT, baselines, PPO expert, human and random columns."""
+    from byot_ray import references
+
+    uri = smoke["tracking_uri"]
+    games = ["Breakout", "Pong"]
+    run_id = _fake_run(uri, "atari_table", games, "byot", {"Breakout": 30.0, "Pong": -5.0})
+    client = _client(uri)
+    for g in games:
+        client.log_metric(run_id, f"eval/hns/{g}", references.human_normalized(g, client.get_run(run_id)
+                                                                              .data.metrics[f"eval/score/{g}"]), step=512)
+    out = tmp_path / "atari"
+    report.write_report(uri, [run_id], out, log_artifacts=False)
+    rows = {r["game"]: r for r in _read_csv(out / "per_game.csv")}
+    assert float(rows["Breakout"]["paper online_byot"]) == references.paper_scores("online_byot")["Breakout"]
+    assert float(rows["Breakout"]["paper ppo_expert"]) == references.paper_scores("ppo_expert")["Breakout"]
+    for col in ("paper pcgrad_a2c", "paper mt_impala", "paper offline_byot", "paper mgdt", "paper scaled_ql"):
+        assert col in rows["Breakout"]
+    assert (float(rows["Pong"]["human"]), float(rows["Pong"]["random"])) == references.human_random("Pong")
+    assert rows["Pong"]["paper online_byot"] == "nan"  # Pong is not in the paper's Atari-40
+    assert float(rows["Breakout"]["fake-byot-seed0 hns"]) == pytest.approx(references.human_normalized("Breakout", 30.0))
+    md = (out / "per_game.md").read_text()
+    assert "paper online_byot" in md and "| Breakout | 30.0 |" in md
+
+
+def test_experiment_opens_on_model_training(smoke):
+    from byot_ray.runtime.tracking import EXPERIMENT_KIND_TAG, ui_link
+
+    exp = _client(smoke["tracking_uri"]).get_experiment_by_name("byot_ray_smoke")
+    assert exp.tags[EXPERIMENT_KIND_TAG] == "custom_model_development"
+    assert "eval/ens_iqm" in exp.tags["mlflow.note.content"]
+    assert exp.tags["mlflow.experiment.primaryMetric.name"] == "eval/ens_iqm"  # its charts come first
+    assert ui_link("http://127.0.0.1:5000/", "7") == \
+        "http://127.0.0.1:5000/#/experiments/7/runs?workflowType=machine_learning"
+
+
+def test_report_switch_is_a_checked_config_key():
+    cfg = load_config(ROOT / "configs/smoke.yaml", ["mlflow.report=false"])
+    assert cfg.mlflow.report is False
+    assert load_config(ROOT / "configs/smoke.yaml").mlflow.report is True
+    with pytest.raises(ConfigError, match="mlflow.report"):
+        load_config(ROOT / "configs/smoke.yaml", ["mlflow.report=sometimes"])
+
+
+def test_notebook_executes_with_figures(smoke):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    nb = nbformat.read(ROOT / "notebooks" / "analysis.ipynb", as_version=4)
+    env = {"MLFLOW_TRACKING_URI": smoke["tracking_uri"], "BYOT_RUN_IDS": smoke["mlflow_run_id"]}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)  # the kernel inherits them
+    try:
+        nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                                resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    import base64
+
+    images, markdown = [], []
+    for cell in nb.cells:
+        for o in cell.get("outputs", []):
+            assert o.output_type != "error", o
+            data = o.get("data", {})
+            if "image/png" in data:
+                images.append(base64.b64decode(data["image/png"]))
+            if "text/markdown" in data:
+                markdown.append(data["text/markdown"])
+    kinds = [[(o.output_type, sorted(o.get("data", {}))) for o in c.get("outputs", [])] for c in nb.cells]
+    assert len(images) == 5, kinds
+    assert all(i.startswith(PNG_MAGIC) and len(i) > 10_000 for i in images)
+    assert any("breakout" in m and "ENS" in m for m in markdown)
+
+
+def test_episode_interval_known_answers():
+    from byot_ray import metrics
+
+    # every episode of a game scores the same: nothing to resample, the interval is the point
+    p, lo, hi = metrics.episode_bootstrap_ci({"a": [0.5] * 4, "b": [1.5] * 7}, "mean", reps=200)
+    assert p == lo == hi == 1.0
+    # one game: the mean's percentile interval over episodes brackets the mean, within the range
+    p, lo, hi = metrics.episode_bootstrap_ci({"a": [0.0, 1.0] * 50}, "mean", reps=4000)
+    assert p == 0.5 and 0.38 < lo < 0.45 and 0.55 < hi < 0.62
+    assert math.isclose(hi - p, p - lo, abs_tol=0.03)
