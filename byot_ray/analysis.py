@@ -342,7 +342,7 @@ def per_game_figure(runs: list[RunRecord], path: str | Path | None = None):
     ax.set_yticks(y, games)
     ax.set_xlabel(NORM_LABEL[norm])
     ax.set_title(f"Per-game {norm.upper()} at the last evaluation, against the experts")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=3, fontsize=8)
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
     return _finish(fig, path)
@@ -429,10 +429,12 @@ def time_profile_figure(runs: list[RunRecord], path: str | Path | None = None):
         overlap = r.params.get("eval.overlap", "True") == "True"
         ax.bar(x + 0.2, prof["evaluation"], 0.4, color=colors["evaluation"],
                label="evaluation" + (" (beside the next iteration)" if overlap else ""))
+        top = max([*bottom, *[v for v in prof["evaluation"] if math.isfinite(v)], 0.0])
+        ax.set_ylim(0, top * 1.12 if top > 0 else 1.0)
         ax.set_xticks(x, [f"{s:,}" for s in prof["steps"]], rotation=30, fontsize=7)
         ax.set_xlabel("env steps per game (end of iteration)")
-        ax.set_title(f"{r.label}: {np.mean(prof['iteration']) if prof['iteration'] else math.nan:.1f} s "
-                     "per iteration", fontsize=9)
+        ax.set_title(f"{r.label}: {np.mean(prof['iteration']):.1f} s per iteration" if prof["iteration"]
+                     else f"{r.label}: no timings logged", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
     axes[0][0].set_ylabel("seconds")
     handles, labels = axes[0][0].get_legend_handles_labels()
@@ -450,7 +452,9 @@ def performance_profile_figure(runs: list[RunRecord], path: str | Path | None = 
     norm = runs[0].norm
     scores = {r.run_id: np.array([r.normalised(g) for g in r.games]) for r in runs}
     top = max(1.0, max(float(np.nanmax(v)) for v in scores.values()))
-    taus = np.linspace(min(0.0, min(float(np.nanmin(v)) for v in scores.values())), top * 1.05, 201)
+    bottom = min(0.0, min(float(np.nanmin(v)) for v in scores.values()))
+    margin = 0.05 * (top - bottom)
+    taus = np.linspace(bottom - margin, top + margin, 201)  # from 1 (every game above) down to 0
     fig, ax = plt.subplots(figsize=(6, 3.8))
     for r in runs:
         v = scores[r.run_id]

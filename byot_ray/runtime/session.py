@@ -327,7 +327,8 @@ class RunSession:
         try:
             write_report(self.tracker.uri, [self.tracker.run_id], out)
         except Exception as exc:  # the results are already stored; the figures are extra
-            self.say(f"report not written ({type(exc).__name__}: {exc}); make it later with {again}")
+            message = str(exc).replace(self.tracker.uri, redact(self.tracker.uri))  # no password
+            self.say(f"report not written ({type(exc).__name__}: {message}); make it later with {again}")
             return None
         self.say(f"report: {out} (per_game.md and figures; again with {again})")
         return out

@@ -16,7 +16,10 @@ from byot_ray.config import Config, flatten, to_dict
 
 DEFAULT_STORE = Path("mlruns")
 #: MLflow 3 opens an experiment without a kind in its GenAI view ("Evaluations", traces);
-#: this kind opens it on the "Model training" view: the runs table and the metric charts.
+#: this kind marks it as a "Machine learning" experiment (runs table, metric charts).
+#: MLflow 3.18's per-browser GenAI / Model training switch (GenAI by default) wins over
+#: the kind, so the link printed at the end of a run selects the view (:func:`ui_link`);
+#: scripts/mlflow_ui_screenshot.sh shows both.
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 PRIMARY_METRIC_TAG = "mlflow.experiment.primaryMetric.name"  # set per suite: eval/<hns|ens>_iqm
 EXPERIMENT_TAGS = {EXPERIMENT_KIND_TAG: "custom_model_development",
