@@ -240,3 +240,32 @@ def test_episode_interval_known_answers():
     p, lo, hi = metrics.episode_bootstrap_ci({"a": [0.0, 1.0] * 50}, "mean", reps=4000)
     assert p == 0.5 and 0.38 < lo < 0.45 and 0.55 < hi < 0.62
     assert math.isclose(hi - p, p - lo, abs_tol=0.03)
+
+
+def test_aggregate_estimates_per_run_and_per_method():
+    """Per run: the logged aggregate with an interval over its episodes; two runs of one
+    method also together: rliable's point on the [runs, games] matrix and its interval."""
+    from byot_ray import analysis, metrics
+    from byot_ray.report import normalizer
+
+    norm = normalizer(GAMES)
+    runs = []
+    for k, (b, s) in enumerate(((1.0, 5.0), (3.0, 20.0))):
+        episodes = {"breakout": [b - 0.5, b + 0.5], "space_invaders": [s - 1, s + 1]}
+        m = {f"eval/score/{g}": sum(v) / 2 for g, v in episodes.items()}
+        m.update({f"eval/ens/{g}": norm(g, m[f"eval/score/{g}"]) for g in GAMES})
+        agg = metrics.aggregate({g: m[f"eval/ens/{g}"] for g in GAMES})
+        m.update({f"eval/ens_{stat}": v for stat, v in agg.items()})
+        runs.append(analysis.RunRecord("sqlite://", f"run{k}", f"byot-seed{k}/1", "byot", GAMES, m, {},
+                                       episodes=episodes, label=f"byot-seed{k}", index_in_method=k))
+    est = analysis.aggregate_estimates(runs, reps=500)
+    assert [e["label"] for e in est] == ["byot-seed0", "byot-seed1", "byot (2 runs)"]
+    for e, r in zip(est, runs):
+        point, lo, hi = e["iqm"]
+        assert point == r.metrics["eval/ens_iqm"] and lo <= point <= hi and lo < hi
+    together = metrics.aggregate({g: [r.metrics[f"eval/ens/{g}"] for r in runs] for g in GAMES})
+    for stat in metrics.AGGREGATES:
+        point, lo, hi = est[2][stat]
+        assert point == pytest.approx(together[stat]) and lo <= point <= hi
+    fig = analysis.aggregates_figure(runs, reps=200)
+    assert len(fig.axes) == 4
