@@ -217,6 +217,14 @@ def load_runs(tracking_uri: str, run_ids: list[str] | None = None,
 # ----------------------------------------------------------------------------- statistics
 
 
+
+def _methods_with_several_runs(runs: list["RunRecord"]) -> list[tuple[str, list["RunRecord"]]]:
+    """(algo, its runs) for every algo with two runs or more: those get a per-method estimate."""
+    by_method: dict[str, list[RunRecord]] = {}
+    for r in runs:
+        by_method.setdefault(r.algo, []).append(r)
+    return [(m, g) for m, g in by_method.items() if len(g) >= 2]
+
 def aggregate_estimates(runs: list[RunRecord], reps: int = 2000, seed: int = 0) -> list[dict]:
     """Per run, and per method with several runs (its seeds), each aggregate's point and
     95% interval: {"label", "method", "runs", stat: (point, lo, hi)}.
@@ -236,12 +244,7 @@ def aggregate_estimates(runs: list[RunRecord], reps: int = 2000, seed: int = 0) 
                 _, lo, hi = metrics.episode_bootstrap_ci(episodes, stat, reps=reps, seed=seed + i)
             row[stat] = (point, lo, hi)
         out.append(row)
-    by_method: dict[str, list[RunRecord]] = {}
-    for r in runs:
-        by_method.setdefault(r.algo, []).append(r)
-    for method, group in by_method.items():
-        if len(group) < 2:
-            continue
+    for method, group in _methods_with_several_runs(runs):
         scores = {g: [r.normalised(g) for r in group] for g in group[0].games}
         if any(not np.all(np.isfinite(v)) for v in scores.values()):
             continue
@@ -462,12 +465,7 @@ def performance_profile_figure(runs: list[RunRecord], path: str | Path | None = 
         if v.size:
             ax.step(100 * taus, metrics.performance_profile(v, taus), where="post", color=method_color(r.algo),
                     ls=_LINESTYLES[r.index_in_method % len(_LINESTYLES)], label=r.label)
-    by_method: dict[str, list[RunRecord]] = {}
-    for r in runs:
-        by_method.setdefault(r.algo, []).append(r)
-    for method, group in by_method.items():
-        if len(group) < 2:
-            continue
+    for method, group in _methods_with_several_runs(runs):
         x = np.array([[r.normalised(g) for g in group[0].games] for r in group])
         if not np.all(np.isfinite(x)):
             continue
