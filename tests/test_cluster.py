@@ -54,7 +54,7 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth):
                             start_new_session=True)
     try:
         client = dict(base, RAY_AUTH_TOKEN=token) if auth == "token" else base
-        deadline = time.time() + 120
+        deadline = time.time() + 240  # the Jobs API comes up slowly on a loaded 2-core machine
         while _submit(client, dashboard, "true", timeout=60).returncode != 0:
             assert time.time() < deadline and head.poll() is None, (tmp / "head.log").read_text()[-3000:]
             time.sleep(2)
