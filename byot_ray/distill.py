@@ -156,8 +156,8 @@ class PolicyDistiller:
         batches = BalancedMinibatches(data, self.cfg.minibatches, self.generator)
         samples, done, check_s = 0, 0, 0.0
         kl_after = v_after = None
+        self.model.train()  # measure() below does not change the mode
         while done < steps:
-            self.model.train()
             idx, j = next(batches)
             obs, t_logits, t_values, game_index, game_ids = self._minibatch(data, idx)
             s_logits, s_values = self.model(obs, game_ids)

@@ -27,7 +27,6 @@ class Evaluator:
         self.cfg = actor_setup(cfg_dict, torch_threads)
         self.games = games
         self.seed = seed
-
         self.model = make_model(self.cfg, shape)
 
     def evaluate(self, weights: dict[str, torch.Tensor], games: list[str] | None = None,
