@@ -24,6 +24,7 @@ import math
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -69,7 +70,12 @@ def _client(tracking_uri: str):
 @dataclass
 class RunRecord:
     """One MLflow run as the report sees it: the last value of every metric, the games,
-    and (from the ``evaluation.json`` artifact) every episode of the last evaluation."""
+    and (from the ``evaluation.json`` artifact) every episode of the last evaluation.
+
+    Normalised scores are recomputed here from the raw ``eval/score/<game>`` with one
+    normaliser for every run of a report (``normalize``; default: the stored references),
+    never read from the ``eval/<norm>/*`` a run logged: a run logged its ENS against the
+    reference of its day, and runs of different days must be compared on one reference."""
 
     tracking_uri: str
     run_id: str
@@ -81,6 +87,8 @@ class RunRecord:
     episodes: dict[str, list[float]] | None = None  # game -> raw episode scores (last eval)
     label: str = ""
     index_in_method: int = 0  # k-th run of the same algo in this report (hatch / line style)
+    normalize: Callable[[str, float], float] | None = None  # (game, raw score) -> normalised
+    expert_reference: dict[str, float] | None = None  # MinAtar experts of --expert-run, if given
     _histories: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -104,19 +112,46 @@ class RunRecord:
             self._histories[key] = history(self.tracking_uri, self.run_id, key)
         return self._histories[key]
 
+    def _normalizer(self) -> Callable[[str, float], float]:
+        if self.normalize is None:
+            from byot_ray.report import normalizer
+
+            self.normalize = normalizer(self.games)
+        return self.normalize
+
     def score(self, game: str) -> float:
         return self.metrics.get(f"eval/score/{game}", math.nan)
 
     def normalised(self, game: str) -> float:
-        return self.metrics.get(f"eval/{self.norm}/{game}", math.nan)
+        """The last evaluation's normalised score of ``game`` (NaN if not evaluated)."""
+        score = self.score(game)
+        return math.nan if math.isnan(score) else self._normalizer()(game, score)
+
+    def aggregate(self, stat: str) -> float:
+        """The last evaluation's aggregate (``metrics.AGGREGATES``) over every game; NaN
+        while a game has no evaluation."""
+        normed = {g: self.normalised(g) for g in self.games}
+        if any(math.isnan(v) for v in normed.values()):
+            return math.nan
+        return metrics.aggregate(normed)[stat]
+
+    def aggregate_history(self, stat: str) -> tuple[list[int], list[float]]:
+        """``(steps, values)`` of an aggregate over training: at each step where every game
+        was evaluated, recomputed from the raw scores."""
+        by_step: dict[int, dict[str, float]] = {}
+        for g in self.games:
+            for step, value in zip(*self.history(f"eval/score/{g}")):
+                by_step.setdefault(step, {}).setdefault(g, value)  # the first value per step
+        steps = sorted(s for s, scores in by_step.items() if len(scores) == len(self.games))
+        norm = self._normalizer()
+        return steps, [metrics.aggregate({g: norm(g, v) for g, v in by_step[s].items()})[stat]
+                       for s in steps]
 
     def normalised_episodes(self) -> dict[str, list[float]] | None:
         """{game: normalised score per episode of the last evaluation}, or None."""
-        from byot_ray.report import normalizer
-
         if not self.episodes or set(self.episodes) != set(self.games):
             return None
-        norm = normalizer(self.games)
+        norm = self._normalizer()
         return {g: [norm(g, s) for s in self.episodes[g]] for g in self.games}
 
 
@@ -195,9 +230,26 @@ def _labels(runs: list[RunRecord]) -> None:
         seen[r.algo] = r.index_in_method + 1
 
 
+def expert_scores(tracking_uri: str, run_ids: list[str]) -> dict[str, float]:
+    """{game: mean last evaluation score} over expert runs (e.g. the ``ppo_experts`` runs of
+    a learning benchmark): an ENS reference at the same budget as the runs it normalises."""
+    sums: dict[str, list[float]] = {}
+    for run_id in run_ids:
+        run = load_run(tracking_uri, run_id)
+        for g in run.games:
+            if not math.isnan(run.score(g)):
+                sums.setdefault(g, []).append(run.score(g))
+    return {g: float(np.mean(v)) for g, v in sums.items() if len(v) == len(run_ids)}
+
+
 def load_runs(tracking_uri: str, run_ids: list[str] | None = None,
-              experiment: str | None = None) -> list[RunRecord]:
-    """The runs of a report, refusing runs of different suites (naming them)."""
+              experiment: str | None = None, expert_run_ids: list[str] | None = None
+              ) -> list[RunRecord]:
+    """The runs of a report, refusing runs of different suites (naming them). Every run
+    is normalised with one normaliser: the stored references, or for MinAtar the mean
+    score of ``expert_run_ids`` as the expert reference."""
+    from byot_ray.report import normalizer
+
     ids = list(run_ids or [])
     if experiment:
         ids += [i for i in experiment_run_ids(tracking_uri, experiment) if i not in ids]
@@ -210,6 +262,23 @@ def load_runs(tracking_uri: str, run_ids: list[str] | None = None,
     if len(suites) > 1:
         detail = "; ".join(f"{s} (runs {', '.join(ids)})" for s, ids in suites.items())
         raise ReportError(f"runs of different suites cannot be compared: {detail}")
+    games = runs[0].games
+    expert = None
+    if expert_run_ids:
+        if norm_name(games) != "ens":
+            raise ReportError("--expert-run applies to MinAtar (ENS); Atari is human-normalised")
+        expert = expert_scores(tracking_uri, expert_run_ids)
+        missing = [g for g in games if g not in expert]
+        if missing:
+            raise ReportError(f"the expert runs {', '.join(i[:8] for i in expert_run_ids)} "
+                              f"have no evaluation of {', '.join(missing)}")
+    try:
+        norm = normalizer(games, expert=expert)
+    except KeyError as exc:
+        raise ReportError(str(exc.args[0])) from None
+    for r in runs:
+        r.normalize = norm
+        r.expert_reference = expert
     _labels(runs)
     return runs
 
@@ -238,7 +307,7 @@ def aggregate_estimates(runs: list[RunRecord], reps: int = 2000, seed: int = 0) 
         row = {"label": r.label, "method": r.algo, "runs": 1, "index": r.index_in_method}
         episodes = r.normalised_episodes()
         for i, stat in enumerate(metrics.AGGREGATES):
-            point = r.metrics.get(f"eval/{norm}_{stat}", math.nan)
+            point = r.aggregate(stat)
             lo = hi = math.nan
             if episodes:
                 _, lo, hi = metrics.episode_bootstrap_ci(episodes, stat, reps=reps, seed=seed + i)
@@ -375,7 +444,7 @@ def curves_figure(runs: list[RunRecord], path: str | Path | None = None):
         twin.set_ylabel("student's evaluation score", fontsize=8)
     ax = flat[len(games)]
     for r in runs:
-        s, v = r.history(f"eval/{norm}_iqm")
+        s, v = r.aggregate_history("iqm")
         ax.plot(s, [100 * x for x in v], color=method_color(r.algo),
                 ls=_LINESTYLES[r.index_in_method % len(_LINESTYLES)], marker="o", ms=3.5, label=r.label)
     ax.set_title(f"student IQM {norm.upper()}")
@@ -493,11 +562,11 @@ def learning_curves(tracking_uri: str, run_id: str, games: list[str] | None = No
 def aggregate_curve(tracking_uri: str, run_id: str, norm: str | None = None, path: str | None = None):
     """Figure: the student's IQM (and median) of the normalised score over env steps."""
     plt = _plt()
-    games = run_games(tracking_uri, run_id)
-    norm = norm or norm_name(games)
+    run = load_runs(tracking_uri, [run_id])[0]
+    norm = norm or run.norm
     fig, ax = plt.subplots(figsize=(5, 3.2))
     for stat, ls in (("iqm", "-"), ("median", "--")):
-        s, v = history(tracking_uri, run_id, f"eval/{norm}_{stat}")
+        s, v = run.aggregate_history(stat)
         ax.plot(s, [100 * x for x in v], marker="o", ms=3, ls=ls, label=stat.upper())
     ax.set_xlabel("env steps per game")
     ax.set_ylabel(NORM_LABEL[norm])

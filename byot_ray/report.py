@@ -10,7 +10,7 @@ at the budget stated in ``byot_ray/data/minatar_reference.json``.
     python -m byot_ray.report --run-id ID [--run-id ID2 ...] [--experiment NAME]
                               [--tracking-uri URI] --out DIR
 
-  writes ``per_game.md``/``per_game.csv`` (paper Tables VI/VII layout) and the figures
+  (``--expert-run ID``: MinAtar's ENS against those expert runs) writes ``per_game.md``/``per_game.csv`` (paper Tables VI/VII layout) and the figures
   of ``byot_ray.analysis`` into DIR, and logs them as artifacts (``report/``) of each run.
 """
 
@@ -108,12 +108,14 @@ REPORT_FILES = ("per_game.md", "per_game.csv", "aggregates.png", "per_game.png",
                 "profile.png", "performance_profile.png")
 
 
-def _reference_columns(games: list[str]) -> dict[str, dict[str, float]]:
+def _reference_columns(games: list[str], expert: dict[str, float] | None = None
+                       ) -> dict[str, dict[str, float]]:
     """{column: {game: raw score}}: Atari the paper's columns (Tables VI/VII), human and
-    random; MinAtar the random and single-game PPO expert references ENS is made of."""
+    random; MinAtar the random and single-game PPO expert references ENS is made of
+    (``expert``: the experts of ``--expert-run``, else the stored reference)."""
     if norm_name(games) == "ens":
         return {"random": references.minatar_reference_scores("random"),
-                "PPO expert (ours)": references.minatar_reference_scores("expert")}
+                "PPO expert (ours)": expert or references.minatar_reference_scores("expert")}
     cols: dict[str, dict[str, float]] = {}
     for column in (*PAPER_BASELINES, "ppo_expert"):
         paper = references.paper_scores(column)
@@ -135,10 +137,11 @@ def _canonical(game: str) -> str:
 def per_game_table(runs) -> list[dict]:
     """Rows of the per-game table (one per game, then one per aggregate), in the layout
     of the paper's Tables VI/VII: per run its last evaluation score, the 95% interval over
-    episodes and the normalised score, as logged in MLflow; then the reference columns.
-    ``runs``: ``byot_ray.analysis.RunRecord`` of one suite."""
+    episodes as logged in MLflow, and the normalised score recomputed from the score with
+    the report's one normaliser (``RunRecord.normalised``); then the reference columns.
+    ``runs``: ``byot_ray.analysis.RunRecord`` of one suite (``analysis.load_runs``)."""
     games, name = runs[0].games, runs[0].norm
-    refs = _reference_columns(games)
+    refs = _reference_columns(games, runs[0].expert_reference)
     rows = []
     for g in games:
         row: dict = {"game": g}
@@ -147,16 +150,16 @@ def per_game_table(runs) -> list[dict]:
             row[f"{r.label} score"] = m.get(f"eval/score/{g}", math.nan)
             row[f"{r.label} ci_low"] = m.get(f"eval/score_ci_low/{g}", math.nan)
             row[f"{r.label} ci_high"] = m.get(f"eval/score_ci_high/{g}", math.nan)
-            row[f"{r.label} {name}"] = m.get(f"eval/{name}/{g}", math.nan)
+            row[f"{r.label} {name}"] = r.normalised(g)
         for col, values in refs.items():
             row[col] = values.get(g, math.nan)
         rows.append(row)
-    norm = normalizer(games)
+    norm = runs[0].normalize or normalizer(games)
     for stat in metrics.AGGREGATES:
         row = {k: math.nan for k in rows[0]}
         row["game"] = f"{name.upper()} {stat}"
         for r in runs:
-            row[f"{r.label} {name}"] = r.metrics.get(f"eval/{name}_{stat}", math.nan)
+            row[f"{r.label} {name}"] = r.aggregate(stat)
         for col, values in refs.items():  # a reference's aggregate, where it has every game
             if col.startswith("paper ") and len(values) == len(games):
                 row[col] = metrics.aggregate({g: norm(g, values[g]) for g in games})[stat]
@@ -172,8 +175,16 @@ def per_game_markdown(runs, rows: list[dict]) -> str:
     ref_cols = [k for k in rows[0] if k != "game" and not any(k.startswith(f"{r.label} ") for r in runs)]
     head = ["game"] + [h for r in runs for h in (f"{r.label} score [95% CI]", f"{r.label} {name.upper()}")] \
         + ref_cols
-    lines = [f"Per-game results ({runs[0].suite}; last evaluation of each run; "
-             f"{name.upper()} = {'(score - random) / (human - random)' if name == 'hns' else '(score - random) / (PPO expert - random)'})",
+    if name == "hns":
+        formula = "HNS = (score - random) / (human - random)"
+    elif runs[0].expert_reference:
+        formula = ("ENS = (score - random) / (PPO expert - random), the PPO expert being the mean "
+                   "score of the expert runs given with --expert-run")
+    else:
+        formula = ("ENS = (score - random) / (PPO expert - random) against the stored reference "
+                   "(byot_ray/data/minatar_reference.json)")
+    lines = [f"Per-game results ({runs[0].suite}; last evaluation of each run; {formula}; "
+             "normalised scores recomputed from the raw scores with this one reference)",
              "", "| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
 
     def num(v):
@@ -199,13 +210,15 @@ def per_game_markdown(runs, rows: list[dict]) -> str:
 
 
 def write_report(tracking_uri: str, run_ids: list[str] | None = None, out: str | Path = "report",
-                 experiment: str | None = None, log_artifacts: bool = True, reps: int = 2000
-                 ) -> dict[str, Path]:
+                 experiment: str | None = None, log_artifacts: bool = True, reps: int = 2000,
+                 expert_run_ids: list[str] | None = None) -> dict[str, Path]:
     """Write the report of the runs into ``out`` and log it as the ``report/`` artifacts of
-    each run. Returns {file name: path}. Bad input raises ``analysis.ReportError``."""
+    each run. Returns {file name: path}. Bad input raises ``analysis.ReportError``.
+    ``expert_run_ids`` (MinAtar): normalise against these runs' mean score, not the stored
+    expert reference (e.g. the experts of the same learning benchmark)."""
     from byot_ray import analysis
 
-    runs = analysis.load_runs(tracking_uri, run_ids, experiment)
+    runs = analysis.load_runs(tracking_uri, run_ids, experiment, expert_run_ids=expert_run_ids)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = per_game_table(runs)
@@ -239,6 +252,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--experiment", help="every run of this MLflow experiment that has an evaluation")
     p.add_argument("--tracking-uri", help="MLflow store (default: $MLFLOW_TRACKING_URI, else "
                                           "sqlite:///mlruns/mlflow.db as python -m byot_ray.main writes)")
+    p.add_argument("--expert-run", action="append", default=[], dest="expert_run",
+                   help="MinAtar: an expert run (algo=ppo_experts; repeat for seeds) whose mean "
+                        "score is the ENS expert reference, instead of the stored one")
     p.add_argument("--out", required=True, help="folder to write the report into")
     p.add_argument("--no-log", action="store_true", help="do not log the report as run artifacts")
     return p.parse_args(argv)
@@ -257,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         paths = write_report(uri, args.run_id, args.out, experiment=args.experiment,
-                             log_artifacts=not args.no_log)
+                             log_artifacts=not args.no_log, expert_run_ids=args.expert_run)
     except ReportError as exc:
         print(f"byot_ray.report: {exc}", file=sys.stderr)
         return 2

@@ -153,6 +153,55 @@ def test_bad_input_is_one_line_and_exit_code_2(smoke, tmp_path, capsys):
     assert not (tmp_path / "bad" / "per_game.csv").exists()
 
 
+def test_normalised_scores_are_recomputed_with_one_reference(smoke, tmp_path, capsys):
+    """A run logged its ENS against the reference of its day: the report recomputes every
+    normalised score and aggregate from the raw scores, against the stored reference or
+    against the mean of the expert runs given with --expert-run."""
+    from byot_ray import metrics, references
+
+    uri = smoke["tracking_uri"]
+    scores = {"breakout": 3.0, "space_invaders": 20.0}
+    old = _fake_run(uri, "renorm", GAMES, "byot", scores, name="old-byot-seed0/1")
+    client = _client(uri)
+    for g in GAMES:  # what an old run logged: ENS against some other expert reference
+        client.log_metric(old, f"eval/ens/{g}", 0.123, step=512)
+    client.log_metric(old, "eval/ens_iqm", 0.123, step=512)
+    random = references.minatar_reference_scores("random")
+    stored = references.minatar_reference_scores("expert")
+    out = tmp_path / "stored"
+    report.write_report(uri, [old], out, log_artifacts=False, reps=200)
+    rows = {r["game"]: r for r in _read_csv(out / "per_game.csv")}
+    want = {g: (scores[g] - random[g]) / (stored[g] - random[g]) for g in GAMES}
+    for g in GAMES:
+        assert float(rows[g]["old-byot-seed0 ens"]) == pytest.approx(want[g])
+        assert float(rows[g]["PPO expert (ours)"]) == stored[g]
+    assert float(rows["ENS iqm"]["old-byot-seed0 ens"]) == pytest.approx(metrics.aggregate(want)["iqm"])
+    # two expert seeds at the same budget: the reference is their mean score per game
+    e1 = _fake_run(uri, "renorm", GAMES, "ppo_experts", {"breakout": 4.0, "space_invaders": 30.0},
+                   name="exp-ppo_experts-seed0/1")
+    e2 = _fake_run(uri, "renorm", GAMES, "ppo_experts", {"breakout": 6.0, "space_invaders": 50.0},
+                   name="exp-ppo_experts-seed1/1")
+    out = tmp_path / "same_run_experts"
+    assert report.main(["--run-id", old, "--expert-run", e1, "--expert-run", e2, "--tracking-uri", uri,
+                        "--out", str(out), "--no-log"]) == 0
+    rows = {r["game"]: r for r in _read_csv(out / "per_game.csv")}
+    expert = {"breakout": 5.0, "space_invaders": 40.0}
+    for g in GAMES:
+        assert float(rows[g]["PPO expert (ours)"]) == expert[g]
+        assert float(rows[g]["old-byot-seed0 ens"]) == pytest.approx(
+            (scores[g] - random[g]) / (expert[g] - random[g]))
+    assert "--expert-run" in (out / "per_game.md").read_text()
+    # the aggregate curve, recomputed per evaluation step (the fake run has two)
+    from byot_ray import analysis
+
+    run = analysis.load_runs(uri, [old], expert_run_ids=[e1, e2])[0]
+    steps, iqm = run.aggregate_history("iqm")
+    assert steps == [256, 512] and iqm[1] == pytest.approx(run.aggregate("iqm"))
+    fresh = _fake_run(uri, "renorm", GAMES, "ppo_experts", {"breakout": 4.0}, name="half-ppo_experts-seed0/1")
+    _fails(capsys, ["--run-id", old, "--expert-run", fresh, "--tracking-uri", uri, "--out", str(out)],
+           "space_invaders", fresh[:8])
+
+
 def test_atari_table_has_the_paper_columns(smoke, tmp_path):
     """Atari: the paper's online BYOT, baselines, PPO expert, human and random columns."""
     from byot_ray import references
