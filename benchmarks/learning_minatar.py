@@ -109,6 +109,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--set", nargs="*", default=[], metavar="key=value", dest="extra",
                    help="extra config overrides for every run (e.g. runtime.num_cpus=2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--report", metavar="DIR",
+                   help="also write the report (python -m byot_ray.report) of the finished units' "
+                        "MLflow runs into DIR, ENS against this benchmark's own ppo_experts runs "
+                        "(needs the work folder's MLflow store: units imported from a snapshot "
+                        "have no runs here and are left out)")
     p.add_argument("--markdown", action="store_true",
                    help="also print the results as a markdown table (the README's)")
     a = p.parse_args(argv)
@@ -545,6 +550,36 @@ def markdown_table(summary: dict) -> str:
 # --------------------------------------------------------------------------- main
 
 
+def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
+    """The report of every finished unit of ``args.methods`` whose MLflow run is in this
+    machine's store, normalised against the benchmark's ppo_experts runs (the same expert
+    reference as the JSON's same-run ENS)."""
+    from mlflow.tracking import MlflowClient
+
+    from byot_ray.report import write_report as report
+
+    want = settings(args)
+    units = [e for e in cache["entries"].values() if e.get("settings") == want and e["method"] in args.methods]
+    stores = {e["tracking_uri"] for e in units}
+    here = []
+    for e in units:
+        try:
+            MlflowClient(tracking_uri=e["tracking_uri"]).get_run(e["mlflow_run_id"])
+            here.append(e)
+        except Exception:  # noqa: BLE001 - imported from a snapshot: its run is on another machine
+            continue
+    if len(stores) > 1 or not here:
+        raise SystemExit(f"--report: the finished units' runs are not in one MLflow store here ({sorted(stores)})")
+    order = {m: i for i, m in enumerate(args.methods)}
+    here.sort(key=lambda e: (order[e["method"]], e["seed"]))
+    experts = [e["mlflow_run_id"] for e in here if e["method"] == "ppo_experts"]
+    runs = [e["mlflow_run_id"] for e in here if e["method"] != "ppo_experts"] or experts
+    paths = report(here[0]["tracking_uri"], runs, out, log_artifacts=False, expert_run_ids=experts or None)
+    print(f"[learning_minatar] report of {len(runs)} run(s) ({len(experts)} expert run(s) as the ENS "
+          f"reference) in {out}: {', '.join(paths)}", flush=True)
+    return paths
+
+
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
@@ -603,6 +638,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     summary = render(cache, args, command)
     print_summary(summary)
+    if args.report:
+        write_report(cache, args, Path(args.report))
     if args.markdown:
         print("\n" + markdown_table(summary))
     print(f"[learning_minatar] wrote {_path(args.out)} and {_path(args.plot)}"

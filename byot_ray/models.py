@@ -299,6 +299,14 @@ class ActorCritic(nn.Module):
             h_pi, h_v = self.policy_decoder(h), self.value_decoder(h)
         return self.policy_head(h_pi), self.value_head(h_v).squeeze(-1)
 
+    def policy_from_features(self, h: torch.Tensor) -> torch.Tensor:
+        """Logits [B, A] from the torso output of :meth:`features` (as ``forward`` does)."""
+        return self.policy_head(self.decoder(h) if self.shared_decoder else self.policy_decoder(h))
+
+    def value_from_features(self, h: torch.Tensor) -> torch.Tensor:
+        """Value [B] from the torso output of :meth:`features` (as ``forward`` does)."""
+        return self.value_head(self.decoder(h) if self.shared_decoder else self.value_decoder(h)).squeeze(-1)
+
 
 def _as_obs_shape(obs_shape) -> tuple[int, int, int]:
     try:

@@ -134,6 +134,7 @@ class PPOFineTuner:
         self.next_obs = torch.from_numpy(env.reset())
         self.next_done = torch.zeros(env.num_envs, dtype=torch.bool)  # done at the previous step
         self.env_steps = 0
+        self.inference_s = 0.0  # seconds in the policy's forward pass while collecting
         self.recent_returns: deque[float] = deque(maxlen=max(env.num_envs, 16))
         self.game_ids = torch.full((env.num_envs,), game_id, dtype=torch.long, device=self.device)
 
@@ -166,11 +167,14 @@ class PPOFineTuner:
         terminated = torch.empty((T, N), dtype=torch.bool)
         truncated = torch.empty((T, N), dtype=torch.bool)
         valid = torch.empty((T, N), dtype=torch.bool)
+        clock = time.perf_counter
         for t in range(T):
             obs_buf[t] = self.next_obs
             valid[t] = ~self.next_done
+            t0 = clock()
             logits, value = self._forward(self.next_obs)
             logits, value = logits.cpu(), value.cpu()
+            self.inference_s += clock() - t0
             log_probs = F.log_softmax(logits, dim=-1)
             action = torch.multinomial(log_probs.exp(), 1, generator=self.generator).squeeze(1)
             actions[t] = action
@@ -245,7 +249,7 @@ class PPOFineTuner:
         t0 = time.perf_counter()
         rollout_s = update_s = 0.0
         stats: dict[str, float] = {}
-        steps_before = self.env_steps
+        steps_before, inference_before = self.env_steps, self.inference_s
         for _ in range(updates if train else keep):
             t = time.perf_counter()
             rollout = self.collect_rollout()
@@ -271,7 +275,8 @@ class PPOFineTuner:
         metrics = {f"ppo/{k}": v for k, v in stats.items()}
         metrics.update({
             "env_steps": float(self.env_steps - steps_before),
-            "rollout_s": rollout_s, "update_s": update_s, "relabel_s": relabel_s,
+            "rollout_s": rollout_s, "inference_s": self.inference_s - inference_before,
+            "update_s": update_s, "relabel_s": relabel_s,
             "finetune_s": time.perf_counter() - t0,
         })
         if self.recent_returns:

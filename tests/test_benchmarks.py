@@ -82,3 +82,29 @@ def test_component_and_random_benchmarks_run_tiny(tmp_path):
                                            "--out", str(ref)]) == 0
     breakout = json.loads(ref.read_text())["random"]["breakout"]
     assert breakout["episodes"] == 3 and breakout["truncated"] == 0 and breakout["mean_length"] > 1
+
+
+def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
+    """benchmarks/throughput.py at a check-it-runs size: every part runs through the
+    library (RLlib with exactly our network), and the counts it can know are exact."""
+    bench = _script("throughput")
+    out, plot = tmp_path / "throughput.json", tmp_path / "throughput.png"
+    res = bench.main(["--tiny", "--quiet", "--atari-games", "1", "2", "--minatar-games", "1",
+                      "--num-envs-sweep", "--no-eval-on", "--out", str(out), "--plot", str(plot)])
+    assert json.loads(out.read_text())["ratios"] == res["ratios"]
+    assert plot.stat().st_size > 10_000
+    assert res["cleanrl"]["ours"]["parameters"] == 4_874_931 == res["rllib"]["ours"]["parameters"]
+    assert res["cleanrl"]["cleanrl"]["parameters"] == 1_693_875  # CleanRL's own Atari network
+    assert set(res["cleanrl"]["side_by_side"]) == {"2"}
+    atari = res["byot"]["atari"]["1"]
+    assert atari["env_steps_per_iteration"] == 4 * 16 * 1  # num_envs x horizon x N_F, one game
+    assert res["byot"]["minatar"]["1"]["env_steps_per_iteration"] == 4 * 16 * 1
+    assert set(atari["split_s"]) == {"env", "inference", "learning", "shipping", "distillation", "waiting"}
+    assert all(v >= 0 for v in atari["split_s"].values())
+    assert set(atari["peak_rss_mb"]) == {"driver", "teacher", "distiller"}
+    assert all(v > 50 for v in atari["peak_rss_mb"].values())
+    for key in ("byot_vs_cleanrl", "byot_vs_rllib", "rollout_vs_limit", "ray_layer_share_at_nf100",
+                "bytes_per_transition"):
+        assert key in res["ratios"], key
+    assert set(res["ratios"]["byot_vs_cleanrl"]) == {"1", "2"}
+    assert res["command"].startswith("python benchmarks/throughput.py --tiny") and res["machine"]

@@ -95,6 +95,19 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     assert (tmp_path / "out.png").read_bytes()[:8] == PNG_MAGIC
     assert third["methods"]["byot"]["iqm"] == first["methods"]["byot"]["iqm"]
 
+    # --report: the report of the benchmark's runs, ENS against its own ppo_experts runs,
+    # equal to the JSON's same-run ENS
+    import csv
+
+    bench.main(_argv(tmp_path, "--from-cache", "--report", str(tmp_path / "report")))
+    with open(tmp_path / "report" / "per_game.csv", newline="") as f:
+        rows = {r["game"]: r for r in csv.DictReader(f)}
+    if third["expert_reference"] == "same_run":
+        for g in set(games) - set(third["expert_reference_fallback_games"]):
+            assert float(rows[g]["byot-seed0 ens"]) == pytest.approx(third["methods"]["byot"]["per_game_ens"][g])
+            assert float(rows[g]["PPO expert (ours)"]) == pytest.approx(third["expert_scores"][g])
+    assert (tmp_path / "report" / "aggregates.png").read_bytes()[:8] == PNG_MAGIC
+
     table = bench.markdown_table(third)
     rows = table.splitlines()
     assert rows[0].startswith("| method | IQM ENS") and "breakout" in rows[0]

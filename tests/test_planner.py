@@ -49,3 +49,17 @@ def test_one_gpu_is_shared_by_the_teachers_and_the_distiller():
     assert plan.teacher.num_gpus > 0
     cpu_only = plan_resources([{"CPU": 16.0, "GPU": 1.0}], 18, RuntimeConfig(teacher_gpus=0, distiller_gpus=0))
     assert cpu_only.teacher.num_gpus == 0 and cpu_only.distiller.num_gpus == 0
+
+
+def test_threads_follow_the_phase_on_a_small_machine():
+    """Fine-tuning and distillation alternate: one teacher on 2 cores fine-tunes with both
+    (the distiller's reserved CPU is idle meanwhile) and the distiller then uses both too;
+    five teachers on 2 cores keep one thread each (more would oversubscribe)."""
+    one = plan_resources([{"CPU": 2.0}], 1, RuntimeConfig())
+    assert one.teacher.num_cpus == 1.0 and one.teacher.torch_threads == 2
+    assert one.distiller.torch_threads == 2
+    assert any("2 torch threads" in n for n in one.notes)
+    assert plan_resources([{"CPU": 2.0}], 2, RuntimeConfig()).teacher.torch_threads == 1
+    assert plan_resources([{"CPU": 2.0}], 1, RuntimeConfig(torch_threads=1)).teacher.torch_threads == 1
+    big = plan_resources([{"CPU": 64.0}], 8, RuntimeConfig())  # whole CPUs each: threads = CPUs
+    assert big.teacher.num_cpus == big.teacher.torch_threads == 7

@@ -79,6 +79,8 @@ def phase_metrics(teacher_metrics: list[dict], distill_metrics: dict, finetune_s
         out.update({f"train/{k}/{m['game']}": v for k, v in m.items() if k.startswith("ppo/")})
     out.update({f"distill/{k}": v for k, v in distill_metrics.items()
                 if k.startswith(("kl/", "kl_before/", "value_loss/"))})
+    if "peak_rss_mb" in distill_metrics:
+        out["perf/peak_rss_mb/distiller"] = distill_metrics["peak_rss_mb"]
     if "steps" in distill_metrics:  # N_D actually run (less than the budget with distill.stop_kl)
         out["distill/steps"] = distill_metrics["steps"]
     out.update({
@@ -90,6 +92,8 @@ def phase_metrics(teacher_metrics: list[dict], distill_metrics: dict, finetune_s
         "perf/distill_measure_s": distill_metrics.get("measure_s", 0.0),
         "perf/teacher_rollout_s": max(m["rollout_s"] for m in teacher_metrics),
         "perf/teacher_update_s": max(m["update_s"] for m in teacher_metrics),
+        "perf/teacher_inference_s": max(m.get("inference_s", 0.0) for m in teacher_metrics),
+        "perf/peak_rss_mb/teacher": max(m.get("peak_rss_mb", 0.0) for m in teacher_metrics),
         "perf/teacher_compute_s": max(m["rollout_s"] + m["update_s"] + m["relabel_s"] for m in teacher_metrics),
     })
     return out

@@ -5,6 +5,8 @@ actor's state is what a checkpoint holds)."""
 from __future__ import annotations
 
 import abc
+import resource
+import sys
 from dataclasses import dataclass
 
 import torch
@@ -112,3 +114,9 @@ def to_cpu(obj):
 
 __all__ = ["settings_for", "ModelShape", "make_model", "actor_setup", "state_dict_cpu", "to_cpu",
            "EnvSpec", "StatefulActor", "CentralActor", "StudentLost"]
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory in MiB (``ru_maxrss``: KiB on Linux, bytes on macOS)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024

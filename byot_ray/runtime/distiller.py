@@ -18,7 +18,8 @@ import torch
 
 from byot_ray.distill import GameData, PolicyDistiller
 from byot_ray.runtime.codec import decode_states, deserialize_table
-from byot_ray.runtime.common import CentralActor, ModelShape, actor_setup, make_model, state_dict_cpu, to_cpu
+from byot_ray.runtime.common import (CentralActor, ModelShape, actor_setup, make_model, peak_rss_mb,
+                                     state_dict_cpu, to_cpu)
 
 
 def load_arrow(table_refs: list) -> list:
@@ -94,7 +95,7 @@ class Distiller(CentralActor):
                    "measure_s": out["measure_s"],
                    "samples_per_s": out["samples_per_s"], "samples": out["samples"],
                    "steps": out["steps"], "stopped_early": float(out["stopped_early"]),
-                   "transitions": int(sum(len(d) for d in data))}
+                   "transitions": int(sum(len(d) for d in data)), "peak_rss_mb": peak_rss_mb()}
         for g, game in enumerate(out["games"]):
             metrics[f"kl/{game}"] = float(out["kl"][g])
             metrics[f"kl_before/{game}"] = float(out["kl_before"][g])

@@ -109,7 +109,15 @@ def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
     if t_gpus:
         notes.append(f"teachers run on GPU ({t_gpus:g} GPU each)")
     threads = rt.torch_threads
-    teacher = ActorResources(t_cpus, t_gpus, threads or max(1, math.floor(t_cpus)))
+    # On a small machine the phases alternate: while the teachers fine-tune, the CPUs the
+    # distiller (and, between evaluations, the evaluator) reserve are idle, so the teachers'
+    # threads share the node's CPUs among them (one teacher on 2 cores: 2 threads, not 1).
+    t_threads = threads or max(1, math.floor(
+        (min(max_node_cpus, cpus) / max(num_teachers, 1) if small else t_cpus) + 1e-6))
+    if small and t_threads > max(1, math.floor(t_cpus + 1e-6)) and not threads:
+        notes.append(f"teachers use {t_threads} torch threads each (the distiller's and "
+                     "evaluator's CPUs are idle while they fine-tune)")
+    teacher = ActorResources(t_cpus, t_gpus, t_threads)
     idle = t_cpus * num_teachers + e_cpus if small else 0.0  # reserved by actors that wait meanwhile
     d_threads = threads or max(1, math.floor(min(max_node_cpus, d_cpus + idle) + 1e-6))
     distiller = ActorResources(d_cpus, d_gpus, d_threads)

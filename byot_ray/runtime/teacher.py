@@ -12,6 +12,7 @@ import time
 import torch
 
 from byot_ray.ppo import FinetuneResult
+from byot_ray.runtime.common import peak_rss_mb
 from byot_ray.runtime.codec import bytes_per_transition, encode_final_batch, serialize_table
 from byot_ray.runtime.game_worker import GameWorker
 
@@ -39,5 +40,5 @@ class Teacher(GameWorker):
             table = serialize_table(table, compression=self.cfg.distill.ship_compression)
             bpt = table.size / rows
         metrics = dict(result.metrics, game=self.game, instance=self.instance, encode_s=time.perf_counter() - t,
-                       bytes_per_transition=bpt, transitions=rows)
+                       bytes_per_transition=bpt, transitions=rows, peak_rss_mb=peak_rss_mb())
         return metrics, table

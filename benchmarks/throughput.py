@@ -1,0 +1,689 @@
+"""Throughput, side by side on one machine, in one run: writes benchmarks/results/throughput.json
+and benchmarks/results/throughput.png.
+
+    python benchmarks/throughput.py                        # every part (about an hour on 2 cores)
+    python benchmarks/throughput.py --parts limit cleanrl  # some parts (limit cleanrl rllib byot)
+    python benchmarks/throughput.py --tiny --out /tmp/t.json --plot /tmp/t.png   # a check that it runs
+    python benchmarks/throughput.py --device cuda          # learners and inference on the GPU
+
+What is measured (env steps/s, all games together; every figure the median of repeats;
+each case in a fresh child process, so its threads and peak memory are its own):
+
+* **limit**: our EnvPool Atari env (the Atari-40 training wrappers) stepped with random
+  actions, and with our main network's inference (``torch.inference_mode``) added: what
+  a rollout could reach.
+* **cleanrl**: the peer. A PPO loop written here to CleanRL's ``ppo_atari_envpool.py``
+  recipe (float observation buffer, ``Categorical`` sampling, GAE, 4 epochs x 4
+  minibatches, clipped value loss, advantage normalisation, grad-norm clip 0.5; EnvPool
+  with its default threads, torch with every core) at exactly our settings, once with our
+  network (``nature_cnn``, 4.87M parameters: the ratio's denominator) and once with
+  CleanRL's own (1.69M). N games: N such loops side by side on the same cores (each with
+  ``cores // N`` threads), their aggregate.
+* **rllib**: RLlib's PPO (new API stack, sampling and learning in one process as the
+  CleanRL loop does) on the same env wrappers and batch sizes, with exactly our network
+  (``byot_ray.rllib_module.ActorCriticRLModule``) and with RLlib's own catalog CNN
+  (CleanRL's convolutions, a 512 head each for policy and value, 4.05M).
+* **byot**: ``byot_ray.algorithms.loop.train`` on ``configs/atari40.yaml`` with 1, 2, 4, 8
+  Atari games and ``configs/minatar5.yaml`` with 1, 2, 4, 5 MinAtar games: the
+  fine-tuning phase alone and the whole iteration (fine-tune, ship, distil), evaluation
+  off and on (overlapped), and a sweep of ``envs.num_envs``. Atari evaluations sample
+  their actions (``eval.greedy=false``): a greedy untrained policy can stall a Breakout
+  game until the 27,000-step cap, and the loop always evaluates after the last iteration. The first iteration of every
+  run is a warm-up; the rest are the repeats.
+
+``ratios``: ``byot_vs_cleanrl`` (full iteration over the same-network CleanRL loop, per
+number of games), ``byot_vs_rllib``, ``rollout_vs_limit`` (byot's rollout steps/s over the
+env + inference limit), ``ray_layer_share`` (spawn, shipping and waiting as a share of an
+iteration, measured and extrapolated to the paper's N_F = 100).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+RESULTS = ROOT / "benchmarks" / "results" / "throughput.json"
+PLOT = ROOT / "benchmarks" / "results" / "throughput.png"
+ATARI_GAMES = ("Breakout", "Pong", "SpaceInvaders", "Qbert", "Seaquest", "BeamRider", "Asterix", "Enduro")
+MINATAR_GAMES = ("breakout", "asterix", "freeway", "seaquest", "space_invaders")
+PARTS = ("limit", "cleanrl", "rllib", "byot")
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def peak_rss_mb() -> float:
+    from byot_ray.runtime.common import peak_rss_mb as rss
+
+    return rss()
+
+
+def atari_settings():
+    """The Atari-40 training wrappers, as ``configs/atari40.yaml`` states them."""
+    from byot_ray.config import load_config
+
+    return load_config(ROOT / "configs/atari40.yaml").envs.atari_train
+
+
+def our_network(game: str, device: str):
+    from byot_ray.envs import env_spec
+    from byot_ray.models import build_model
+
+    spec = env_spec(game, atari_settings())
+    return build_model("nature_cnn", spec.obs_shape, spec.num_actions).to(device)
+
+
+def _median(values: list[float]) -> float:
+    return float(statistics.median(values)) if values else float("nan")
+
+
+# --------------------------------------------------------------------------- child cases
+
+
+def case_env(p: dict) -> dict:
+    """Random-action env steps/s of our EnvPool env; with ``infer``, plus our network's
+    forward pass and sampling per step (``torch.inference_mode``)."""
+    import numpy as np
+    import torch
+
+    from byot_ray.envs import make_vec_env
+
+    torch.set_num_threads(p["threads"])
+    env = make_vec_env(p["game"], p["num_envs"], atari_settings(), seed=0, num_threads=p["env_threads"])
+    model = our_network(p["game"], p["device"]) if p["infer"] else None
+    rng = np.random.default_rng(0)
+    obs = env.reset()
+    env_s = infer_s = 0.0
+    steps = 0
+    runs = []
+    for k in range(p["repeats"] + 1):  # the first is a warm-up
+        start = time.perf_counter()
+        for _ in range(p["steps"]):
+            if model is not None:
+                t = time.perf_counter()
+                with torch.inference_mode():
+                    logits, _ = model(torch.from_numpy(obs).to(p["device"]))
+                    actions = torch.distributions.Categorical(logits=logits).sample().cpu().numpy()
+                infer_s += time.perf_counter() - t
+            else:
+                actions = rng.integers(0, env.spec.num_actions, env.num_envs)
+            t = time.perf_counter()
+            obs, *_ = env.step(actions)
+            env_s += time.perf_counter() - t
+        if k:
+            runs.append(p["steps"] * env.num_envs / (time.perf_counter() - start))
+            steps += p["steps"] * env.num_envs
+    return {"env_steps_per_s": _median(runs), "repeats": runs, "peak_rss_mb": peak_rss_mb()}
+
+
+def _cleanrl_agent(num_actions: int):
+    """CleanRL's Atari network: Nature CNN -> 512 -> (policy, value), orthogonal init."""
+    import math
+
+    import torch.nn as nn
+
+    def init(layer, std=math.sqrt(2)):
+        nn.init.orthogonal_(layer.weight, std)
+        nn.init.zeros_(layer.bias)
+        return layer
+
+    class Agent(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.body = nn.Sequential(init(nn.Conv2d(4, 32, 8, stride=4)), nn.ReLU(),
+                                      init(nn.Conv2d(32, 64, 4, stride=2)), nn.ReLU(),
+                                      init(nn.Conv2d(64, 64, 3, stride=1)), nn.ReLU(), nn.Flatten(),
+                                      init(nn.Linear(64 * 7 * 7, 512)), nn.ReLU())
+            self.pi = init(nn.Linear(512, num_actions), 0.01)
+            self.v = init(nn.Linear(512, 1), 1.0)
+
+        def forward(self, x):
+            h = self.body(x / 255.0)
+            return self.pi(h), self.v(h).squeeze(-1)
+
+    return Agent()
+
+
+class _OurNet:
+    """Our network behind CleanRL's float-input convention (it scales uint8 itself; the
+    recipe's buffer is float, so divide here as CleanRL's agent does)."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def __call__(self, x):
+        return self.model(x / 255.0)
+
+    def parameters(self):
+        return self.model.parameters()
+
+
+def case_cleanrl(p: dict) -> dict:
+    """The CleanRL recipe at our settings; steps/s over ``updates`` timed updates after one
+    warm-up update, with the time split into env stepping, inference and learning."""
+    import envpool
+    import numpy as np
+    import torch
+    import torch.nn as nn
+    from dataclasses import asdict
+
+    from byot_ray.config import load_config
+    from byot_ray.models import count_parameters
+
+    torch.set_num_threads(p["threads"])
+    torch.manual_seed(0)
+    device = torch.device(p["device"])
+    ppo = load_config(ROOT / "configs/atari40.yaml").ppo
+    n, T = p["num_envs"], p["horizon"]
+    kwargs = dict(env_type="gymnasium", num_envs=n, seed=p.get("seed", 0), **asdict(atari_settings()))
+    if p.get("env_threads"):
+        kwargs["num_threads"] = p["env_threads"]
+    envs = envpool.make(f"{p['game']}-v5", **kwargs)
+    num_actions = envs.action_space.n
+    if p["net"] == "cleanrl":
+        agent = _cleanrl_agent(num_actions).to(device)
+        params = count_parameters(agent)
+    else:
+        model = our_network(p["game"], p["device"])
+        params = count_parameters(model)
+        agent = _OurNet(model)
+    opt = torch.optim.Adam(agent.parameters(), lr=2.5e-4, eps=1e-5)
+    obs_shape = envs.observation_space.shape
+    obs = torch.zeros((T, n) + obs_shape, device=device)
+    actions = torch.zeros((T, n), device=device)
+    logprobs = torch.zeros((T, n), device=device)
+    rewards = torch.zeros((T, n), device=device)
+    dones = torch.zeros((T, n), device=device)
+    values = torch.zeros((T, n), device=device)
+    next_obs = torch.Tensor(envs.reset()[0]).to(device)
+    next_done = torch.zeros(n, device=device)
+    batch, mb = n * T, n * T // ppo.minibatches
+    split = {"env_s": 0.0, "inference_s": 0.0, "learn_s": 0.0}
+    per_update = []
+    for update in range(p["updates"] + 1):  # update 0 is a warm-up
+        start = time.perf_counter()
+        for step in range(T):
+            obs[step], dones[step] = next_obs, next_done
+            t = time.perf_counter()
+            with torch.no_grad():
+                logits, value = agent(next_obs)
+                dist = torch.distributions.Categorical(logits=logits)
+                action = dist.sample()
+                logprobs[step], values[step] = dist.log_prob(action), value
+            actions[step] = action
+            t2 = time.perf_counter()
+            o, r, term, trunc, _info = envs.step(action.cpu().numpy())
+            d = term | trunc
+            t3 = time.perf_counter()
+            rewards[step] = torch.tensor(r, device=device).view(-1)
+            next_obs, next_done = torch.Tensor(o).to(device), torch.Tensor(d).to(device)
+            if update:
+                split["inference_s"] += t2 - t
+                split["env_s"] += t3 - t2
+        t = time.perf_counter()
+        with torch.no_grad():
+            next_value = agent(next_obs)[1]
+            adv = torch.zeros_like(rewards)
+            last = 0
+            for s in reversed(range(T)):
+                nonterminal = 1.0 - (next_done if s == T - 1 else dones[s + 1])
+                nxt = next_value if s == T - 1 else values[s + 1]
+                delta = rewards[s] + ppo.gamma * nxt * nonterminal - values[s]
+                adv[s] = last = delta + ppo.gamma * ppo.gae_lambda * nonterminal * last
+            returns = adv + values
+        b_obs, b_act = obs.reshape((-1,) + obs_shape), actions.reshape(-1).long()
+        b_logp, b_adv, b_ret, b_val = (x.reshape(-1) for x in (logprobs, adv, returns, values))
+        idx = np.arange(batch)
+        for _epoch in range(ppo.epochs):
+            np.random.shuffle(idx)
+            for s in range(0, batch, mb):
+                i = idx[s:s + mb]
+                logits, new_v = agent(b_obs[i])
+                dist = torch.distributions.Categorical(logits=logits)
+                logratio = dist.log_prob(b_act[i]) - b_logp[i]
+                ratio = logratio.exp()
+                a = b_adv[i]
+                a = (a - a.mean()) / (a.std() + 1e-8)
+                pg = torch.max(-a * ratio, -a * torch.clamp(ratio, 1 - ppo.clip, 1 + ppo.clip)).mean()
+                v_clipped = b_val[i] + torch.clamp(new_v - b_val[i], -ppo.clip, ppo.clip)
+                v_loss = 0.5 * torch.max((new_v - b_ret[i]) ** 2, (v_clipped - b_ret[i]) ** 2).mean()
+                loss = pg - ppo.ent_coef * dist.entropy().mean() + ppo.vf_coef * v_loss
+                opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
+                opt.step()
+        if update:
+            split["learn_s"] += time.perf_counter() - t
+            per_update.append(batch / (time.perf_counter() - start))
+    steps = p["updates"] * batch
+    total = sum(batch / s for s in per_update)
+    return {"env_steps_per_s": steps / total, "repeats": per_update, "parameters": params,
+            "split_s": split, "peak_rss_mb": peak_rss_mb(), "finished_at": time.time(),
+            "started_at": time.time() - total}
+
+
+def case_rllib(p: dict) -> dict:
+    """RLlib's PPO (new API stack) on our EnvPool Atari env, one env per gymnasium env,
+    ``num_envs`` of them in the local env runner, the learner in the same process."""
+    import gymnasium as gym
+    import numpy as np
+    import ray
+    import torch
+    from dataclasses import asdict
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+    from ray.tune.registry import register_env
+
+    torch.set_num_threads(p["threads"])
+    settings = asdict(atari_settings())
+    game = p["game"]
+
+    ours = p["net"] == "ours"
+
+    class EnvPoolAtari(gym.Env):
+        """One EnvPool Atari env (our wrappers) as a gymnasium env: our uint8 [C, H, W]
+        frames for our network; float channels-last for RLlib's own CNN encoder."""
+
+        def __init__(self, config=None):
+            import envpool
+
+            seed = int((config or {}).get("seed", 0)) + int(getattr(config, "vector_index", 0))
+            self.env = envpool.make(f"{game}-v5", env_type="gymnasium", num_envs=1, seed=seed,
+                                    num_threads=1, **settings)
+            c, h, w = self.env.observation_space.shape
+            self.observation_space = (gym.spaces.Box(0, 255, (c, h, w), np.uint8) if ours
+                                      else gym.spaces.Box(0.0, 1.0, (h, w, c), np.float32))
+            self.action_space = gym.spaces.Discrete(self.env.action_space.n)
+
+        def _obs(self, o):
+            return o[0] if ours else np.transpose(o[0], (1, 2, 0)).astype(np.float32) / 255.0
+
+        def reset(self, *, seed=None, options=None):
+            o, _ = self.env.reset()
+            return self._obs(o), {}
+
+        def step(self, action):
+            o, r, term, trunc, _ = self.env.step(np.array([action], dtype=np.int32))
+            return self._obs(o), float(r[0]), bool(term[0]), bool(trunc[0]), {}
+
+    ray.init(num_cpus=cores(), include_dashboard=False, log_to_driver=False)
+    register_env("byot_envpool_atari", lambda cfg: EnvPoolAtari(cfg))
+    if ours:  # exactly our network, through byot_ray.rllib_module
+        from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+        from byot_ray.rllib_module import ActorCriticRLModule
+
+        module = dict(rl_module_spec=RLModuleSpec(module_class=ActorCriticRLModule,
+                                                  model_config={"kind": "nature_cnn"}))
+    else:  # RLlib's own catalog: CleanRL's convolutions, a 512 head each for policy and value
+        nature = [[32, [8, 8], 4], [64, [4, 4], 2], [64, [3, 3], 1]]
+        module = dict(model_config=DefaultModelConfig(conv_filters=nature, conv_activation="relu",
+                                                      head_fcnet_hiddens=[512], vf_share_layers=True))
+    ppo = p["ppo"]
+    batch = p["num_envs"] * p["horizon"]
+    config = (PPOConfig()
+              .environment("byot_envpool_atari")
+              .env_runners(num_env_runners=0, num_envs_per_env_runner=p["num_envs"],
+                           rollout_fragment_length=p["horizon"])
+              .learners(num_learners=0)
+              .training(lr=2.5e-4, gamma=ppo["gamma"], lambda_=ppo["gae_lambda"], clip_param=ppo["clip"],
+                        vf_clip_param=10.0, entropy_coeff=ppo["ent_coef"], vf_loss_coeff=ppo["vf_coef"],
+                        grad_clip=0.5, train_batch_size_per_learner=batch,
+                        minibatch_size=batch // ppo["minibatches"], num_epochs=ppo["epochs"])
+              .rl_module(**module)
+              .debugging(seed=0))
+    algo = config.build_algo()
+    module = algo.get_module()
+    params = sum(x.numel() for x in module.parameters())
+    runs = []
+    algo.train()  # warm-up
+    for _ in range(p["repeats"]):
+        start = time.perf_counter()
+        result = algo.train()
+        steps = result["env_runners"]["num_env_steps_sampled"]
+        runs.append(steps / (time.perf_counter() - start))
+    algo.stop()
+    ray.shutdown()
+    return {"env_steps_per_s": _median(runs), "repeats": runs, "parameters": int(params),
+            "peak_rss_mb": peak_rss_mb()}
+
+
+def case_byot(p: dict) -> dict:
+    """BYOT through ``byot_ray.algorithms.loop.train``; per iteration after the first the
+    steps/s of the fine-tuning phase and of the whole iteration, and the time split."""
+    import mlflow
+
+    from byot_ray.algorithms.loop import train
+    from byot_ray.config import load_config
+
+    with tempfile.TemporaryDirectory() as tmp:
+        overrides = [f"games=[{', '.join(p['games'])}]", f"max_iterations={p['iterations']}",
+                     f"output_dir={tmp}/runs", f"mlflow.tracking_uri=sqlite:///{tmp}/mlflow.db",
+                     "mlflow.report=false", "checkpoint.every_iterations=1000", "checkpoint.resume=false",
+                     f"runtime.num_cpus={cores()}", *p["overrides"]]
+        cfg = load_config(ROOT / p["config"], overrides)
+        out = train(cfg, progress=False)
+        client = mlflow.tracking.MlflowClient(out["tracking_uri"])
+
+        def hist(key):
+            ms = sorted(client.get_metric_history(out["mlflow_run_id"], key), key=lambda m: m.step)
+            return [m.value for m in ms][1:]  # the first iteration is a warm-up
+
+        from byot_ray.algorithms import get
+
+        per_iter = get(cfg.algo).steps_per_iteration(cfg) * len(p["games"])
+        it, ft = hist("perf/iteration_s"), hist("perf/finetune_s")
+        parts = {k: hist(f"perf/{k}") for k in (
+            "teacher_rollout_s", "teacher_inference_s", "teacher_update_s", "teacher_compute_s",
+            "ship_s", "distill_s", "distill_step_s", "distill_measure_s")}
+        res = {
+            "env_steps_per_iteration": per_iter,
+            "iteration_env_steps_per_s": _median([per_iter / s for s in it]),
+            "finetune_env_steps_per_s": _median([per_iter / s for s in ft]),
+            "rollout_env_steps_per_s_per_game": _median(
+                [per_iter / len(p["games"]) / s for s in parts["teacher_rollout_s"]]),
+            "repeats_iteration_s": it, "repeats_finetune_s": ft,
+            "bytes_per_transition": _median(hist("perf/bytes_per_transition")),
+            "peak_rss_mb": {"driver": peak_rss_mb(),
+                            "teacher": max(hist("perf/peak_rss_mb/teacher") or [float("nan")]),
+                            "distiller": max(hist("perf/peak_rss_mb/distiller") or [float("nan")])},
+        }
+        med = {k: _median(v) for k, v in parts.items()}
+        iteration = _median(it)
+        env = med["teacher_rollout_s"] - med["teacher_inference_s"]
+        learn = med["teacher_compute_s"] - med["teacher_rollout_s"]
+        distill = med["distill_step_s"] + med["distill_measure_s"]
+        ship = med["ship_s"]
+        waiting = max(iteration - (env + med["teacher_inference_s"] + learn + ship + distill), 0.0)
+        res["split_s"] = {"env": env, "inference": med["teacher_inference_s"], "learning": learn,
+                          "shipping": ship, "distillation": distill, "waiting": waiting}
+        # the Ray layer: spawn + shipping + waiting, measured, and at the paper's N_F = 100
+        # (fine-tuning scales with N_F; the Ray layer and distillation do not)
+        ray_layer = ship + waiting
+        nf = load_config(ROOT / p["config"], [o for o in p["overrides"] if o.startswith("finetune.")]).finetune.updates
+        scale = 100.0 / nf
+        res["ray_layer_s"] = ray_layer
+        res["ray_layer_share"] = ray_layer / iteration
+        res["ray_layer_share_at_nf100"] = ray_layer / (ray_layer + distill + scale * (env + med["teacher_inference_s"] + learn))
+        res["finetune_updates"] = nf
+        return res
+
+
+CASES = {"env": case_env, "cleanrl": case_cleanrl, "rllib": case_rllib, "byot": case_byot}
+
+
+def run_child(case: str, params: dict, timeout: float = 3600) -> dict:
+    """Run one case in a fresh interpreter; returns its result dict (raises on failure)."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", case, json.dumps(params)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"throughput case {case} {params} failed (exit {proc.returncode}):\n"
+                           f"{proc.stderr[-3000:]}")
+    return json.loads(lines[-1][len("RESULT "):])
+
+
+def run_side_by_side(case: str, params: list[dict]) -> list[dict]:
+    """Several children at once (N CleanRL loops sharing the cores)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    procs = [subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child", case, json.dumps(p)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+             for p in params]
+    out = []
+    for proc, p in zip(procs, params):
+        stdout, stderr = proc.communicate(timeout=3600)
+        lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
+        if proc.returncode != 0 or not lines:
+            raise RuntimeError(f"throughput case {case} {p} failed (exit {proc.returncode}):\n{stderr[-3000:]}")
+        out.append(json.loads(lines[-1][len("RESULT "):]))
+    return out
+
+
+# --------------------------------------------------------------------------- the plan
+
+
+def sizes(args) -> dict:
+    """How long each case runs; --tiny only checks that every path runs."""
+    if args.tiny:
+        return {"env_steps": 8, "repeats": 2, "cleanrl_updates": 1, "num_envs": 4, "horizon": 16,
+                "byot_iterations": 2, "atari_overrides": ["envs.num_envs=4", "ppo.horizon=16", "finetune.updates=1",
+                                                         "distill.steps=2", "eval.episodes=4", "envs.eval_num_envs=4",
+                                                         "eval.greedy=false"],
+                "minatar_overrides": ["envs.num_envs=4", "ppo.horizon=16", "finetune.updates=1", "distill.steps=2",
+                                      "eval.episodes=4", "envs.eval_num_envs=4"]}
+    return {"env_steps": 256, "repeats": args.repeats, "cleanrl_updates": args.repeats, "num_envs": args.num_envs,
+            "horizon": 128, "byot_iterations": args.repeats + 1,
+            "atari_overrides": [f"envs.num_envs={args.num_envs}", f"finetune.updates={args.atari_updates}",
+                                "eval.episodes=8", "envs.eval_num_envs=8", "eval.greedy=false"],
+            "minatar_overrides": ["eval.episodes=64"]}
+
+
+def measure(args) -> dict:
+    n_cores, size = cores(), sizes(args)
+    game, device = args.game, args.device
+    res: dict = {"settings": {"game": game, "device": device, "cores": n_cores, "num_envs": size["num_envs"],
+                              "horizon": size["horizon"], "repeats": size["repeats"],
+                              "atari_finetune_updates": None if args.tiny else args.atari_updates}}
+    t0 = time.time()
+    say = (lambda *a: None) if args.quiet else (
+        lambda *a: print(f"[throughput {time.time() - t0:6.0f}s]", *a, flush=True))
+    base = {"game": game, "device": device, "num_envs": size["num_envs"], "horizon": size["horizon"]}
+    if "limit" in args.parts:
+        say("limit: env, env + inference")
+        res["limit"] = {
+            "env": run_child("env", dict(base, threads=n_cores, env_threads=n_cores, infer=False,
+                                         steps=size["env_steps"], repeats=size["repeats"])),
+            "env_inference": run_child("env", dict(base, threads=n_cores, env_threads=n_cores, infer=True,
+                                                   steps=size["env_steps"] // 4 or 1, repeats=size["repeats"])),
+        }
+    if "cleanrl" in args.parts:
+        res["cleanrl"] = {}
+        for net in ("ours", "cleanrl"):
+            say(f"cleanrl: {net} network")
+            res["cleanrl"][net] = run_child("cleanrl", dict(base, net=net, threads=n_cores,
+                                                            updates=size["cleanrl_updates"]))
+        res["cleanrl"]["side_by_side"] = {}
+        for n in args.atari_games:
+            if n == 1:
+                continue
+            say(f"cleanrl: {n} loops side by side (ours)")
+            kids = run_side_by_side("cleanrl", [dict(base, net="ours", threads=max(1, n_cores // n), env_threads=1,
+                                                     game=ATARI_GAMES[k % len(ATARI_GAMES)], seed=k,
+                                                     updates=size["cleanrl_updates"]) for k in range(n)])
+            span = max(k["finished_at"] for k in kids) - min(k["started_at"] for k in kids)
+            steps = sum(k["env_steps_per_s"] * (k["finished_at"] - k["started_at"]) for k in kids)
+            res["cleanrl"]["side_by_side"][str(n)] = {
+                "aggregate_env_steps_per_s": steps / span,
+                "per_loop_env_steps_per_s": [k["env_steps_per_s"] for k in kids],
+                "peak_rss_mb": [k["peak_rss_mb"] for k in kids]}
+    if "rllib" in args.parts:
+        ppo = {k: getattr(_ppo(), k) for k in ("gamma", "gae_lambda", "clip", "ent_coef", "vf_coef", "epochs",
+                                               "minibatches")}
+        res["rllib"] = {}
+        for net in ("ours",) if args.tiny else ("ours", "catalog"):
+            say(f"rllib: {net} network")
+            res["rllib"][net] = run_child("rllib", dict(base, net=net, threads=n_cores, ppo=ppo,
+                                                        repeats=size["repeats"]))
+    if "byot" in args.parts:
+        res["byot"] = {"atari": {}, "minatar": {}, "atari_eval_on": {}, "atari_num_envs": {}}
+        iters = size["byot_iterations"]
+        eval_off = ["eval.every_iterations=1000"]
+        dev = [] if device == "cpu" else ["runtime.teacher_gpus=-1"]
+        for n in args.atari_games:
+            say(f"byot: {n} Atari game(s)")
+            res["byot"]["atari"][str(n)] = run_child("byot", dict(
+                config="configs/atari40.yaml", games=list(ATARI_GAMES[:n]), iterations=iters,
+                overrides=size["atari_overrides"] + eval_off + dev))
+        if args.one_thread_baseline:  # the plan before teachers' threads followed the phase
+            say("byot: 1 Atari game, runtime.torch_threads=1")
+            res["byot"]["atari_one_thread"] = {"1": run_child("byot", dict(
+                config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
+                overrides=size["atari_overrides"] + eval_off + dev + ["runtime.torch_threads=1"]))}
+        if args.eval_on:
+            say("byot: 1 Atari game, evaluation on")
+            res["byot"]["atari_eval_on"]["1"] = run_child("byot", dict(
+                config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
+                overrides=size["atari_overrides"] + ["eval.every_iterations=1"] + dev))
+        for num_envs in args.num_envs_sweep:
+            say(f"byot: 1 Atari game, {num_envs} envs")
+            over = [o for o in size["atari_overrides"] if not o.startswith("envs.num_envs=")]
+            res["byot"]["atari_num_envs"][str(num_envs)] = run_child("byot", dict(
+                config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
+                overrides=over + [f"envs.num_envs={num_envs}"] + eval_off + dev))
+        for n in args.minatar_games:
+            say(f"byot: {n} MinAtar game(s)")
+            res["byot"]["minatar"][str(n)] = run_child("byot", dict(
+                config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
+                overrides=size["minatar_overrides"] + eval_off + dev))
+    res["ratios"] = ratios(res)
+    return res
+
+
+def _ppo():
+    from byot_ray.config import load_config
+
+    return load_config(ROOT / "configs/atari40.yaml").ppo
+
+
+def ratios(res: dict) -> dict:
+    out: dict = {}
+    byot = res.get("byot", {}).get("atari", {})
+    peer = res.get("cleanrl", {})
+    if byot and peer:
+        vs = {}
+        for n, r in byot.items():
+            denom = peer["ours"]["env_steps_per_s"] if n == "1" else \
+                peer.get("side_by_side", {}).get(n, {}).get("aggregate_env_steps_per_s")
+            if denom:
+                vs[n] = r["iteration_env_steps_per_s"] / denom
+        out["byot_vs_cleanrl"] = vs
+        if "1" in byot:
+            out["byot_finetune_vs_cleanrl"] = byot["1"]["finetune_env_steps_per_s"] / peer["ours"]["env_steps_per_s"]
+            out["byot_vs_cleanrl_own_network"] = byot["1"]["iteration_env_steps_per_s"] / peer["cleanrl"]["env_steps_per_s"]
+    if "1" in byot and res.get("rllib"):
+        out["byot_vs_rllib"] = byot["1"]["iteration_env_steps_per_s"] / res["rllib"]["ours"]["env_steps_per_s"]
+        if "catalog" in res["rllib"]:
+            out["byot_vs_rllib_catalog_network"] = byot["1"]["iteration_env_steps_per_s"] / res["rllib"]["catalog"]["env_steps_per_s"]
+    if "1" in byot and res.get("limit"):
+        out["rollout_vs_limit"] = byot["1"]["rollout_env_steps_per_s_per_game"] / res["limit"]["env_inference"]["env_steps_per_s"]
+    if "1" in byot:
+        out["ray_layer_share"] = byot["1"]["ray_layer_share"]
+        out["ray_layer_share_at_nf100"] = byot["1"]["ray_layer_share_at_nf100"]
+        out["bytes_per_transition"] = byot["1"]["bytes_per_transition"]
+    return out
+
+
+# --------------------------------------------------------------------------- output
+
+
+def plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    byot = res.get("byot", {})
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for ax, suite in zip(axes[:2], ("atari", "minatar")):
+        rows = sorted(byot.get(suite, {}).items(), key=lambda kv: int(kv[0]))
+        if rows:
+            n = [int(k) for k, _ in rows]
+            ax.plot(n, [1e6 / r["iteration_env_steps_per_s"] / 60 for _, r in rows], "o-", label="byot_ray iteration")
+            ax.plot(n, [1e6 / r["finetune_env_steps_per_s"] / 60 for _, r in rows], "s--", label="fine-tuning phase")
+        if suite == "atari" and res.get("cleanrl"):
+            peer = [(1, res["cleanrl"]["ours"]["env_steps_per_s"])] + [
+                (int(k), v["aggregate_env_steps_per_s"]) for k, v in res["cleanrl"].get("side_by_side", {}).items()]
+            ax.plot([k for k, _ in peer], [1e6 / v / 60 for _, v in peer], "^:", label="CleanRL loop(s), same cores")
+        ax.set_xlabel("number of games")
+        ax.set_ylabel("minutes per 1M env steps (all games)")
+        ax.set_title(f"{suite}: cost against the number of games")
+        if ax.get_lines():
+            ax.legend(fontsize=8)
+    rows = sorted(byot.get("atari_num_envs", {}).items(), key=lambda kv: int(kv[0]))
+    if rows:
+        axes[2].plot([int(k) for k, _ in rows], [r["iteration_env_steps_per_s"] for _, r in rows], "o-",
+                     label="byot_ray iteration (1 Atari game)")
+        axes[2].plot([int(k) for k, _ in rows], [r["finetune_env_steps_per_s"] for _, r in rows], "s--",
+                     label="fine-tuning phase")
+    axes[2].set_xlabel("envs.num_envs")
+    axes[2].set_ylabel("env steps/s")
+    axes[2].set_title("Atari: throughput against envs.num_envs")
+    if axes[2].get_lines():
+        axes[2].legend(fontsize=8)
+    s = res.get("settings", {})
+    fig.suptitle(f"byot_ray throughput ({s.get('cores')} cores, {s.get('device')}; {res.get('machine', {}).get('cpu', '')})")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="benchmarks/throughput.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
+    p.add_argument("--device", default="cpu", help="torch device of learners and inference (cpu, cuda)")
+    p.add_argument("--game", default="Breakout")
+    p.add_argument("--num-envs", type=int, default=8)
+    p.add_argument("--atari-updates", type=int, default=8, help="finetune.updates (N_F) of the byot Atari runs")
+    p.add_argument("--atari-games", type=int, nargs="+", default=[1, 2, 4, 8])
+    p.add_argument("--minatar-games", type=int, nargs="+", default=[1, 2, 4, 5])
+    p.add_argument("--num-envs-sweep", type=int, nargs="*", default=[8, 16, 32],
+                   help="envs.num_envs values for 1 Atari game (none: skip the sweep)")
+    p.add_argument("--one-thread-baseline", action="store_true",
+                   help="also 1 Atari game with runtime.torch_threads=1 (the teacher's plan on "
+                        "2 cores before its threads followed the phase)")
+    p.add_argument("--no-eval-on", dest="eval_on", action="store_false",
+                   help="skip the 1-game run with overlapped evaluation")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--tiny", action="store_true", help="every path at a check-it-runs size")
+    p.add_argument("--out", default=str(RESULTS))
+    p.add_argument("--plot", default=str(PLOT))
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--child", nargs=2, metavar=("CASE", "PARAMS"), help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            p.error(f"--device {args.device}: torch sees no CUDA device here")
+    return args
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    if args.child:
+        case, params = args.child
+        print("RESULT " + json.dumps(CASES[case](json.loads(params))), flush=True)
+        return {}
+    from benchmarks.components import machine_info
+
+    start = time.time()
+    res = measure(args)
+    res["machine"] = machine_info()
+    res["command"] = "python benchmarks/throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    res["wall_s"] = round(time.time() - start, 1)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=1) + "\n")
+    plot(res, Path(args.plot))
+    if not args.quiet:
+        print(json.dumps(res["ratios"], indent=1))
+    return res
+
+
+if __name__ == "__main__":
+    main()
