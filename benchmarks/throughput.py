@@ -613,7 +613,10 @@ def plot(res: dict, path: Path) -> None:
         ax.set_title(f"{suite}: cost against the number of games")
         if ax.get_lines():
             ax.legend(fontsize=8)
-    rows = sorted(byot.get("atari_num_envs", {}).items(), key=lambda kv: int(kv[0]))
+    sweep = dict(byot.get("atari_num_envs", {}))
+    if "1" in byot.get("atari", {}):  # the 1-game run at the default num_envs is a point too
+        sweep.setdefault(str(res["settings"]["num_envs"]), byot["atari"]["1"])
+    rows = sorted(sweep.items(), key=lambda kv: int(kv[0]))
     if rows:
         axes[2].plot([int(k) for k, _ in rows], [r["iteration_env_steps_per_s"] for _, r in rows], "o-",
                      label="byot_ray iteration (1 Atari game)")

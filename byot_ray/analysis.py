@@ -96,6 +96,14 @@ class RunRecord:
         return norm_name(self.games)
 
     @property
+    def setting(self) -> str:
+        """What the seeds of one setting share: the run name without its ``-seed<k>`` (and
+        ``/<n>``) suffix, so two variants of one algo (e.g. N_D = 100 and 300) stay apart."""
+        import re
+
+        return re.sub(r"-seed\d+$", "", self.run_name.split("/")[0])
+
+    @property
     def suite(self) -> str:
         """The suite of ``suites.csv`` with exactly these games, else kind + game list."""
         from byot_ray.references import _suites
@@ -288,10 +296,11 @@ def load_runs(tracking_uri: str, run_ids: list[str] | None = None,
 
 
 def _methods_with_several_runs(runs: list["RunRecord"]) -> list[tuple[str, list["RunRecord"]]]:
-    """(algo, its runs) for every algo with two runs or more: those get a per-method estimate."""
+    """(setting, its runs) for every setting (``RunRecord.setting``: the same run name but for
+    its seed) with two runs or more: those get a per-setting estimate over their seeds."""
     by_method: dict[str, list[RunRecord]] = {}
     for r in runs:
-        by_method.setdefault(r.algo, []).append(r)
+        by_method.setdefault(r.setting, []).append(r)
     return [(m, g) for m, g in by_method.items() if len(g) >= 2]
 
 def aggregate_estimates(runs: list[RunRecord], reps: int = 2000, seed: int = 0) -> list[dict]:
@@ -318,7 +327,7 @@ def aggregate_estimates(runs: list[RunRecord], reps: int = 2000, seed: int = 0) 
         if any(not np.all(np.isfinite(v)) for v in scores.values()):
             continue
         ci = metrics.aggregate_with_ci(scores, reps=reps, seed=seed)
-        out.append({"label": f"{method} ({len(group)} runs)", "method": method, "runs": len(group),
+        out.append({"label": f"{method} ({len(group)} runs)", "method": group[0].algo, "runs": len(group),
                     "index": 0, **{s: (ci[s]["point"], *ci[s]["ci"]) for s in metrics.AGGREGATES}})
     return out
 
@@ -539,7 +548,7 @@ def performance_profile_figure(runs: list[RunRecord], path: str | Path | None = 
         if not np.all(np.isfinite(x)):
             continue
         lo, hi = metrics.performance_profile_ci(x, taus, reps=reps)
-        ax.fill_between(100 * taus, lo, hi, step="post", color=method_color(method), alpha=0.2,
+        ax.fill_between(100 * taus, lo, hi, step="post", color=method_color(group[0].algo), alpha=0.2,
                         label=f"{method}: 95% interval over {len(group)} runs")
     ax.set_xlabel(f"{NORM_LABEL[norm]} threshold \u03c4")
     ax.set_ylabel(f"fraction of games with {norm.upper()} > \u03c4")

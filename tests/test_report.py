@@ -318,3 +318,27 @@ def test_aggregate_estimates_per_run_and_per_method():
         assert point == pytest.approx(together[stat]) and lo <= point <= hi
     fig = analysis.aggregates_figure(runs, reps=200)
     assert len(fig.axes) == 4
+    # a variant of the same algo (another run name) is its own setting, not a third seed
+    import dataclasses
+
+    variant = dataclasses.replace(runs[0], run_id="run2", run_name="byot_nd300-seed0/1", label="byot_nd300-seed0")
+    labels = [e["label"] for e in analysis.aggregate_estimates(runs + [variant], reps=100)]
+    assert labels == ["byot-seed0", "byot-seed1", "byot_nd300-seed0", "byot (2 runs)"]
+
+
+def test_a_sqlite_store_keeps_its_artifacts_beside_it(tmp_path, monkeypatch):
+    """Named through $MLFLOW_TRACKING_URI and started from another folder, the store's
+    experiment still puts its artifacts next to the database, not in ./mlruns."""
+    from byot_ray.runtime.tracking import Tracker
+
+    store = tmp_path / "store"
+    store.mkdir()
+    elsewhere = tmp_path / "cwd"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{store / 'mlflow.db'}")
+    tracker = Tracker(load_config(ROOT / "configs/smoke.yaml", ["mlflow.experiment=beside"]))
+    tracker.finish()
+    exp = _client(f"sqlite:///{store / 'mlflow.db'}").get_experiment_by_name("beside")
+    assert exp.artifact_location == (store / "artifacts").as_uri()
+    assert not (elsewhere / "mlruns").exists()

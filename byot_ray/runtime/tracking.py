@@ -50,9 +50,12 @@ class Tracker:
         mlflow.set_tracking_uri(self.uri)
         exp = mlflow.get_experiment_by_name(cfg.mlflow.experiment)
         if exp is None:
+            # A SQLite store keeps its artifacts beside it, however the store was named (in the
+            # config or $MLFLOW_TRACKING_URI): MLflow's default is ./mlruns of whatever folder the
+            # first run started in, and a report then loses them when that folder goes.
             artifact_location = None
-            if self.uri.startswith("sqlite:///") and not os.environ.get("MLFLOW_TRACKING_URI"):
-                artifact_location = (Path(self.uri[len("sqlite:///"):]).parent / "artifacts").as_uri()
+            if self.uri.startswith("sqlite:///"):
+                artifact_location = (Path(self.uri[len("sqlite:///"):]).resolve().parent / "artifacts").as_uri()
             exp_id = mlflow.create_experiment(cfg.mlflow.experiment, artifact_location=artifact_location,
                                               tags=EXPERIMENT_TAGS)
         else:
