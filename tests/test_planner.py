@@ -63,3 +63,53 @@ def test_threads_follow_the_phase_on_a_small_machine():
     assert plan_resources([{"CPU": 2.0}], 1, RuntimeConfig(torch_threads=1)).teacher.torch_threads == 1
     big = plan_resources([{"CPU": 64.0}], 8, RuntimeConfig())  # whole CPUs each: threads = CPUs
     assert big.teacher.num_cpus == big.teacher.torch_threads == 7
+
+
+SHAPES = {  # issue 13's table of cluster shapes
+    "1 x 2 CPUs": [{"CPU": 2.0}],
+    "1 x (16 CPUs + 1 GPU)": [{"CPU": 16.0, "GPU": 1.0}],
+    "4 x (64 CPUs + 1 GPU)": [{"CPU": 64.0, "GPU": 1.0}] * 4,
+    "4 x 64 CPUs + one 8-CPU GPU node": [{"CPU": 64.0}] * 4 + [{"CPU": 8.0, "GPU": 1.0}],
+    "16 x (32 CPUs + 4 GPUs)": [{"CPU": 32.0, "GPU": 4.0}] * 16,
+}
+SUITE_GAMES = {"atari40": 40, "atari18": 18, "minatar5": 5}
+
+
+@pytest.mark.parametrize("shape", list(SHAPES))
+@pytest.mark.parametrize("suite", list(SUITE_GAMES))
+def test_every_cluster_shape_gets_a_placeable_plan(shape, suite):
+    """Every shape x suite places (first-fit over the nodes), and the plan says what it
+    reserves. Known limits of one bundle shape for every teacher, asserted as they are:
+    a GPU node with too few CPUs for the teachers gets the distiller only; 16 x 4 GPUs
+    have more GPUs than actors (a teacher takes at most one); first-fit packs MinAtar-5's
+    5 teachers onto 3 of 4 GPU nodes; whole-CPU teachers leave
+    CPUs unreserved when the teachers do not divide the nodes (Atari-18, MinAtar-5 on
+    the large shapes)."""
+    from byot_ray.runtime.planner import check_fits
+
+    nodes, teachers = SHAPES[shape], SUITE_GAMES[suite]
+    plan = plan_resources(nodes, teachers, RuntimeConfig())
+    used = check_fits(plan, nodes)
+    assert sum(u["teachers"] for u in used) == teachers
+    cpu_share = sum(u["CPU"] for u in used) / plan.cluster_cpus
+    gpu_nodes = [i for i, n in enumerate(nodes) if n.get("GPU")]
+    if suite == "atari40" and shape != "16 x (32 CPUs + 4 GPUs)":
+        assert cpu_share >= 0.90, (shape, suite, cpu_share)
+    if shape == "16 x (32 CPUs + 4 GPUs)":  # 64 GPUs, teachers + 1 actors: one whole GPU each
+        assert plan.teacher.num_gpus == 1.0 and plan.distiller.num_gpus == 1.0
+    elif suite == "minatar5" and len(gpu_nodes) > 1:  # first-fit packs 5 teachers on 3 of 4 nodes
+        assert sum(1 for i in gpu_nodes if used[i]["GPU"] > 0) == 3
+    else:
+        assert all(used[i]["GPU"] > 0 for i in gpu_nodes), (shape, suite, used)  # every GPU used
+    if nodes[0].get("CPU", 0) >= 16:  # the distiller's threads use its node while teachers wait
+        assert plan.distiller.torch_threads >= 16
+    if len(nodes) > 1 or gpu_nodes:
+        assert any("reserves" in n and "teachers per node" in n for n in plan.notes)
+
+
+def test_atari40_on_four_gpu_nodes_puts_teachers_on_every_gpu():
+    """The plan our Atari-40 target assumes: it used to fail ("no node can hold the
+    teacher": 0.075 GPU each left no whole GPU for the distiller)."""
+    plan = plan_resources([{"CPU": 64.0, "GPU": 1.0}] * 4, 40, RuntimeConfig())
+    assert plan.teacher.num_cpus == 6 and plan.teacher.num_gpus == 0.08 and plan.distiller.num_gpus == 0.2
+    assert any("every GPU node also holds teachers" in n for n in plan.notes)

@@ -87,6 +87,9 @@ def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
                 f"cluster too small: {cpus:g} CPUs cannot hold {num_teachers} teachers plus a "
                 f"distiller ({d_cpus:g} CPU) and an evaluator ({e_cpus:g} CPU); add CPUs or "
                 f"run fewer games")
+        if t_cpus >= 1:  # whole CPUs: as many as still let every teacher find a node
+            while t_cpus > 1 and _teachers_per_node(node_resources, t_cpus, d_cpus + e_cpus, num_teachers) is None:
+                t_cpus -= 1.0
         if t_cpus < 1:
             notes.append(f"{cpus:g} CPUs for {num_teachers} teachers: each reserves {t_cpus:g} CPU")
     # GPUs: the distiller gets a whole one when there are several, else a fifth of the
@@ -94,18 +97,37 @@ def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
     # the compute), at most one GPU each - when the GPU nodes have the CPUs to hold them.
     gpu_node_cpus = sum(n.get("CPU", 0.0) for n in node_resources if n.get("GPU", 0.0) > 0)
     teachers_fit_gpu_nodes = gpu_node_cpus + 1e-9 >= t_cpus * num_teachers + d_cpus
+    gpu_nodes = [n for n in node_resources if n.get("GPU", 0.0) > 0]
+
+    def teacher_gpu_share(d_gpus: float) -> float:
+        """Every teacher the same bundle: the GPU share of the tightest GPU node, counting the
+        teachers its CPUs hold and the distiller's part of its GPU (it goes to the first)."""
+        if rt.teacher_gpus >= 0:
+            return rt.teacher_gpus
+        if gpus < 1 or not teachers_fit_gpu_nodes or gpus - d_gpus <= 0:
+            return 0.0
+        per_node = _teachers_per_node(gpu_nodes, t_cpus, d_cpus + e_cpus, num_teachers)
+        if per_node is None:
+            return 0.0
+        shares = [(n["GPU"] - (d_gpus if i == 0 else 0.0)) / k
+                  for i, (n, k) in enumerate(zip(gpu_nodes, per_node)) if k]
+        return max(0.0, _round_down(min(1.0, min(shares)), 0.001))
+
     if rt.distiller_gpus >= 0:
         d_gpus = rt.distiller_gpus
     elif gpus < 1:
         d_gpus = 0.0
+    elif gpus >= 2 or not teachers_fit_gpu_nodes or rt.teacher_gpus == 0:
+        # a whole GPU for the distiller, unless the teachers then cannot have one on every
+        # GPU node (one GPU per node: the distiller's node would hold no teacher)
+        d_gpus = 1.0
+        if teachers_fit_gpu_nodes and rt.teacher_gpus != 0 and teacher_gpu_share(1.0) == 0:
+            d_gpus = 0.2
     else:
-        d_gpus = 1.0 if gpus >= 2 or not teachers_fit_gpu_nodes or rt.teacher_gpus == 0 else 0.2
-    if rt.teacher_gpus >= 0:
-        t_gpus = rt.teacher_gpus
-    elif gpus >= 1 and teachers_fit_gpu_nodes and gpus - d_gpus > 0:
-        t_gpus = _round_down(min(1.0, (gpus - d_gpus) / max(num_teachers, 1)), 0.001)
-    else:
-        t_gpus = 0.0
+        d_gpus = 0.2
+    t_gpus = teacher_gpu_share(d_gpus)
+    if d_gpus < 1 and gpus >= 2:
+        notes.append(f"the distiller takes {d_gpus:g} of a GPU so that every GPU node also holds teachers")
     if t_gpus:
         notes.append(f"teachers run on GPU ({t_gpus:g} GPU each)")
     threads = rt.torch_threads
@@ -118,18 +140,38 @@ def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
         notes.append(f"teachers use {t_threads} torch threads each (the distiller's and "
                      "evaluator's CPUs are idle while they fine-tune)")
     teacher = ActorResources(t_cpus, t_gpus, t_threads)
-    idle = t_cpus * num_teachers + e_cpus if small else 0.0  # reserved by actors that wait meanwhile
-    d_threads = threads or max(1, math.floor(min(max_node_cpus, d_cpus + idle) + 1e-6))
+    # the teachers wait while the distiller runs: its threads may use its node's CPUs
+    d_threads = threads or max(1, math.floor(min(max_node_cpus, cpus) + 1e-6))
     distiller = ActorResources(d_cpus, d_gpus, d_threads)
     evaluator = ActorResources(e_cpus, 0.0, threads or max(1, math.floor(e_cpus)))
     plan = Plan(teacher, distiller, evaluator, num_teachers, cpus, gpus, notes)
-    check_fits(plan, node_resources)
+    used = check_fits(plan, node_resources)
+    if len(node_resources) > 1 or gpus:  # the reasoning, printed at start with the plan
+        reserved_cpu, reserved_gpu = sum(u["CPU"] for u in used), sum(u["GPU"] for u in used)
+        notes.append(f"reserves {reserved_cpu:g} of {cpus:g} CPUs ({100 * reserved_cpu / cpus:.0f}%)"
+                     + (f" and {reserved_gpu:g} of {gpus:g} GPUs" if gpus else "")
+                     + "; teachers per node: " + " ".join(str(u["teachers"]) for u in used))
     return plan
 
 
-def check_fits(plan: Plan, node_resources: list[dict[str, float]]) -> None:
+def _teachers_per_node(nodes: list[dict[str, float]], t_cpus: float, central_cpus: float,
+                       num_teachers: int) -> list[int] | None:
+    """How many ``t_cpus`` teachers each node takes (the first keeps ``central_cpus`` for
+    the distiller and evaluator), filled in node order up to ``num_teachers``; None if
+    they do not all fit."""
+    left, out = num_teachers, []
+    for i, n in enumerate(nodes):
+        room = n.get("CPU", 0.0) - (central_cpus if i == 0 else 0.0)
+        k = min(left, max(0, math.floor(room / t_cpus + 1e-9))) if t_cpus > 0 else left
+        out.append(k)
+        left -= k
+    return out if left <= 0 else None
+
+
+def check_fits(plan: Plan, node_resources: list[dict[str, float]]) -> list[dict[str, float]]:
     """First-fit-decreasing packing of the plan's bundles onto the nodes; raises if any
-    bundle finds no node, naming the resource that is short."""
+    bundle finds no node, naming the resource that is short. Returns what each node
+    would hold ({"CPU", "GPU", "teachers"} per node, in node order)."""
     free = [{"CPU": n.get("CPU", 0.0), "GPU": n.get("GPU", 0.0)} for n in node_resources]
     need_cpu = sum(b.get("CPU", 0.0) for b in plan.bundles())
     need_gpu = sum(b.get("GPU", 0.0) for b in plan.bundles())
@@ -143,18 +185,22 @@ def check_fits(plan: Plan, node_resources: list[dict[str, float]]) -> None:
         raise PlacementError(f"the plan ({plan.describe()}) needs " + " and ".join(short)
                              + "; lower runtime.teacher_cpus / distiller_cpus / evaluator_cpus "
                                "(0 = plan from the cluster), set runtime.distiller_gpus=0, or add nodes")
+    used = [{"CPU": 0.0, "GPU": 0.0, "teachers": 0} for _ in node_resources]
     order = sorted(enumerate(plan.bundles()), key=lambda kv: (-kv[1].get("GPU", 0), -kv[1]["CPU"]))
     for i, bundle in order:
-        for node in free:
+        for node, use in zip(free, used):
             if all(node.get(k, 0.0) + 1e-9 >= v for k, v in bundle.items()):
                 for k, v in bundle.items():
                     node[k] -= v
+                    use[k] += v
+                use["teachers"] += int(i < plan.num_teachers)
                 break
         else:
             role = "teacher" if i < plan.num_teachers else ("distiller" if i == plan.num_teachers else "evaluator")
             raise PlacementError(
                 f"no node can hold the {role} ({bundle}); the plan ({plan.describe()}) does not "
                 f"fit the nodes {[{k: v for k, v in n.items() if k in ('CPU', 'GPU')} for n in node_resources]}")
+    return used
 
 
 def reserve(plan: Plan, timeout_s: float):
