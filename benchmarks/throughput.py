@@ -523,7 +523,7 @@ def measure(args) -> dict:
         iters = size["byot_iterations"]
         eval_off = ["eval.every_iterations=1000"]
         dev = [] if device == "cpu" else ["runtime.teacher_gpus=-1"]
-        for n in args.atari_games:
+        for n in args.byot_atari_games or args.atari_games:
             say(f"byot: {n} Atari game(s)")
             res["byot"]["atari"][str(n)] = run_child("byot", dict(
                 config="configs/atari40.yaml", games=list(ATARI_GAMES[:n]), iterations=iters,
@@ -643,6 +643,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--num-envs", type=int, default=8)
     p.add_argument("--atari-updates", type=int, default=8, help="finetune.updates (N_F) of the byot Atari runs")
     p.add_argument("--atari-games", type=int, nargs="+", default=[1, 2, 4, 8])
+    p.add_argument("--byot-atari-games", type=int, nargs="+",
+                   help="byot's Atari game counts, if not those of --atari-games (the CleanRL loops')")
     p.add_argument("--minatar-games", type=int, nargs="+", default=[1, 2, 4, 5])
     p.add_argument("--num-envs-sweep", type=int, nargs="*", default=[8, 16, 32],
                    help="envs.num_envs values for 1 Atari game (none: skip the sweep)")

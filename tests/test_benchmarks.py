@@ -89,7 +89,7 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
     library (RLlib with exactly our network), and the counts it can know are exact."""
     bench = _script("throughput")
     out, plot = tmp_path / "throughput.json", tmp_path / "throughput.png"
-    res = bench.main(["--tiny", "--quiet", "--atari-games", "1", "2", "--minatar-games", "1",
+    res = bench.main(["--tiny", "--quiet", "--atari-games", "1", "2", "--byot-atari-games", "1", "--minatar-games", "1",
                       "--num-envs-sweep", "--no-eval-on", "--out", str(out), "--plot", str(plot)])
     assert json.loads(out.read_text())["ratios"] == res["ratios"]
     assert plot.stat().st_size > 10_000
@@ -106,5 +106,5 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
     for key in ("byot_vs_cleanrl", "byot_vs_rllib", "rollout_vs_limit", "ray_layer_share_at_nf100",
                 "bytes_per_transition"):
         assert key in res["ratios"], key
-    assert set(res["ratios"]["byot_vs_cleanrl"]) == {"1", "2"}
+    assert set(res["ratios"]["byot_vs_cleanrl"]) == {"1"}
     assert res["command"].startswith("python benchmarks/throughput.py --tiny") and res["machine"]
