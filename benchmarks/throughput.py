@@ -382,9 +382,9 @@ def case_byot(p: dict) -> dict:
             ms = sorted(client.get_metric_history(out["mlflow_run_id"], key), key=lambda m: m.step)
             return [m.value for m in ms][1:]  # the first iteration is a warm-up
 
-        from byot_ray.algorithms import get
+        from byot_ray.algorithms import steps_per_iteration
 
-        per_iter = get(cfg.algo).steps_per_iteration(cfg) * len(p["games"])
+        per_iter = steps_per_iteration(cfg) * len(p["games"])
         it, ft = hist("perf/iteration_s"), hist("perf/finetune_s")
         parts = {k: hist(f"perf/{k}") for k in (
             "teacher_rollout_s", "teacher_inference_s", "teacher_update_s", "teacher_compute_s",
@@ -413,7 +413,7 @@ def case_byot(p: dict) -> dict:
         # the Ray layer: spawn + shipping + waiting, measured, and at the paper's N_F = 100
         # (fine-tuning scales with N_F; the Ray layer and distillation do not)
         ray_layer = ship + waiting
-        nf = load_config(ROOT / p["config"], [o for o in p["overrides"] if o.startswith("finetune.")]).finetune.updates
+        nf = cfg.finetune.updates
         scale = 100.0 / nf
         res["ray_layer_s"] = ray_layer
         res["ray_layer_share"] = ray_layer / iteration
@@ -425,32 +425,30 @@ def case_byot(p: dict) -> dict:
 CASES = {"env": case_env, "cleanrl": case_cleanrl, "rllib": case_rllib, "byot": case_byot}
 
 
-def run_child(case: str, params: dict, timeout: float = 3600) -> dict:
-    """Run one case in a fresh interpreter; returns its result dict (raises on failure)."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", case, json.dumps(params)]
+def _start_child(case: str, params: dict) -> subprocess.Popen:
+    """One case in a fresh interpreter (its own threads and peak memory)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    return subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child", case, json.dumps(params)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+
+
+def _child_result(proc: subprocess.Popen, case: str, params: dict, timeout: float = 3600) -> dict:
+    stdout, stderr = proc.communicate(timeout=timeout)
+    lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
     if proc.returncode != 0 or not lines:
-        raise RuntimeError(f"throughput case {case} {params} failed (exit {proc.returncode}):\n"
-                           f"{proc.stderr[-3000:]}")
+        raise RuntimeError(f"throughput case {case} {params} failed (exit {proc.returncode}):\n{stderr[-3000:]}")
     return json.loads(lines[-1][len("RESULT "):])
+
+
+def run_child(case: str, params: dict) -> dict:
+    """Run one case in a fresh interpreter; returns its result dict (raises on failure)."""
+    return _child_result(_start_child(case, params), case, params)
 
 
 def run_side_by_side(case: str, params: list[dict]) -> list[dict]:
     """Several children at once (N CleanRL loops sharing the cores)."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    procs = [subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child", case, json.dumps(p)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
-             for p in params]
-    out = []
-    for proc, p in zip(procs, params):
-        stdout, stderr = proc.communicate(timeout=3600)
-        lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
-        if proc.returncode != 0 or not lines:
-            raise RuntimeError(f"throughput case {case} {p} failed (exit {proc.returncode}):\n{stderr[-3000:]}")
-        out.append(json.loads(lines[-1][len("RESULT "):]))
-    return out
+    procs = [_start_child(case, p) for p in params]
+    return [_child_result(proc, case, p) for proc, p in zip(procs, params)]
 
 
 # --------------------------------------------------------------------------- the plan

@@ -120,7 +120,8 @@ class RunRecord:
             self._histories[key] = history(self.tracking_uri, self.run_id, key)
         return self._histories[key]
 
-    def _normalizer(self) -> Callable[[str, float], float]:
+    def normalizer(self) -> Callable[[str, float], float]:
+        """The report's normaliser for this run (the stored references unless load_runs set one)."""
         if self.normalize is None:
             from byot_ray.report import normalizer
 
@@ -133,7 +134,7 @@ class RunRecord:
     def normalised(self, game: str) -> float:
         """The last evaluation's normalised score of ``game`` (NaN if not evaluated)."""
         score = self.score(game)
-        return math.nan if math.isnan(score) else self._normalizer()(game, score)
+        return math.nan if math.isnan(score) else self.normalizer()(game, score)
 
     def aggregate(self, stat: str) -> float:
         """The last evaluation's aggregate (``metrics.AGGREGATES``) over every game; NaN
@@ -151,7 +152,7 @@ class RunRecord:
             for step, value in zip(*self.history(f"eval/score/{g}")):
                 by_step.setdefault(step, {}).setdefault(g, value)  # the first value per step
         steps = sorted(s for s, scores in by_step.items() if len(scores) == len(self.games))
-        norm = self._normalizer()
+        norm = self.normalizer()
         return steps, [metrics.aggregate({g: norm(g, v) for g, v in by_step[s].items()})[stat]
                        for s in steps]
 
@@ -159,7 +160,7 @@ class RunRecord:
         """{game: normalised score per episode of the last evaluation}, or None."""
         if not self.episodes or set(self.episodes) != set(self.games):
             return None
-        norm = self._normalizer()
+        norm = self.normalizer()
         return {g: [norm(g, s) for s in self.episodes[g]] for g in self.games}
 
 

@@ -154,7 +154,7 @@ def per_game_table(runs) -> list[dict]:
         for col, values in refs.items():
             row[col] = values.get(g, math.nan)
         rows.append(row)
-    norm = runs[0].normalize or normalizer(games)
+    norm = runs[0].normalizer()
     for stat in metrics.AGGREGATES:
         row = {k: math.nan for k in rows[0]}
         row["game"] = f"{name.upper()} {stat}"
