@@ -1,14 +1,22 @@
 """Our statistics (``byot_ray.metrics``) equal rliable's (Agarwal et al. 2021) on the same
-scores: the aggregates exactly, the stratified-bootstrap intervals and performance
-profiles within Monte-Carlo error.
+scores, each computed by rliable's own code:
 
-rliable 1.2.0 (the newest) installs, and ``rliable.metrics`` imports, with our
-numpy/scipy/pandas. ``rliable.library`` (``get_interval_estimates``,
-``create_performance_profile``) does not: it needs ``arch < 8``, and every arch 7.x fails
-to import with pandas 3 (``deprecate_kwarg()`` changed), while arch 8 dropped the
-``random_state`` argument rliable passes. So the intervals are checked against rliable
-itself where ``rliable.library`` imports (a pandas 2 environment), and always against a
-line-by-line transcription of its StratifiedBootstrap (``_rliable_stratified_bootstrap``).
+* the aggregates IQM / median / mean / capped mean (``rliable.metrics``): exactly;
+* the percentile stratified-bootstrap intervals of each aggregate
+  (``rliable.library.get_interval_estimates``): within Monte-Carlo error, 8% of the
+  interval's width (the two bootstraps draw from different generators, so they are two
+  independent estimates of the same percentiles; at 4000 replicates the gap over 20 seeds
+  stayed under 5.1%);
+* the performance profile (``rliable.library.create_performance_profile``, score
+  distributions): exactly, and its 95% band within two steps of the profile's
+  1/(runs * games) grid (over 20 seeds the gap stayed within one).
+
+Why ``rliable.library`` imports: rliable 1.2.0 (the newest on PyPI) requires ``arch<8``.
+arch 8 dropped the ``random_state`` argument rliable passes, and every arch 7.x fails to
+import with pandas 3 (``pandas.util._decorators.deprecate_kwarg`` changed its signature).
+So the test extras pin ``pandas<3``; every other dependency accepts pandas 2 (ray[data]
+needs >=2.2.3, mlflow <4), and pip resolves pandas 2.3.x with arch 7.2. If rliable is
+installed but ``rliable.library`` does not import, these tests fail rather than skip.
 """
 
 import numpy as np
@@ -17,17 +25,11 @@ import pytest
 from byot_ray import metrics, references
 
 rl_metrics = pytest.importorskip("rliable.metrics")
-
-
-def _rliable_library():
-    try:
-        from rliable import library
-    except Exception as exc:  # noqa: BLE001 - see the module docstring
-        return None, f"{type(exc).__name__}: {exc}"
-    return library, ""
-
-
-RLIABLE_LIBRARY, WHY_NOT = _rliable_library()
+try:
+    from rliable import library as rl_library
+except Exception as exc:  # noqa: BLE001 - see the module docstring
+    raise ImportError("rliable.library does not import; the test extras pin pandas<3 so that "
+                      "arch 7.x (rliable needs arch<8) imports: is pandas 3 installed?") from exc
 
 
 def _matrices():
@@ -38,17 +40,18 @@ def _matrices():
             rng.uniform(-0.2, 1.4, size=(3, 5)), paper[:1], paper]
 
 
-def _rliable_aggregates(x):
-    return {"iqm": rl_metrics.aggregate_iqm(x), "median": rl_metrics.aggregate_median(x),
-            "mean": rl_metrics.aggregate_mean(x),
-            "capped_mean": 1.0 - rl_metrics.aggregate_optimality_gap(x, gamma=1)}
+MATRIX_IDS = ["1x40", "5x18", "3x5", "paper_byot", "paper_3x40"]
+
+STATS = {"iqm": rl_metrics.aggregate_iqm, "median": rl_metrics.aggregate_median,
+         "mean": rl_metrics.aggregate_mean,
+         "capped_mean": lambda s: 1.0 - rl_metrics.aggregate_optimality_gap(s, gamma=1)}
 
 
-@pytest.mark.parametrize("x", _matrices(), ids=["1x40", "5x18", "3x5", "paper_byot", "paper_3x40"])
+@pytest.mark.parametrize("x", _matrices(), ids=MATRIX_IDS)
 def test_aggregates_equal_rliable(x):
-    ours, theirs = metrics.aggregate(x), _rliable_aggregates(x)
+    ours = metrics.aggregate(x)
     for stat in metrics.AGGREGATES:
-        assert ours[stat] == pytest.approx(theirs[stat], rel=1e-12, abs=1e-12), stat
+        assert ours[stat] == pytest.approx(STATS[stat](x), rel=1e-12, abs=1e-12), stat
 
 
 def test_paper_headline_iqm_through_rliable():
@@ -57,71 +60,52 @@ def test_paper_headline_iqm_through_rliable():
         assert rl_metrics.aggregate_iqm(x) == pytest.approx(iqm, abs=5e-4)
 
 
-def _rliable_stratified_bootstrap(x, fn, reps, seed, confidence=0.95):
-    """rliable.library.get_interval_estimates (method="percentile", task_bootstrap=False):
-    StratifiedBootstrap.update_indices draws np.random.choice(num_runs, (runs, games)) for
-    every replicate (so each game's runs are resampled within that game), the statistic is
-    applied to ``x[indices, game]``, and arch's percentile interval is
-    np.percentile(replicates, [2.5, 97.5])."""
-    np.random.seed(seed)
-    n, m = x.shape
-    games = np.ogrid[slice(0), slice(m)][1]
-    replicates = []
-    for _ in range(reps):
-        indices = np.random.choice(n, x.shape, replace=True)
-        replicates.append(fn(x[indices, games]))
-    alpha = 100 * (1 - confidence) / 2
-    return np.percentile(np.array(replicates), [alpha, 100 - alpha], axis=0)
+def _interval_matrices():
+    """A 5-run x 12-game gamma sample and the paper's three columns as 3 runs x 40 games."""
+    return {"gamma_5x12": np.random.default_rng(7).gamma(1.2, 1.0, size=(5, 12)),
+            "paper_3x40": _matrices()[-1]}
 
 
-STATS = {"iqm": rl_metrics.aggregate_iqm, "median": rl_metrics.aggregate_median,
-         "mean": rl_metrics.aggregate_mean,
-         "capped_mean": lambda s: 1.0 - rl_metrics.aggregate_optimality_gap(s, gamma=1)}
-
-
+@pytest.mark.parametrize("name", ["gamma_5x12", "paper_3x40"])
 @pytest.mark.parametrize("stat", metrics.AGGREGATES)
-def test_intervals_equal_rliables_stratified_bootstrap(stat):
-    x = np.random.default_rng(7).gamma(1.2, 1.0, size=(5, 12))
+def test_intervals_equal_rliable_get_interval_estimates(stat, name):
+    x = _interval_matrices()[name]
     reps = 4000
-    _, lo, hi = metrics.stratified_bootstrap_ci(x, stat, reps=reps, seed=1)
-    their_lo, their_hi = _rliable_stratified_bootstrap(x, STATS[stat], reps=reps, seed=1)
+    point, lo, hi = metrics.stratified_bootstrap_ci(x, stat, reps=reps, seed=1)
+    # rliable's StratifiedBootstrap draws with np.random.choice (the global generator)
+    np.random.seed(1)
+    their_point, ci = rl_library.get_interval_estimates(
+        {"m": x}, lambda s: np.array([STATS[stat](s)]), method="percentile", reps=reps,
+        confidence_interval_size=0.95)
+    assert point == pytest.approx(their_point["m"][0], rel=1e-12, abs=1e-12)
+    their_lo, their_hi = ci["m"][0, 0], ci["m"][1, 0]
     width = their_hi - their_lo
     assert width > 0.05
-    # two independent Monte-Carlo estimates of the same percentiles
     assert lo == pytest.approx(their_lo, abs=0.08 * width)
     assert hi == pytest.approx(their_hi, abs=0.08 * width)
 
 
-@pytest.mark.skipif(RLIABLE_LIBRARY is None, reason=f"rliable.library does not import here: {WHY_NOT}")
-def test_intervals_and_profiles_equal_rliable_itself():
-    x = np.random.default_rng(7).gamma(1.2, 1.0, size=(5, 12))
-    reps = 4000
-    for stat in metrics.AGGREGATES:
-        _, lo, hi = metrics.stratified_bootstrap_ci(x, stat, reps=reps, seed=1)
-        _, ci = RLIABLE_LIBRARY.get_interval_estimates(
-            {"m": x}, lambda s: np.array([STATS[stat](s)]), reps=reps)
-        width = ci["m"][1, 0] - ci["m"][0, 0]
-        assert lo == pytest.approx(ci["m"][0, 0], abs=0.08 * width)
-        assert hi == pytest.approx(ci["m"][1, 0], abs=0.08 * width)
+@pytest.mark.parametrize("name", ["gamma_5x12", "paper_3x40"])
+def test_performance_profile_equals_rliable_create_performance_profile(name):
+    x = _interval_matrices()[name]
     taus = np.linspace(0, 3, 31)
-    profiles, bands = RLIABLE_LIBRARY.create_performance_profile({"m": x}, taus, reps=reps)
-    np.testing.assert_allclose(metrics.performance_profile(x, taus), profiles["m"], rtol=0, atol=1e-12)
-    lo, hi = metrics.performance_profile_ci(x, taus, reps=reps)
-    np.testing.assert_allclose(lo, bands["m"][0], atol=0.05)
-    np.testing.assert_allclose(hi, bands["m"][1], atol=0.05)
+    reps = 4000
+    np.random.seed(2)
+    profiles, bands = rl_library.create_performance_profile({"m": x}, taus, reps=reps)
+    ours = metrics.performance_profile(x, taus)
+    np.testing.assert_allclose(ours, profiles["m"], rtol=0, atol=1e-12)
+    lo, hi = metrics.performance_profile_ci(x, taus, reps=reps, seed=2)
+    assert np.all(lo <= ours + 1e-12) and np.all(ours <= hi + 1e-12)
+    step = 1.0 / x.size  # a profile value is a count of (run, game) scores over x.size
+    np.testing.assert_allclose(lo, bands["m"][0], rtol=0, atol=2 * step + 1e-12)
+    np.testing.assert_allclose(hi, bands["m"][1], rtol=0, atol=2 * step + 1e-12)
+    assert np.any(bands["m"][1] - bands["m"][0] > step)  # the bands are not all trivial
 
 
-def test_performance_profile_equals_rliables_score_distribution():
-    """rliable.library.run_score_deviation: np.mean(scores > tau), for each tau."""
-    x = np.random.default_rng(5).normal(0.8, 1.0, size=(3, 20))
+def test_single_run_profile_is_fraction_of_games_above():
+    """One run: rliable's run_score_deviation is the fraction of games above tau."""
+    x = np.random.default_rng(5).normal(0.8, 1.0, size=(1, 20))
     taus = np.linspace(-2, 4, 61)
-    expected = np.array([np.mean(x > t) for t in taus])
+    expected = rl_library.score_distributions(x, taus)
     np.testing.assert_array_equal(metrics.performance_profile(x, taus), expected)
-    single = x[:1]  # one run: the fraction of games above tau
-    assert metrics.performance_profile(single, [0.8])[0] == np.sum(single > 0.8) / 20
-    lo, hi = metrics.performance_profile_ci(x, taus, reps=3000, seed=2)
-    their_lo, their_hi = _rliable_stratified_bootstrap(
-        x, lambda s: np.array([np.mean(s > t) for t in taus]), reps=3000, seed=2)
-    assert np.all(lo <= expected + 1e-12) and np.all(expected <= hi + 1e-12)
-    np.testing.assert_allclose(lo, their_lo, atol=0.04)
-    np.testing.assert_allclose(hi, their_hi, atol=0.04)
+    assert metrics.performance_profile(x, [0.8])[0] == np.sum(x > 0.8) / 20
