@@ -140,6 +140,20 @@ class DistillConfig:
 
 
 @dataclass
+class OfflinePDConfig:
+    """``algo=offline_pd``: where B comes from. ``dataset``: a folder written by ``python -m
+    byot_ray.dataset collect``, streamed through Ray Data; null: live experts named by
+    ``expert_checkpoints`` play and label their games. Each iteration distils one B_i of
+    ``finetune.buffer_rollouts`` x ``ppo.horizon`` x ``envs.num_envs`` transitions per game
+    (from a dataset: that many rounded up to whole rows, read in a seeded order;
+    ``env_steps_per_game`` then counts the transitions read, several passes if the
+    dataset is smaller)."""
+
+    dataset: str | None = None
+    shuffle_rows: int = 2048  # dataset rows (one env's ppo.horizon steps each) in the shuffle buffer
+
+
+@dataclass
 class EvalConfig:
     """Paper Appendix B: ``episodes`` whole games per title, split evenly over
     ``envs.eval_num_envs`` envs, each capped only by the env's own episode limit
@@ -204,7 +218,10 @@ class Config:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     mlflow: MLflowConfig = field(default_factory=MLflowConfig)
-    expert_checkpoints: dict[str, str] = field(default_factory=dict)  # offline: game -> .pt
+    offline_pd: OfflinePDConfig = field(default_factory=OfflinePDConfig)
+    # offline, offline_pd: game -> its expert, a teacher source of byot_ray.teachers
+    # (a .pt of algo=ppo_experts; rllib:<RLModule dir>; python:<module>:<attr>)
+    expert_checkpoints: dict[str, str] = field(default_factory=dict)
     output_dir: str = "runs"  # <output_dir>/<run name>/<stamp>/: checkpoints, results
 
     def validate(self) -> "Config":
@@ -217,7 +234,7 @@ class Config:
 _POSITIVE_INT = [
     "env_steps_per_game", "envs.num_envs", "envs.eval_num_envs", "ppo.horizon", "ppo.epochs",
     "ppo.minibatches", "finetune.updates", "finetune.buffer_rollouts",
-    "distill.minibatches", "eval.every_iterations", "eval.episodes",
+    "distill.minibatches", "offline_pd.shuffle_rows", "eval.every_iterations", "eval.episodes",
     "checkpoint.every_iterations", "envs.atari_train.max_episode_steps",
     "envs.atari_eval.max_episode_steps", "envs.minatar.max_episode_steps",
     "envs.atari_train.stack_num", "envs.atari_eval.stack_num",

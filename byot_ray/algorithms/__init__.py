@@ -12,6 +12,7 @@ import importlib
 ALGORITHMS: dict[str, str] = {
     "byot": "byot_ray.algorithms.byot:BYOT",
     "offline": "byot_ray.algorithms.offline:OfflineBYOT",
+    "offline_pd": "byot_ray.algorithms.offline_pd:OfflinePD",
     "centroid": "byot_ray.algorithms.centroid:Centroid",
     "multitask_ppo": "byot_ray.algorithms.multitask_ppo:MultiTaskPPO",
     "pcgrad": "byot_ray.algorithms.pcgrad:PCGrad",

@@ -73,6 +73,18 @@ class Algorithm(abc.ABC):
         return cfg.finetune.updates * cfg.ppo.horizon * cfg.envs.num_envs
 
     @classmethod
+    def game_actor_for(cls, cfg: Config) -> type:
+        """The per-game actor class for this config (``game_actor`` unless an algorithm has
+        several, e.g. offline_pd: a dataset reader or a live expert)."""
+        return cls.game_actor
+
+    @classmethod
+    def cpus_outside_plan(cls, cfg: Config) -> float:
+        """CPUs the plan leaves unreserved for tasks the run starts outside its placement
+        group (Ray Data's read tasks, which a placement group's bundles cannot host)."""
+        return 0.0
+
+    @classmethod
     def check_config(cls, cfg: Config) -> None:
         """Refuse values this algorithm cannot honour (raise ``ConfigError`` naming the key)."""
         if cls.trains_per_game and cfg.finetune.buffer_rollouts > cfg.finetune.updates:
@@ -111,6 +123,10 @@ class Algorithm(abc.ABC):
         """What the evaluator plays now: ``(weights, games)`` pairs, ``games=None`` for
         every game. Default: the central actor's network on every game."""
         return [(self.central.weights.remote(), None)]
+
+    def eval_metrics(self, result: dict[str, dict]) -> dict[str, float]:
+        """Extra metrics logged with an evaluation (``result``: the evaluator's per game)."""
+        return {}
 
     def finish(self) -> None:
         """After the final evaluation and checkpoint (e.g. export the experts)."""

@@ -124,7 +124,11 @@ class OverlappedEvaluation:
         refs, step = self.pending
         if not wait and len(ray.wait(refs, num_returns=len(refs), timeout=0)[0]) < len(refs):
             return
-        self.run.log_eval({g: r for part in ray.get(refs) for g, r in part.items()}, step)
+        result = {g: r for part in ray.get(refs) for g, r in part.items()}
+        self.run.log_eval(result, step)
+        extra = self.algo.eval_metrics(result)
+        if extra:
+            self.run.tracker.log_metrics(extra, step)
         self.pending = None
         self.run.state.pending_eval_step = None
 

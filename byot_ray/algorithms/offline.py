@@ -29,6 +29,10 @@ class OfflineBYOT(BYOT):
         super().check_config(cfg)
         if not cfg.expert_checkpoints:
             raise ConfigError("expert_checkpoints: algo=offline needs a mapping game -> checkpoint path")
+        foreign = {g: s for g, s in cfg.expert_checkpoints.items() if s.startswith(("rllib:", "python:"))}
+        if foreign:
+            raise ConfigError(f"expert_checkpoints: algo=offline replays byot_ray expert checkpoints only, got "
+                              f"{foreign}; algo=offline_pd distils from any teacher")
         if cfg.ppo.target_kl is not None:
             raise ConfigError("ppo.target_kl: algo=offline runs no PPO updates (its experts are fixed); "
                               "leave it null")

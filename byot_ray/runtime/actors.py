@@ -23,7 +23,7 @@ class Actors:
         self.ray, self.cfg, self.games, self.shape, self.plan = ray, cfg, games, shape, plan
         strategy = lambda i: PlacementGroupSchedulingStrategy(pg, placement_group_bundle_index=i)  # noqa: E731
         cfg_dict = to_dict(cfg)  # small: passed by value, so a restarted actor can rebuild
-        t, game_cls = plan.teacher, algorithm.game_actor
+        t, game_cls = plan.teacher, algorithm.game_actor_for(cfg)
         self.per_game = [
             ray.remote(game_cls).options(
                 name=f"{game_cls.role}:{g}", namespace=tag, num_cpus=t.num_cpus, num_gpus=t.num_gpus,

@@ -16,16 +16,30 @@ import pyarrow as pa
 import ray
 import torch
 
+from byot_ray.dataset import decode_rows, is_dataset_table, layout_of
 from byot_ray.distill import GameData, PolicyDistiller
 from byot_ray.runtime.codec import decode_states, deserialize_table
 from byot_ray.runtime.common import (CentralActor, ModelShape, actor_setup, make_model, peak_rss_mb,
                                      state_dict_cpu, to_cpu)
 
 
-def load_arrow(table_refs: list) -> list:
+def decode_any(table: pa.Table) -> GameData:
+    """A teacher's final batch (``runtime.codec``) or expert-dataset rows (``byot_ray.dataset``,
+    what ``algo=offline_pd`` reads) as one game's distillation data."""
+    if is_dataset_table(table):
+        layout = layout_of(table)
+        d = decode_rows(table, layout)
+        return GameData(layout.game, layout.game_id, torch.from_numpy(d.obs), torch.from_numpy(d.logits),
+                        torch.from_numpy(d.values))
+    d = decode_states(table)
+    return GameData(d.game, d.game_id, torch.from_numpy(d.obs), torch.from_numpy(d.logits),
+                    torch.from_numpy(d.values))
+
+
+def load_arrow(table_refs: list) -> list[GameData]:
     """Final batches straight from the object store: one ``ray.get``, then decode
     (a compressed IPC buffer, see ``distill.ship_compression``, is unpacked first)."""
-    return [decode_states(deserialize_table(t) if isinstance(t, pa.Buffer) else t)
+    return [decode_any(deserialize_table(t) if isinstance(t, pa.Buffer) else t)
             for t in ray.get(list(table_refs))]
 
 
@@ -37,7 +51,7 @@ def load_ray_data(table_refs: list) -> list:
 
     ray.data.DataContext.get_current().enable_progress_bars = False
     ds = ray.data.from_arrow_refs(list(table_refs))
-    decoded = [decode_states(block) for block in
+    decoded = [decode_any(block) for block in
                ds.iter_batches(batch_size=None, batch_format="pyarrow", prefetch_batches=1)]
     return sorted(decoded, key=lambda d: d.game_id)  # Ray Data need not keep block order
 
@@ -80,9 +94,7 @@ class Distiller(CentralActor):
     def _load(self, table_refs: list) -> tuple[list[GameData], float]:
         t = time.perf_counter()
         loader = self.cfg.distill.loader
-        decoded = load_arrow(table_refs) if loader == "arrow" else load_ray_data(table_refs)
-        data = [GameData(d.game, d.game_id, torch.from_numpy(d.obs), torch.from_numpy(d.logits),
-                         torch.from_numpy(d.values)) for d in decoded]
+        data = load_arrow(table_refs) if loader == "arrow" else load_ray_data(table_refs)
         return data, time.perf_counter() - t
 
     def distill(self, table_refs: list, steps: int | None = None):

@@ -58,6 +58,21 @@ def _round_down(x: float, step: float = 0.01) -> float:
     return math.floor(x / step + 1e-9) * step
 
 
+def leave_cpus(node_resources: list[dict[str, float]], cpus: float) -> list[dict[str, float]]:
+    """The nodes as the plan may use them, with ``cpus`` left unreserved on the node with
+    the most CPUs (for tasks the run starts outside its placement group: Ray Data's)."""
+    if cpus <= 0:
+        return node_resources
+    nodes = [dict(n) for n in node_resources]
+    biggest = max(nodes, key=lambda n: n.get("CPU", 0.0), default=None)
+    if biggest is None or biggest.get("CPU", 0.0) < cpus + 0.5:
+        have = biggest.get("CPU", 0.0) if biggest else 0.0
+        raise PlacementError(f"cluster too small: the run leaves {cpus:g} CPU to Ray Data's read tasks and "
+                             f"needs at least 0.5 more on that node for its actors; the largest node has {have:g}")
+    biggest["CPU"] -= cpus
+    return nodes
+
+
 def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
                    rt: RuntimeConfig) -> Plan:
     """A plan for ``num_teachers`` per-game actors, one central actor and one Evaluator.

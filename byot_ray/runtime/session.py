@@ -127,7 +127,7 @@ class RunSession:
         from byot_ray.runtime.connect import alive_nodes, connect_ray, probe
         from byot_ray.runtime.checkpoint import load_latest, set_rng_state
         from byot_ray.runtime.common import ModelShape, make_model
-        from byot_ray.runtime.planner import plan_resources, reserve
+        from byot_ray.runtime.planner import leave_cpus, plan_resources, reserve
         from byot_ray.runtime.tracking import Tracker, public_config, require_run, tracking_uri
 
         cfg = self.cfg
@@ -165,7 +165,11 @@ class RunSession:
             require_run(uri, self.state.mlflow_run_id, self.run_dir)
         self.started_ray = connect_ray(cfg)
         try:
-            self.plan = plan_resources(alive_nodes(), len(self.games), cfg.runtime)
+            outside = self.algorithm.cpus_outside_plan(cfg)  # e.g. Ray Data's read tasks
+            self.plan = plan_resources(leave_cpus(alive_nodes(), outside), len(self.games), cfg.runtime)
+            if outside:
+                self.plan.notes.append(f"{outside:g} CPU left outside the run's reservation for Ray Data's "
+                                       "read tasks")
             self.pg = reserve(self.plan, cfg.runtime.placement_timeout_s)
             self.say(f"{cfg.algo} on {len(self.games)} games ({', '.join(self.games)}); "
                      f"plan: {self.plan.describe()}")

@@ -1,0 +1,151 @@
+"""Offline multi-game policy distillation (paper Sec. V-B): one student from fixed experts.
+
+Each iteration, top to bottom:
+
+1. **B_i per game.** Every game's actor hands over ``finetune.buffer_rollouts`` x
+   ``ppo.horizon`` x ``envs.num_envs`` transitions labelled with its expert's logits and
+   value: read from an expert dataset (``offline_pd.dataset``: a ``DatasetReader``
+   streaming it through Ray Data) or played live by the expert (``expert_checkpoints``:
+   an ``ExpertPlayer``; any teacher of ``byot_ray.teachers``, RLlib's included).
+2. **Distill.** The ``Distiller`` runs N_D game-balanced steps of KL + value regression
+   into the student, exactly BYOT's phase 2 (``distill.*``).
+3. **Evaluate, log, checkpoint**, by the loop. Each evaluation also logs the student's
+   recovery of its experts: ``eval/recovery/<game>`` = student score / expert score, its
+   mean ``eval/recovery_mean``, and the normalised form ``eval/recovery_<ens|hns>/<game>``
+   = normalised student / normalised expert (= (student - random) / (expert - random)),
+   with ``eval/recovery_<ens|hns>_mean``. The experts' scores are their evaluation by the
+   same protocol: recorded in the dataset, or played at the start of a live run.
+"""
+
+from __future__ import annotations
+
+import math
+
+import ray
+
+from byot_ray.algorithms.byot import BYOT
+from byot_ray.config import Config, ConfigError
+
+
+class OfflinePD(BYOT):
+    name = "offline_pd"
+    spawns_teachers = False
+    trains_per_game = False  # experts only collect: buffer_rollouts may exceed N_F
+
+    @classmethod
+    def game_actor_for(cls, cfg: Config) -> type:
+        from byot_ray.runtime.offline_sources import DatasetReader, ExpertPlayer
+
+        return DatasetReader if cfg.offline_pd.dataset else ExpertPlayer
+
+    @classmethod
+    def cpus_outside_plan(cls, cfg: Config) -> float:
+        """Ray Data lists and reads the dataset's files in tasks of 1 CPU each, which must
+        find a CPU outside the run's placement group."""
+        return 1.0 if cfg.offline_pd.dataset else 0.0
+
+    @classmethod
+    def steps_per_iteration(cls, cfg: Config) -> int:
+        """Transitions per game distilled each iteration (played live, or read)."""
+        if not cfg.offline_pd.dataset:
+            return cfg.finetune.buffer_rollouts * cfg.ppo.horizon * cfg.envs.num_envs
+        from byot_ray.dataset import ExpertDataset
+        from byot_ray.runtime.offline_sources import rows_per_iteration
+
+        horizon = ExpertDataset(cfg.offline_pd.dataset).meta["horizon"]
+        return rows_per_iteration(cfg, horizon) * horizon
+
+    @classmethod
+    def check_config(cls, cfg: Config) -> None:
+        super().check_config(cfg)
+        if cfg.offline_pd.dataset and cfg.expert_checkpoints:
+            raise ConfigError("expert_checkpoints: algo=offline_pd reads its experts' data from "
+                              "offline_pd.dataset; set one of the two, not both")
+        if not cfg.offline_pd.dataset and not cfg.expert_checkpoints:
+            raise ConfigError("offline_pd.dataset: algo=offline_pd needs a dataset (python -m byot_ray.dataset "
+                              "collect) or live experts (expert_checkpoints: game -> teacher)")
+        if cfg.ppo.target_kl is not None:
+            raise ConfigError("ppo.target_kl: algo=offline_pd runs no PPO updates; leave it null")
+
+    @classmethod
+    def load_inputs(cls, cfg: Config, games: list[str]):
+        """Check the dataset (its fit to this run, every file's checksum) or load every
+        live teacher once, before Ray starts, so a bad input fails in a second."""
+        if cfg.offline_pd.dataset:
+            from byot_ray.dataset import DatasetError, ExpertDataset
+
+            try:
+                dataset = ExpertDataset(cfg.offline_pd.dataset)
+                dataset.check_run(cfg, games)
+                for g in games:
+                    dataset.verify(g)
+            except DatasetError as exc:
+                raise ConfigError(f"offline_pd.dataset: {exc}") from None
+            return None
+        from byot_ray.envs import env_spec
+        from byot_ray.runtime.common import settings_for
+        from byot_ray.teachers import TeacherError, load_teacher
+
+        missing = [g for g in games if g not in cfg.expert_checkpoints]
+        if missing:
+            raise ConfigError(f"expert_checkpoints: no teacher for {missing}")
+        for g in games:
+            try:
+                load_teacher(cfg.expert_checkpoints[g], g, env_spec(g, settings_for(cfg, g, train=True)),
+                             cfg.model.kind)
+            except TeacherError as exc:
+                raise ConfigError(str(exc)) from None
+        return None
+
+    def start(self, resumed: bool) -> None:
+        super().start(resumed)
+        evaluations = ray.get([a.expert_evaluation.remote() for a in self.per_game])
+        self.expert_scores = {g: e["score"] for g, e in zip(self.games, evaluations)}
+        self.run.say("experts' evaluation scores: " + ", ".join(
+            f"{g} {s:.3f}" for g, s in self.expert_scores.items()))
+        self.run.tracker.log_metrics({f"eval/expert_score/{g}": s for g, s in self.expert_scores.items()}, 0)
+
+    def fine_tune(self) -> tuple[list[dict], list]:
+        """Step 1: every game's B_i, from its reader or its expert."""
+        i = self.run.state.iteration
+        calls = [a.next_batch.options(num_returns=2).remote(i) for a in self.per_game]
+        return ray.get([m for m, _ in calls]), [table for _, table in calls]
+
+    def eval_metrics(self, result: dict[str, dict]) -> dict[str, float]:
+        return recovery_metrics({g: r["score"] for g, r in result.items()}, self.expert_scores,
+                                self.run.norm, self.games)
+
+    def finish(self) -> None:
+        m = self.eval_metrics(self.run.last_eval["games"]) if self.run.last_eval else {}
+        norm = self.run.norm
+        lines = [f"{g}: {100 * m.get(f'eval/recovery/{g}', math.nan):.1f}% of the expert's score "
+                 f"({100 * m.get(f'eval/recovery_{norm}/{g}', math.nan):.1f}% {norm.upper()}-based)"
+                 for g in self.games]
+        self.run.say("recovery of the experts:\n  " + "\n  ".join(lines) +
+                     f"\n  mean {100 * m.get('eval/recovery_mean', math.nan):.1f}% "
+                     f"({100 * m.get(f'eval/recovery_{norm}_mean', math.nan):.1f}% {norm.upper()}-based)")
+
+
+def recovery_metrics(student: dict[str, float], expert: dict[str, float], norm: str,
+                     games: list[str]) -> dict[str, float]:
+    """Per game and mean: student / expert on raw scores, and on normalised scores.
+    A game whose expert scores 0 (or its normalised score is 0) has no ratio: left out."""
+    from byot_ray.report import normalizer
+
+    normalise = normalizer(games)
+    out, raw, normed = {}, [], []
+    for g in games:
+        if g not in student or g not in expert:
+            continue
+        if expert[g] != 0:
+            out[f"eval/recovery/{g}"] = student[g] / expert[g]
+            raw.append(out[f"eval/recovery/{g}"])
+        e_norm = normalise(g, expert[g])
+        if e_norm != 0:
+            out[f"eval/recovery_{norm}/{g}"] = normalise(g, student[g]) / e_norm
+            normed.append(out[f"eval/recovery_{norm}/{g}"])
+    if raw:
+        out["eval/recovery_mean"] = sum(raw) / len(raw)
+    if normed:
+        out[f"eval/recovery_{norm}_mean"] = sum(normed) / len(normed)
+    return out

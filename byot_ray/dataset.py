@@ -1,0 +1,630 @@
+"""Expert datasets of trajectories *and policies* (paper Sec. V-B), on disk as Parquet.
+
+    python -m byot_ray.dataset collect --config configs/minatar5.yaml \\
+        --expert breakout=runs/.../experts/breakout/latest.pt --expert ... \\
+        --transitions-per-game 100000 --out datasets/minatar5
+    python -m byot_ray.dataset info datasets/minatar5
+
+Each expert (any teacher of ``byot_ray.teachers``) plays its game on the game's *training*
+settings, acting by sampling from its own policy, and every state is stored with the
+expert's logits and value, the action, reward, terminated/truncated and an episode id.
+
+Layout: ``<out>/dataset.json`` (schema version, byot_ray version, seed, per game: env
+settings, observation and frame layout, action space, the teacher's source and sha256,
+the expert's evaluation score) and one folder per game, ``game=<name>/``, holding
+``part-<k>.parquet`` (chunk k: ``num_envs`` rows) and, once the game is complete,
+``_manifest.json`` (every file's rows and sha256). A game without its manifest was cut
+short (the collector was killed): ``collect`` collects it again, readers refuse it.
+
+One **row is one env's run of T consecutive steps** (T = ``ppo.horizon``), so each row is
+readable alone whatever way a reader slices or merges them (Ray Data does both): its
+``frames`` column holds the newest frame of each step, each frame once, and ``heads`` holds
+the older frames of a stack only at steps whose stack does not continue from the previous
+step of the row (the first step and after resets), as the Arrow codec does. MinAtar
+stacks one frame, so it has no heads at all.
+
+The same seed and experts give the same files, byte for byte (no timestamps; seeded envs
+and action sampling; the expert runs on CPU). Distillation streams a dataset through Ray
+Data (``DatasetStream``: ``read_parquet``, a seeded local shuffle, one game's rows per
+stream) and never loads it whole.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import os
+import shutil
+import sys
+import tempfile
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+SCHEMA_VERSION = 1
+META_FILE = "dataset.json"
+MANIFEST = "_manifest.json"
+META_KEY = b"byot_dataset"
+
+
+class DatasetError(ValueError):
+    """A dataset that does not exist, is incomplete or corrupt, or does not fit the run."""
+
+
+# ----------------------------------------------------------------------------- layout
+
+
+@dataclass(frozen=True)
+class GameLayout:
+    """What a reader needs to rebuild one game's rows."""
+
+    game: str
+    game_id: int
+    horizon: int  # T: steps per row
+    obs_shape: tuple[int, int, int]  # (C, H, W) of a stacked state
+    frame_stack: int  # k: frames per state
+    num_actions: int
+
+    @property
+    def frame_shape(self) -> tuple[int, int, int]:
+        c, h, w = self.obs_shape
+        return (c // self.frame_stack, h, w)
+
+    @property
+    def frame_bytes(self) -> int:
+        return int(np.prod(self.frame_shape))
+
+    def schema(self) -> pa.Schema:
+        T, A = self.horizon, self.num_actions
+        fields = [
+            ("game_id", pa.int16()), ("env", pa.int32()), ("chunk", pa.int32()),
+            ("frames", pa.binary(T * self.frame_bytes)),
+            ("heads", pa.list_(pa.binary(), T)),  # null where the stack continues
+            ("episode_id", pa.list_(pa.int64(), T)),
+            ("action", pa.list_(pa.uint8(), T)),
+            ("reward", pa.list_(pa.float32(), T)),
+            ("terminated", pa.list_(pa.bool_(), T)),
+            ("truncated", pa.list_(pa.bool_(), T)),
+            ("logits", pa.list_(pa.float32(), T * A)),
+            ("value", pa.list_(pa.float32(), T)),
+        ]
+        meta = {"schema_version": SCHEMA_VERSION, **dataclasses.asdict(self)}
+        return pa.schema(fields, metadata={META_KEY: json.dumps(meta, sort_keys=True).encode()})
+
+
+@dataclass
+class Trajectories:
+    """Decoded rows, flattened row-major (transition ``r * T + t``)."""
+
+    obs: np.ndarray  # uint8 [R*T, C, H, W], full stacks
+    actions: np.ndarray  # uint8 [R*T]
+    rewards: np.ndarray  # float32 [R*T]
+    terminated: np.ndarray  # bool [R*T]
+    truncated: np.ndarray  # bool [R*T]
+    logits: np.ndarray  # float32 [R*T, A]
+    values: np.ndarray  # float32 [R*T]
+    episode_ids: np.ndarray  # int64 [R*T]
+
+
+def encode_rows(layout: GameLayout, chunk: int, obs: np.ndarray, actions: np.ndarray,
+                rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
+                logits: np.ndarray, values: np.ndarray, episode_ids: np.ndarray) -> pa.Table:
+    """One chunk (time-major ``[T, N, ...]`` arrays) as N rows, each frame stored once."""
+    T, N = obs.shape[:2]
+    if T != layout.horizon or tuple(obs.shape[2:]) != layout.obs_shape:
+        raise ValueError(f"chunk of shape {obs.shape} does not match the layout "
+                         f"(T={layout.horizon}, obs {layout.obs_shape})")
+    c = layout.frame_shape[0]
+    k = layout.frame_stack
+    env_major = lambda a: np.ascontiguousarray(np.swapaxes(a, 0, 1))  # noqa: E731 - [N, T, ...]
+    o = env_major(obs)
+    frames = [o[n, :, -c:].tobytes() for n in range(N)]
+    heads = []
+    for n in range(N):
+        row = [None] * T
+        for t in range(T):
+            continues = k > 1 and t > 0 and np.array_equal(o[n, t, :-c], o[n, t - 1, c:])
+            if k > 1 and not continues:
+                row[t] = o[n, t, :-c].tobytes()
+        heads.append(row)
+    cols = {
+        "game_id": pa.array(np.full(N, layout.game_id, np.int16)),
+        "env": pa.array(np.arange(N, dtype=np.int32)),
+        "chunk": pa.array(np.full(N, chunk, np.int32)),
+        "frames": pa.array(frames, pa.binary(T * layout.frame_bytes)),
+        "heads": pa.array(heads, pa.list_(pa.binary(), T)),
+    }
+    for name, arr, typ in (("episode_id", episode_ids, pa.int64()), ("action", actions, pa.uint8()),
+                           ("reward", rewards, pa.float32()), ("terminated", terminated, pa.bool_()),
+                           ("truncated", truncated, pa.bool_()), ("logits", logits, pa.float32()),
+                           ("value", values, pa.float32())):
+        flat = env_major(np.asarray(arr).astype(typ.to_pandas_dtype(), copy=False)).reshape(N, -1)
+        cols[name] = pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1), typ), flat.shape[1])
+    return pa.table(cols, schema=layout.schema())
+
+
+def decode_rows(table: pa.Table, layout: GameLayout) -> Trajectories:
+    """Rows (any subset, in any order) back to full stacked states and labels."""
+    R, T, k = table.num_rows, layout.horizon, layout.frame_stack
+    c, h, w = layout.frame_shape
+    frames = np.frombuffer(b"".join(table.column("frames").to_pylist()), np.uint8).reshape(R, T, c, h, w) \
+        if R else np.zeros((0, T, c, h, w), np.uint8)
+    obs = np.empty((R, T, k * c, h, w), np.uint8)
+    obs[:, :, -c:] = frames
+    if k > 1:
+        for r, row in enumerate(table.column("heads").to_pylist()):
+            for t in range(T):
+                if row[t] is not None:
+                    obs[r, t, :-c] = np.frombuffer(row[t], np.uint8).reshape((k - 1) * c, h, w)
+                elif t == 0:
+                    raise DatasetError("a row's first step has no stack head: not a byot_ray dataset row")
+                else:
+                    obs[r, t, :-c] = obs[r, t - 1, c:]
+
+    def flat(name: str, dtype) -> np.ndarray:
+        col = table.column(name).combine_chunks()
+        return np.array(col.flatten().to_numpy(zero_copy_only=False), dtype=dtype)  # a writable copy
+
+    return Trajectories(obs=obs.reshape(R * T, k * c, h, w), actions=flat("action", np.uint8),
+                        rewards=flat("reward", np.float32), terminated=flat("terminated", bool),
+                        truncated=flat("truncated", bool),
+                        logits=flat("logits", np.float32).reshape(R * T, layout.num_actions),
+                        values=flat("value", np.float32), episode_ids=flat("episode_id", np.int64))
+
+
+def layout_of(table_or_schema) -> GameLayout:
+    """The layout a dataset file or table carries in its schema metadata."""
+    schema = table_or_schema if isinstance(table_or_schema, pa.Schema) else table_or_schema.schema
+    meta = json.loads((schema.metadata or {}).get(META_KEY, b"{}"))
+    if meta.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetError(f"schema version {meta.get('schema_version')!r}; this byot_ray reads "
+                           f"version {SCHEMA_VERSION}")
+    meta.pop("schema_version")
+    meta["obs_shape"] = tuple(meta["obs_shape"])
+    return GameLayout(**meta)
+
+
+def is_dataset_table(table: pa.Table) -> bool:
+    return META_KEY in (table.schema.metadata or {})
+
+
+# ----------------------------------------------------------------------------- collecting
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(obj, indent=1, sort_keys=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _write_parquet_atomic(path: Path, table: pa.Table) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression="zstd", row_group_size=table.num_rows or None)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _game_dir(root: Path, game: str) -> Path:
+    return root / f"game={game}"
+
+
+def dataset_plan(cfg, games: list[str], experts: dict[str, str], transitions_per_game: int,
+                 seed: int) -> dict:
+    """``dataset.json`` for a collection: everything that fixes its bytes."""
+    from byot_ray import __version__
+    from byot_ray.envs import env_spec
+    from byot_ray.runtime.common import settings_for
+    from byot_ray.teachers import source_hash
+
+    T, N = cfg.ppo.horizon, cfg.envs.num_envs
+    chunks = math.ceil(transitions_per_game / (T * N))
+    out = {"schema_version": SCHEMA_VERSION, "byot_ray_version": __version__, "seed": seed,
+           "horizon": T, "num_envs": N, "chunks_per_game": chunks,
+           "transitions_per_game": chunks * T * N, "eval_episodes": cfg.eval.episodes,
+           "eval_greedy": cfg.eval.greedy, "model_kind": cfg.model.kind, "games": {}}
+    for gid, g in enumerate(games):
+        spec = env_spec(g, settings_for(cfg, g, train=True))
+        out["games"][g] = {
+            "game_id": gid, "kind": spec.kind, "obs_shape": list(spec.obs_shape),
+            "frame_stack": spec.frame_stack, "num_actions": spec.num_actions,
+            "env_settings": dataclasses.asdict(settings_for(cfg, g, train=True)),
+            "eval_env_settings": dataclasses.asdict(settings_for(cfg, g, train=False)),
+            "teacher": experts[g], "teacher_sha256": source_hash(experts[g])}
+    return out
+
+
+def collect(cfg, games: list[str], experts: dict[str, str], out: str | Path,
+            transitions_per_game: int, seed: int = 0, say=print) -> Path:
+    """Write (or finish) the dataset at ``out``. A complete game is kept as it is; a game cut
+    short is collected again from its start (the same bytes, as collection is seeded). An
+    existing dataset made with other settings or experts is refused, never overwritten."""
+    import torch
+
+    missing = [g for g in games if g not in experts]
+    if missing:
+        raise DatasetError(f"no expert for {missing}: pass --expert GAME=SOURCE for every game")
+    root = Path(out)
+    plan = dataset_plan(cfg, games, experts, transitions_per_game, seed)
+    meta_path = root / META_FILE
+    if meta_path.exists():
+        old = _read_meta(root)
+        diff = [k for k in sorted(set(plan) | set(old)) if k != "games" and plan.get(k) != old.get(k)]
+        diff += [f"games.{g}.{k}" for g in sorted(set(plan["games"]) | set(old["games"]))
+                 for k in sorted(set(plan["games"].get(g, {})) | set(old["games"].get(g, {})))
+                 if plan["games"].get(g, {}).get(k) != old["games"].get(g, {}).get(k)]
+        if diff:
+            raise DatasetError(f"{root} holds a dataset collected with other settings ({', '.join(diff[:6])} "
+                               "differ); nothing was changed: choose another --out")
+    root.mkdir(parents=True, exist_ok=True)
+    _write_json_atomic(meta_path, plan)
+    torch.set_num_threads(1)  # the same floating-point sums on every machine
+    for g in games:
+        gdir = _game_dir(root, g)
+        if (gdir / MANIFEST).exists():
+            say(f"{g}: complete, kept")
+            continue
+        if gdir.exists():
+            say(f"{g}: cut short before, collecting it again")
+            shutil.rmtree(gdir)
+        _collect_game(cfg, g, plan, gdir, say)
+    return root
+
+
+class TrajectoryRecorder:
+    """An expert playing its game on the training settings, one chunk of T steps of every
+    env at a time, recorded as dataset rows. Actions are sampled from the expert's policy
+    with a seeded generator; the expert's logits and value label every state. Used by the
+    collector and, live, by ``algo=offline_pd`` without a dataset."""
+
+    def __init__(self, teacher, env, layout: GameLayout, seed: int):
+        import torch
+
+        self.teacher, self.env, self.layout = teacher, env, layout
+        self.generator = torch.Generator().manual_seed(seed)
+        n = env.num_envs
+        self.obs = env.reset()
+        self.episode = np.zeros(n, np.int64)
+        self.new_episode_next = np.zeros(n, bool)  # the previous step was an autoreset step
+        self.done_prev = np.zeros(n, bool)
+        self.returns: list[float] = []  # whole-game returns of finished episodes
+        self.inference_s = 0.0
+
+    def record(self, chunk: int) -> pa.Table:
+        import time
+
+        import torch
+
+        n, keys = self.env.num_envs, ("obs", "actions", "rewards", "terminated", "truncated",
+                                      "logits", "values", "episode_ids")
+        buf = {k: [] for k in keys}
+        for _ in range(self.layout.horizon):
+            self.episode += self.new_episode_next
+            self.new_episode_next = self.done_prev
+            t = time.perf_counter()
+            with torch.no_grad():
+                logits, values = self.teacher(torch.from_numpy(self.obs))
+            logits, values = logits.float(), values.float()
+            self.inference_s += time.perf_counter() - t
+            action = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.generator).squeeze(1)
+            buf["obs"].append(self.obs)
+            buf["logits"].append(logits.numpy())
+            buf["values"].append(values.numpy())
+            buf["actions"].append(action.numpy())
+            buf["episode_ids"].append(np.arange(n, dtype=np.int64) << 32 | self.episode)
+            self.obs, reward, term, trunc = self.env.step(action.numpy())
+            buf["rewards"].append(np.asarray(reward, np.float32))
+            buf["terminated"].append(np.asarray(term, bool))
+            buf["truncated"].append(np.asarray(trunc, bool))
+            self.done_prev = np.asarray(term, bool) | np.asarray(trunc, bool)
+        self.returns += [r for r, _ in self.env.pop_episodes()]
+        return encode_rows(self.layout, chunk, **{k: np.stack(v) for k, v in buf.items()})
+
+
+def expert_evaluation(cfg, game: str, game_id: int, teacher, seed: int, episodes: int, greedy: bool) -> dict:
+    """The expert's score by the evaluation protocol (``byot_ray.evaluation``), on the
+    evaluation settings and seeds the student is evaluated with: the recovery's denominator."""
+    from byot_ray.envs import make_vec_env
+    from byot_ray.evaluation import evaluate_policy, score_summary
+    from byot_ray.runtime.common import settings_for
+    from byot_ray.seeding import eval_seed
+
+    with make_vec_env(game, cfg.envs.eval_num_envs, settings_for(cfg, game, train=False),
+                      seed=eval_seed(seed, game_id)) as env:
+        played = evaluate_policy(teacher, env, episodes, game_id=game_id, greedy=greedy, seed=seed)
+    return {**score_summary(played.scores), "episodes": len(played)}
+
+
+def _collect_game(cfg, game: str, plan: dict, gdir: Path, say) -> None:
+    from byot_ray.envs import env_spec, make_vec_env
+    from byot_ray.runtime.common import settings_for
+    from byot_ray.seeding import train_seed
+    from byot_ray.teachers import load_teacher
+
+    g = plan["games"][game]
+    gid, T, N, seed = g["game_id"], plan["horizon"], plan["num_envs"], plan["seed"]
+    settings = settings_for(cfg, game, train=True)
+    spec = env_spec(game, settings)
+    teacher = load_teacher(g["teacher"], game, spec, cfg.model.kind)
+    layout = GameLayout(game, gid, T, tuple(spec.obs_shape), spec.frame_stack, spec.num_actions)
+    tmp = gdir.with_name(gdir.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    files = []
+    with make_vec_env(game, N, settings, seed=train_seed(seed, gid)) as env:
+        recorder = TrajectoryRecorder(teacher, env, layout, seed=train_seed(seed, gid))
+        for chunk in range(plan["chunks_per_game"]):
+            table = recorder.record(chunk)
+            name = f"part-{chunk:05d}.parquet"
+            _write_parquet_atomic(tmp / name, table)
+            files.append({"name": name, "rows": table.num_rows, "transitions": table.num_rows * T,
+                          "sha256": _sha256(tmp / name)})
+        returns = recorder.returns
+    say(f"{game}: {len(files) * N * T:,} transitions in {len(files)} files; expert's mean training "
+        f"return {np.mean(returns) if returns else float('nan'):.3f} over {len(returns)} games")
+    evaluation = expert_evaluation(cfg, game, gid, teacher, seed, plan["eval_episodes"], plan["eval_greedy"])
+    say(f"{game}: expert evaluation score {evaluation['score']:.3f} "
+        f"[{evaluation['ci_low']:.3f}, {evaluation['ci_high']:.3f}] over {evaluation['episodes']} games")
+    _write_json_atomic(tmp / MANIFEST, {
+        "game": game, "files": files, "transitions": sum(f["transitions"] for f in files),
+        "expert_eval": evaluation,
+        "expert_train_return": float(np.mean(returns)) if returns else None,
+        "expert_train_episodes": len(returns)})
+    os.replace(tmp, gdir)
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def _read_meta(root: Path) -> dict:
+    path = root / META_FILE
+    if not path.is_file():
+        raise DatasetError(f"{root}: no {META_FILE}; not a dataset of python -m byot_ray.dataset collect")
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path} cannot be read ({type(exc).__name__}: {exc})") from None
+    if not isinstance(meta, dict) or meta.get("schema_version") != SCHEMA_VERSION:
+        version = meta.get("schema_version") if isinstance(meta, dict) else None
+        raise DatasetError(f"{path}: schema version {version!r}; this byot_ray reads version {SCHEMA_VERSION}")
+    return meta
+
+
+class ExpertDataset:
+    """A dataset on disk, checked: metadata, completeness, and (``verify``) every file."""
+
+    def __init__(self, path: str | Path):
+        self.root = Path(path)
+        self.meta = _read_meta(self.root)
+        self.games = list(self.meta["games"])
+
+    def layout(self, game: str) -> GameLayout:
+        g = self._game(game)
+        return GameLayout(game, g["game_id"], self.meta["horizon"], tuple(g["obs_shape"]),
+                          g["frame_stack"], g["num_actions"])
+
+    def _game(self, game: str) -> dict:
+        if game not in self.meta["games"]:
+            raise DatasetError(f"{self.root}: no data for game {game!r} (it holds {', '.join(self.games)})")
+        return self.meta["games"][game]
+
+    def manifest(self, game: str) -> dict:
+        self._game(game)
+        path = _game_dir(self.root, game) / MANIFEST
+        if not path.is_file():
+            raise DatasetError(f"{self.root}: game {game!r} is incomplete (no {MANIFEST}: its collection "
+                               "was cut short); run the same collect command again to finish it")
+        return json.loads(path.read_text())
+
+    def files(self, game: str) -> list[Path]:
+        return [_game_dir(self.root, game) / f["name"] for f in self.manifest(game)["files"]]
+
+    def rows(self, game: str) -> int:
+        return sum(f["rows"] for f in self.manifest(game)["files"])
+
+    def expert_score(self, game: str) -> float:
+        return float(self.manifest(game)["expert_eval"]["score"])
+
+    def check_run(self, cfg, games: list[str]) -> None:
+        """Refuse a dataset that does not fit the run, naming the first mismatch."""
+        from byot_ray.envs import env_spec
+        from byot_ray.runtime.common import settings_for
+
+        for g in games:
+            have = self._game(g)
+            settings = settings_for(cfg, g, train=True)
+            spec = env_spec(g, settings)
+            want = {"env_settings": dataclasses.asdict(settings), "obs_shape": list(spec.obs_shape),
+                    "frame_stack": spec.frame_stack, "num_actions": spec.num_actions}
+            for key, value in want.items():
+                if key == "env_settings":
+                    bad = [k for k in value if have[key].get(k) != value[k]]
+                    if bad:
+                        raise DatasetError(
+                            f"{self.root}: game {g!r} was collected with other env settings "
+                            + ", ".join(f"{k}={have[key].get(k)!r} (this run: {value[k]!r})" for k in bad))
+                elif have[key] != value:
+                    raise DatasetError(f"{self.root}: game {g!r} has {key} {have[key]!r}, "
+                                       f"this run's env gives {value!r}")
+            self.manifest(g)
+
+    def verify(self, game: str) -> None:
+        """Every file of ``game`` as written (sha256); a bad one is named with its row group."""
+        for f, path in zip(self.manifest(game)["files"], self.files(game)):
+            if not path.is_file():
+                raise DatasetError(f"{path}: missing (listed in {MANIFEST})")
+            if _sha256(path) != f["sha256"]:
+                raise DatasetError(f"{path}: changed since it was written ({_locate_damage(path)})")
+
+    def read_game(self, game: str) -> Trajectories:
+        """The whole of one game in memory (tests and small datasets; training streams)."""
+        tables = [pq.read_table(p) for p in self.files(game)]
+        return decode_rows(pa.concat_tables(tables), self.layout(game))
+
+
+def _locate_damage(path: Path) -> str:
+    """Which part of a Parquet file cannot be read: the footer, or a row group."""
+    try:
+        pf = pq.ParquetFile(path)
+    except Exception as exc:  # noqa: BLE001 - any failure means the footer is damaged
+        return f"truncated or not Parquet: its footer cannot be read ({type(exc).__name__})"
+    for i in range(pf.num_row_groups):
+        try:
+            pf.read_row_group(i)
+        except Exception as exc:  # noqa: BLE001
+            return f"row group {i} of {pf.num_row_groups} cannot be read ({type(exc).__name__}: {exc})"
+    return "its content differs from the manifest's sha256 although every row group reads"
+
+
+class DatasetStream:
+    """One game's rows streamed through Ray Data, in a seeded order that is a function of
+    the position alone, so a restarted reader continues exactly where it was.
+
+    Epoch e reads the game's files in a permutation drawn from ``(seed, game_id, e)``
+    (``read_parquet``, order preserved) through a local shuffle buffer of ``shuffle_rows``
+    rows seeded the same way. ``take(position, rows)`` returns rows ``[position, position +
+    rows)`` of the endless sequence epoch 0, epoch 1, ... Only the shuffle buffer and the
+    blocks in flight are in memory.
+    """
+
+    def __init__(self, dataset: ExpertDataset, game: str, seed: int, shuffle_rows: int):
+        self.files = [str(p) for p in dataset.files(game)]
+        self.total = dataset.rows(game)
+        self.layout = dataset.layout(game)
+        self.seed, self.shuffle_rows = seed, shuffle_rows
+        self.position: int | None = None
+        self._stream = None
+        self._pending: pa.Table | None = None
+
+    def _epoch(self, epoch: int):
+        import ray.data
+
+        ctx = ray.data.DataContext.get_current()
+        ctx.execution_options.preserve_order = True
+        ctx.enable_progress_bars = False
+        logging.getLogger("ray.data").setLevel(logging.WARNING)  # no per-epoch execution plans
+        warnings.filterwarnings("ignore", message=".*concurrent tasks for 'ListFiles'")
+        rng = np.random.default_rng([self.seed, self.layout.game_id, epoch])
+        files = [self.files[i] for i in rng.permutation(len(self.files))]
+        ds = ray.data.read_parquet(files, num_cpus=0)  # reading waits on the disk, not the CPU
+        yield from ds.iter_batches(batch_size=min(256, self.total), batch_format="pyarrow",
+                                   local_shuffle_buffer_size=self.shuffle_rows,
+                                   local_shuffle_seed=int(rng.integers(1 << 31)))
+
+    def _endless(self, epoch: int):
+        while True:
+            yield from self._epoch(epoch)
+            epoch += 1
+
+    def _next(self) -> pa.Table:
+        if self._pending is not None:
+            batch, self._pending = self._pending, None
+            return batch
+        return next(self._stream)
+
+    def take(self, position: int, rows: int) -> pa.Table:
+        if self.position != position:  # a new or restarted reader: seek
+            epoch, offset = divmod(position, self.total)
+            self._stream, self._pending = self._endless(epoch), None
+            while offset > 0:
+                batch = self._next()
+                if batch.num_rows > offset:
+                    self._pending = batch.slice(offset)
+                offset -= min(offset, batch.num_rows)
+        out, have = [], 0
+        while have < rows:
+            batch = self._next()
+            if have + batch.num_rows > rows:
+                batch, self._pending = batch.slice(0, rows - have), batch.slice(rows - have)
+            out.append(batch)
+            have += batch.num_rows
+        self.position = position + rows
+        return pa.concat_tables(out).combine_chunks()
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def _parse_experts(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        game, sep, source = item.partition("=")
+        if not sep or not game or not source:
+            raise DatasetError(f"--expert {item!r}: expected GAME=SOURCE (a .pt, rllib:<dir> or python:<mod>:<attr>)")
+        out[game] = source
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from byot_ray.config import ConfigError, load_config
+    from byot_ray.envs import UnknownGameError, resolve_games
+
+    p = argparse.ArgumentParser(prog="python -m byot_ray.dataset", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("collect", help="run experts and write their dataset")
+    c.add_argument("--config", default="configs/default.yaml")
+    c.add_argument("--expert", action="append", default=[], metavar="GAME=SOURCE")
+    c.add_argument("--experts-dir", help="a ppo_experts run's experts/ folder: <dir>/<game>/latest.pt")
+    c.add_argument("--transitions-per-game", type=int, required=True)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", required=True)
+    c.add_argument("overrides", nargs="*", help="config overrides key=value")
+    i = sub.add_parser("info", help="say what a dataset holds, and check it")
+    i.add_argument("path")
+    args = p.parse_args(argv)
+    try:
+        if args.command == "info":
+            ds = ExpertDataset(args.path)
+            for g in ds.games:
+                ds.verify(g)
+                m = ds.manifest(g)
+                print(f"{g}: {m['transitions']:,} transitions, expert score {m['expert_eval']['score']:.3f}, "
+                      f"teacher {ds.meta['games'][g]['teacher']}")
+            return 0
+        cfg = load_config(args.config, args.overrides)
+        games = resolve_games(cfg.suite, cfg.games)
+        experts = {g: str(Path(args.experts_dir) / g / "latest.pt") for g in games} if args.experts_dir else {}
+        experts.update(_parse_experts(args.expert))
+        if args.transitions_per_game < 1:
+            raise DatasetError(f"--transitions-per-game: expected a value >= 1, got {args.transitions_per_game}")
+        root = collect(cfg, games, experts, args.out, args.transitions_per_game, args.seed,
+                       say=lambda s: print(f"[byot_ray.dataset] {s}", flush=True))
+        print(f"[byot_ray.dataset] dataset complete: {root}")
+        return 0
+    except (DatasetError, ConfigError, UnknownGameError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - e.g. a TeacherError, named in one line
+        from byot_ray.teachers import TeacherError
+
+        if isinstance(exc, TeacherError):
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

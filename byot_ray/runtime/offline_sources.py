@@ -1,0 +1,121 @@
+"""Where ``algo=offline_pd`` gets each game's share of B: one actor per game, two kinds.
+
+* ``DatasetReader`` (``reader:<game>``): streams the game's rows of an expert dataset
+  (``byot_ray.dataset``) through Ray Data; batch i is a function of i alone, so a
+  restarted reader or a resumed run reads exactly what an uninterrupted one would.
+* ``ExpertPlayer`` (``expert:<game>``): a live expert (any ``byot_ray.teachers`` source)
+  plays its game and labels every state with its logits and value.
+
+Both hand the distiller the same thing: dataset rows (an Arrow table, each frame once)
+tagged with the run's game id, plus metrics in the shape a BYOT teacher reports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+
+import pyarrow as pa
+
+from byot_ray.dataset import DatasetStream, ExpertDataset, GameLayout, TrajectoryRecorder
+from byot_ray.runtime.common import ModelShape, actor_setup, peak_rss_mb
+
+
+def rows_per_iteration(cfg, horizon: int) -> int:
+    """Dataset rows of ``horizon`` steps that make one B_i of ``finetune.buffer_rollouts`` x
+    ``ppo.horizon`` x ``envs.num_envs`` transitions (rounded up to whole rows)."""
+    return math.ceil(cfg.finetune.buffer_rollouts * cfg.ppo.horizon * cfg.envs.num_envs / horizon)
+
+
+def _tag(table: pa.Table, layout: GameLayout, game_id: int) -> pa.Table:
+    """The rows in the dataset's schema (Ray Data drops schema metadata), labelled with the
+    run's game id (a dataset's may differ: other games, or another order)."""
+    schema = dataclasses.replace(layout, game_id=game_id).schema()
+    return table.select(schema.names).cast(schema)
+
+
+def _metrics(game: str, instance: str, table: pa.Table, horizon: int, read_s: float, **extra) -> dict:
+    return {"game": game, "instance": instance, "rollout_s": read_s, "update_s": 0.0, "relabel_s": 0.0,
+            "encode_s": 0.0, "transitions": table.num_rows * horizon,
+            "bytes_per_transition": table.nbytes / max(1, table.num_rows * horizon),
+            "peak_rss_mb": peak_rss_mb(), **extra}
+
+
+class DatasetReader:
+    role = "reader"
+
+    def __init__(self, game: str, game_id: int, cfg_dict: dict, shape: ModelShape, seed: int,
+                 torch_threads: int = 1, device: str = "cpu"):
+        self.cfg = cfg = actor_setup(cfg_dict, torch_threads)
+        self.game, self.game_id = game, game_id
+        self.instance = f"{os.getpid()}:{time.time_ns()}"
+        dataset = ExpertDataset(cfg.offline_pd.dataset)
+        self.expert = dataset.manifest(game)["expert_eval"]
+        self.stream = DatasetStream(dataset, game, cfg.seed, cfg.offline_pd.shuffle_rows)
+        self.rows = rows_per_iteration(cfg, self.stream.layout.horizon)
+
+    def ping(self) -> str:
+        return self.game
+
+    def expert_evaluation(self) -> dict:
+        """The expert's score recorded when the dataset was collected."""
+        return self.expert
+
+    def next_batch(self, iteration: int):
+        """Rows ``[iteration x R, (iteration + 1) x R)`` of the game's endless seeded
+        sequence; returns ``(metrics, table)`` (call with num_returns=2)."""
+        t = time.perf_counter()
+        table = _tag(self.stream.take(iteration * self.rows, self.rows), self.stream.layout, self.game_id)
+        epochs = (iteration + 1) * self.rows / self.stream.total
+        return _metrics(self.game, self.instance, table, self.stream.layout.horizon, time.perf_counter() - t,
+                        dataset_epochs=epochs), table
+
+
+class ExpertPlayer:
+    role = "expert"
+
+    def __init__(self, game: str, game_id: int, cfg_dict: dict, shape: ModelShape, seed: int,
+                 torch_threads: int = 1, device: str = "cpu"):
+        from byot_ray.envs import make_vec_env
+        from byot_ray.runtime.common import settings_for
+        from byot_ray.teachers import load_teacher
+
+        self.cfg = cfg = actor_setup(cfg_dict, torch_threads)
+        self.game, self.game_id = game, game_id
+        self.instance = f"{os.getpid()}:{time.time_ns()}"
+        self.env = make_vec_env(game, cfg.envs.num_envs, settings_for(cfg, game, train=True), seed=seed,
+                                num_threads=torch_threads)
+        self.teacher = load_teacher(cfg.expert_checkpoints[game], game, self.env.spec, cfg.model.kind)
+        spec = self.env.spec
+        self.layout = GameLayout(game, game_id, cfg.ppo.horizon, tuple(spec.obs_shape), spec.frame_stack,
+                                 spec.num_actions)
+        self.recorder = TrajectoryRecorder(self.teacher, self.env, self.layout, seed=seed)
+        self.chunks = 0
+
+    def ping(self) -> str:
+        return self.game
+
+    def expert_evaluation(self) -> dict:
+        """The expert's score by the evaluation protocol, with the student's settings and seeds."""
+        from byot_ray.dataset import expert_evaluation
+
+        return expert_evaluation(self.cfg, self.game, self.game_id, self.teacher, self.cfg.seed,
+                                 self.cfg.eval.episodes, self.cfg.eval.greedy)
+
+    def next_batch(self, iteration: int):
+        """``finetune.buffer_rollouts`` fresh rollouts of the expert (the env continues its
+        episodes across iterations); returns ``(metrics, table)`` (num_returns=2)."""
+        t = time.perf_counter()
+        inference = self.recorder.inference_s
+        tables = [self.recorder.record(self.chunks + k) for k in range(self.cfg.finetune.buffer_rollouts)]
+        self.chunks += len(tables)
+        table = pa.concat_tables(tables).combine_chunks()
+        returns = self.recorder.returns[-self.env.num_envs:]
+        extra = {"inference_s": self.recorder.inference_s - inference,
+                 "env_steps": float(table.num_rows * self.layout.horizon)}
+        if returns:
+            extra["train_return"] = float(sum(returns) / len(returns))
+        return _metrics(self.game, self.instance, table, self.layout.horizon, time.perf_counter() - t,
+                        **extra), table
