@@ -545,10 +545,17 @@ class DatasetStream:
             return batch
         return next(self._stream)
 
+    def close(self) -> None:
+        """Stop the Ray Data execution in flight (before Ray shuts down)."""
+        if self._stream is not None:
+            self._stream.close()
+        self._stream, self._pending, self.position = None, None, None
+
     def take(self, position: int, rows: int) -> pa.Table:
         if self.position != position:  # a new or restarted reader: seek
             epoch, offset = divmod(position, self.total)
-            self._stream, self._pending = self._endless(epoch), None
+            self.close()
+            self._stream = self._endless(epoch)
             while offset > 0:
                 batch = self._next()
                 if batch.num_rows > offset:

@@ -1,0 +1,243 @@
+"""Offline policy distillation on MinAtar-5 (paper Sec. V-B): how much of its single-game
+experts' scores one student recovers, against the dataset size.
+
+    python benchmarks/offline_minatar.py                       # sizes 1e4 1e5 1e6, seeds 0 1
+    python benchmarks/offline_minatar.py --sizes 100000 --seeds 0 --budget 327680
+    python benchmarks/offline_minatar.py --from-cache          # re-render JSON + PNG only
+
+1. **Experts**: the single-game PPO experts of the learning benchmark
+   (``benchmarks/learning_minatar.py --methods ppo_experts``: 983,040 steps per game), found
+   in its work folder, or ``--experts-dir`` (a ``ppo_experts`` run's ``experts/`` folder).
+2. **Datasets**: ``byot_ray.dataset.collect`` with those experts on the training settings of
+   ``--config``, one per size (transitions per game; the same seed, so a smaller dataset is
+   not a prefix of a bigger one but an independent collection), with every expert's own
+   evaluation score (the recovery's denominator) in its manifest.
+3. **Students**: ``algo=offline_pd`` from each dataset for ``--budget`` transitions read per
+   game (several passes over small datasets), one run per seed; recovery = student
+   evaluation score / expert evaluation score per game (``eval/recovery/<game>``, the
+   paper's "recovers an average of 86.1%"), and the ENS-based ratio beside it.
+
+Each finished dataset and (size, seed) run is cached under ``--work`` (default
+``~/.cache/byot_ray/offline_minatar``) and skipped on a re-run with the same settings.
+Writes ``--out`` (JSON: ``mean_recovery``, ``per_game_recovery``, ``games_over_95pct``,
+``expert_budget_per_game``, ``dataset_transitions_per_game``, ``seeds``, ``command``, ...)
+for the largest size, every size under ``by_size``, and ``--plot`` (recovery against size).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", default=str(ROOT / "configs/minatar5.yaml"))
+    p.add_argument("--experts-dir", help="<ppo_experts run>/experts (default: the learning benchmark's seed 0)")
+    p.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--budget", type=int, default=983_040, help="transitions read per game per student")
+    p.add_argument("--eval-every", type=int, default=20, help="iterations between evaluations")
+    p.add_argument("--work", default=str(Path.home() / ".cache/byot_ray/offline_minatar"))
+    p.add_argument("--out", default=str(ROOT / "benchmarks/results/offline_minatar.json"))
+    p.add_argument("--plot", default=str(ROOT / "benchmarks/results/offline_minatar.png"))
+    p.add_argument("--from-cache", action="store_true", help="only re-render from the cached units")
+    p.add_argument("overrides", nargs="*", help="config overrides for the students (key=value)")
+    return p.parse_args(argv)
+
+
+def find_experts(args) -> Path:
+    if args.experts_dir:
+        return Path(args.experts_dir)
+    runs = sorted((Path.home() / ".cache/byot_ray/learning_minatar/runs/ppo_experts-seed0").glob("*/experts"))
+    done = [r for r in runs if (r.parent / "DONE").exists()]
+    if not done:
+        sys.exit("no experts: run python benchmarks/learning_minatar.py --methods ppo_experts --seeds 0 "
+                 "(983,040 steps per game), or pass --experts-dir")
+    return done[-1]
+
+
+def machine() -> str:
+    import platform
+
+    cpu = "unknown"
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        cpu = platform.processor() or platform.machine() or cpu
+    return f"{cpu}, {os.cpu_count()} cores"
+
+
+def _load(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def _save(path: Path, obj: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def dataset_for(args, cfg, games, experts_dir: Path, size: int, work: Path) -> Path:
+    from byot_ray.dataset import collect
+
+    experts = {g: str(experts_dir / g / "latest.pt") for g in games}
+    t = time.perf_counter()
+    root = collect(cfg, games, experts, work / "datasets" / f"n{size}", size, seed=0,
+                   say=lambda s: print(f"[offline_minatar] n={size:,}: {s}", flush=True))
+    print(f"[offline_minatar] dataset n={size:,} ready ({time.perf_counter() - t:.0f} s)", flush=True)
+    return root
+
+
+def run_student(args, dataset: Path, size: int, seed: int, work: Path) -> dict:
+    from byot_ray.algorithms.loop import train
+    from byot_ray.config import load_config
+    from byot_ray.dataset import ExpertDataset
+
+    cfg = load_config(args.config, [
+        "algo=offline_pd", f"offline_pd.dataset={dataset}", f"seed={seed}", f"env_steps_per_game={args.budget}",
+        f"eval.every_iterations={args.eval_every}", f"output_dir={work / 'runs'}",
+        f"mlflow.tracking_uri=sqlite:///{work / 'mlflow.db'}", "mlflow.experiment=offline_minatar",
+        f"mlflow.run_name=offline_pd-n{size}-seed{seed}", *args.overrides])
+    t = time.perf_counter()
+    out = train(cfg, progress=False)
+    ds = ExpertDataset(dataset)
+    student = {r["game"]: r["eval_score"] for r in out["rows"]}
+    expert = {g: ds.expert_score(g) for g in student}
+    from byot_ray.algorithms.offline_pd import recovery_metrics
+
+    rec = recovery_metrics(student, expert, "ens", list(student))
+    return {"size": size, "seed": seed, "student_score": student, "expert_score": expert,
+            "recovery": {g: rec.get(f"eval/recovery/{g}") for g in student},
+            "recovery_ens": {g: rec.get(f"eval/recovery_ens/{g}") for g in student},
+            "recovery_mean": rec.get("eval/recovery_mean"), "recovery_ens_mean": rec.get("eval/recovery_ens_mean"),
+            "ens_iqm": out["aggregates"].get("ens_iqm"), "wall_s": time.perf_counter() - t,
+            "iterations": out["iterations"], "mlflow_run_id": out["mlflow_run_id"],
+            "dataset_transitions_per_game": ds.meta["transitions_per_game"]}
+
+
+def _mean(xs):
+    xs = [x for x in xs if x is not None and math.isfinite(x)]
+    return sum(xs) / len(xs) if xs else None
+
+
+def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
+    from byot_ray.runtime.checkpoint import load_checkpoint
+
+    games = sorted(units[0]["student_score"]) if units else []
+    by_size = {}
+    for size in sorted({u["size"] for u in units}):
+        us = [u for u in units if u["size"] == size]
+        per_game = {g: _mean([u["recovery"][g] for u in us]) for g in games}
+        by_size[str(size)] = {
+            "mean_recovery": _mean([u["recovery_mean"] for u in us]),
+            "mean_recovery_ens": _mean([u["recovery_ens_mean"] for u in us]),
+            "per_game_recovery": per_game,
+            "per_game_recovery_ens": {g: _mean([u["recovery_ens"][g] for u in us]) for g in games},
+            "per_seed_mean_recovery": {str(u["seed"]): u["recovery_mean"] for u in us},
+            "games_over_95pct": sum(1 for v in per_game.values() if v is not None and v >= 0.95),
+            "games_over_100pct": sum(1 for v in per_game.values() if v is not None and v >= 1.0),
+            "student_score": {g: _mean([u["student_score"][g] for u in us]) for g in games},
+            "expert_score": us[0]["expert_score"], "seeds": sorted(u["seed"] for u in us),
+            "dataset_transitions_per_game": us[0]["dataset_transitions_per_game"],
+            "wall_s_per_run": _mean([u["wall_s"] for u in us]),
+        }
+    head = by_size[max(by_size, key=int)] if by_size else {}
+    budget = None
+    try:
+        budget = load_checkpoint(experts_dir / games[0] / "latest.pt")["env_steps_per_game"]
+    except Exception:  # noqa: BLE001 - reported as unknown
+        pass
+    return {
+        "mean_recovery": head.get("mean_recovery"), "per_game_recovery": head.get("per_game_recovery"),
+        "games_over_95pct": head.get("games_over_95pct"), "games_over_100pct": head.get("games_over_100pct"),
+        "mean_recovery_ens": head.get("mean_recovery_ens"),
+        "expert_budget_per_game": budget, "dataset_transitions_per_game": head.get("dataset_transitions_per_game"),
+        "seeds": head.get("seeds"), "student_budget_transitions_per_game": args.budget,
+        "targets": {"mean_recovery": 0.95, "games_at_100pct": 3},
+        "by_size": by_size, "experts": str(experts_dir), "config": os.path.relpath(args.config, ROOT),
+        "command": command, "machine": machine(),
+        "paper": {"mean_recovery_atari40": 0.861, "games_over_95pct_atari40": 15},
+    }
+
+
+def plot(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = sorted(summary["by_size"], key=int)
+    if not sizes:
+        return
+    x = [int(s) for s in sizes]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    games = sorted(summary["by_size"][sizes[0]]["per_game_recovery"])
+    for g in games:
+        ax.plot(x, [100 * (summary["by_size"][s]["per_game_recovery"][g] or float("nan")) for s in sizes],
+                marker="o", alpha=0.6, label=g)
+    ax.plot(x, [100 * summary["by_size"][s]["mean_recovery"] for s in sizes], color="black", lw=2.5,
+            marker="s", label="mean")
+    ax.axhline(95, color="grey", ls="--", lw=1)
+    ax.axhline(100, color="grey", ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("dataset size (transitions per game)")
+    ax.set_ylabel("recovery: student score / expert score (%)")
+    ax.set_title("Offline policy distillation on MinAtar-5: recovery of the experts' scores")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    from byot_ray.config import load_config
+    from byot_ray.envs import resolve_games
+
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    cache_path = work / "units.json"
+    cache = _load(cache_path)
+    experts_dir = find_experts(args)
+    setting = json.dumps({"budget": args.budget, "config": Path(args.config).read_text(), "overrides": args.overrides,
+                          "eval_every": args.eval_every, "experts": str(experts_dir)}, sort_keys=True)
+    if not args.from_cache:
+        cfg = load_config(args.config)
+        games = resolve_games(cfg.suite, cfg.games)
+        for size in args.sizes:
+            dataset = dataset_for(args, cfg, games, experts_dir, size, work)
+            for seed in args.seeds:
+                key = f"n{size}-seed{seed}"
+                if key in cache and cache[key]["setting"] == setting:
+                    continue
+                print(f"[offline_minatar] student {key}", flush=True)
+                cache[key] = {"setting": setting, "result": run_student(args, dataset, size, seed, work)}
+                _save(cache_path, cache)
+                r = cache[key]["result"]
+                print(f"[offline_minatar] {key}: mean recovery {100 * r['recovery_mean']:.1f}% "
+                      f"({r['wall_s'] / 60:.1f} min)", flush=True)
+    units = [v["result"] for k, v in cache.items() if v["setting"] == setting
+             and v["result"]["size"] in args.sizes and v["result"]["seed"] in args.seeds]
+    command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    summary = summarize(units, args, command.strip(), experts_dir)
+    Path(args.out).write_text(json.dumps(summary, indent=1) + "\n")
+    plot(summary, Path(args.plot))
+    for size, s in summary["by_size"].items():
+        print(f"[offline_minatar] n={int(size):,}: mean recovery {100 * s['mean_recovery']:.1f}% "
+              f"(ENS-based {100 * s['mean_recovery_ens']:.1f}%), {s['games_over_95pct']}/5 games >= 95%, "
+              f"{s['games_over_100pct']}/5 >= 100%, seeds {s['seeds']}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,129 @@
+"""``algo=offline_pd`` end to end on a real local Ray at tiny budgets: expert -> dataset ->
+student, and live teachers (one trained by RLlib's PPO, one a user's function)."""
+
+import math
+from pathlib import Path
+
+import mlflow
+import pytest
+import torch
+
+from byot_ray.algorithms.loop import train
+from byot_ray.algorithms.offline_pd import recovery_metrics
+from byot_ray.config import ConfigError, load_config
+from byot_ray.dataset import ExpertDataset, collect
+from byot_ray.envs import env_spec
+from byot_ray.models import build_model
+from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
+from byot_ray.runtime.common import settings_for
+
+ROOT = Path(__file__).resolve().parent.parent
+GAMES = ["breakout", "space_invaders"]
+
+
+def _cfg(tmp_path, *overrides):
+    return load_config(ROOT / "configs/smoke.yaml", [
+        f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+        "runtime.num_cpus=2", f"games=[{', '.join(GAMES)}]", "mlflow.report=false", *overrides])
+
+
+def _expert(tmp_path, cfg, game, seed):
+    """An expert checkpoint in the format algo=ppo_experts exports (an untrained network:
+    the plumbing is under test here, not the expert)."""
+    torch.manual_seed(seed)
+    spec = env_spec(game, settings_for(cfg, game, train=True))
+    model = build_model(cfg.model.kind, spec.obs_shape, spec.num_actions)
+    return str(save_checkpoint(tmp_path / "experts" / game, {
+        "student": model.state_dict(), "optimizer": {}, "iteration": 0, "env_steps_per_game": 0,
+        "rng": rng_state(), "run_state": "{}"}))
+
+
+def _metrics(out):
+    client = mlflow.tracking.MlflowClient(tracking_uri=out["tracking_uri"])
+    return client, client.get_run(out["mlflow_run_id"]).data.metrics
+
+
+def test_expert_dataset_student(tmp_path):
+    cfg = _cfg(tmp_path)
+    experts = {g: _expert(tmp_path, cfg, g, i) for i, g in enumerate(GAMES)}
+    root = collect(cfg, GAMES, experts, tmp_path / "ds", 8 * 16 * 3, say=lambda s: None)  # 3 files of 8 rows
+    out = train(_cfg(tmp_path, "algo=offline_pd", f"offline_pd.dataset={root}"), progress=False)
+    # each iteration reads one B_i of 1 x 16 x 8 transitions (8 rows) per game: 512 / 128 = 4 iterations,
+    # the 4th in the dataset's second epoch
+    assert out["iterations"] == 4 and out["env_steps_per_game"] == 512
+    client, m = _metrics(out)
+    ds = ExpertDataset(root)
+    expert = {g: ds.expert_score(g) for g in GAMES}
+    assert {f"eval/expert_score/{g}" for g in GAMES} <= set(m)
+    assert all(m[f"eval/expert_score/{g}"] == expert[g] for g in GAMES)
+    student = {g: m[f"eval/score/{g}"] for g in GAMES}
+    want = recovery_metrics(student, expert, "ens", GAMES)
+    for key, value in want.items():  # what was logged is the recovery of the logged scores
+        assert m[key] == pytest.approx(value, rel=1e-9), key
+    assert {"distill/kl/breakout", "distill/kl/space_invaders", "eval/ens_iqm"} <= set(m)
+    history = client.get_metric_history(out["mlflow_run_id"], "perf/iteration_s")
+    assert sorted(h.step for h in history) == [128, 256, 384, 512]
+
+
+def test_recovery_known_answer():
+    got = recovery_metrics({"breakout": 3.0, "freeway": 10.0}, {"breakout": 6.0, "freeway": 0.0}, "ens",
+                           ["breakout", "freeway"])
+    assert got["eval/recovery/breakout"] == 0.5 and "eval/recovery/freeway" not in got  # expert 0: no ratio
+    assert got["eval/recovery_mean"] == 0.5
+    from byot_ray.report import normalizer
+
+    ens = normalizer(["breakout", "freeway"])
+    assert got["eval/recovery_ens/breakout"] == pytest.approx(ens("breakout", 3.0) / ens("breakout", 6.0))
+    # normalised recovery = (student - random) / (expert - random), whatever the expert reference
+    from byot_ray import references
+
+    r = references.minatar_reference_scores("random")["breakout"]
+    assert got["eval/recovery_ens/breakout"] == pytest.approx((3.0 - r) / (6.0 - r))
+    assert not math.isnan(got["eval/recovery_ens_mean"])
+
+
+def user_teacher(game, spec):
+    """A user's teacher: a plain function of the observations (documented in the README)."""
+    def teacher(obs, game_ids=None):
+        x = obs.float().flatten(1)
+        return x[:, :spec.num_actions] * 0.1, x.mean(1)
+    return teacher
+
+
+def test_live_teachers_rllib_and_a_users_function(tmp_path, monkeypatch):
+    from byot_ray.rllib_expert import train_rllib_expert
+
+    # a python: teacher's module must be importable where the actors run (the local Ray's
+    # workers inherit this environment)
+    monkeypatch.setenv("PYTHONPATH", f"{Path(__file__).parent}:{ROOT}")
+
+    rl_cfg = load_config(ROOT / "configs/smoke.yaml", ["envs.num_envs=4", "ppo.horizon=32", "ppo.epochs=2",
+                                                       "runtime.num_cpus=1"])
+    rllib_ckpt = train_rllib_expert("breakout", rl_cfg, 2, str(tmp_path / "rllib"))
+    teachers = f"{{breakout: 'rllib:{rllib_ckpt}', space_invaders: 'python:test_offline_pd:user_teacher'}}"
+    out = train(_cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}"), progress=False)
+    assert out["iterations"] == 4  # live: 1 x 16 x 8 transitions played per game per iteration
+    _, m = _metrics(out)
+    assert {"eval/expert_score/breakout", "eval/expert_score/space_invaders", "distill/kl/breakout",
+            "train/return/breakout"} <= set(m)
+    assert any(k.startswith("eval/recovery") for k in m)
+
+
+@pytest.mark.parametrize("overrides,message", [
+    (["algo=offline_pd"], r"offline_pd\.dataset: algo=offline_pd needs a dataset"),
+    (["algo=offline_pd", "offline_pd.dataset=x", "expert_checkpoints={breakout: x.pt}"],
+     r"expert_checkpoints: algo=offline_pd reads its experts' data from offline_pd\.dataset"),
+    (["algo=offline", "expert_checkpoints={breakout: 'rllib:x'}"],
+     r"algo=offline replays byot_ray expert checkpoints only"),
+])
+def test_config_refusals(tmp_path, overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(ROOT / "configs/smoke.yaml", overrides)
+
+
+def test_bad_teacher_or_dataset_fails_before_ray(tmp_path):
+    with pytest.raises(ConfigError, match=r"offline_pd\.dataset: .*no dataset\.json"):
+        train(_cfg(tmp_path, "algo=offline_pd", f"offline_pd.dataset={tmp_path}"), progress=False)
+    with pytest.raises(ConfigError, match=r"expert_checkpoints\.breakout: .*does not exist"):
+        train(_cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={{breakout: {tmp_path / 'no.pt'}, "
+                                                f"space_invaders: {tmp_path / 'no.pt'}}}"), progress=False)
