@@ -131,11 +131,11 @@ def test_every_registered_algorithm_declares_its_actors_and_steps():
 
     for name in algorithms.ALGORITHMS:
         cls = algorithms.get(name)
-        assert cls.name == name and cls.game_actor.role and cls.central_actor.role
-        extra = ["expert_checkpoints={breakout: x.pt}"] if name == "offline" else []
+        extra = ["expert_checkpoints={breakout: x.pt}"] if name in ("offline", "offline_pd") else []
         cfg = load_config(ROOT / "configs/smoke.yaml", [f"algo={name}", *extra])
+        assert cls.name == name and cls.game_actor_for(cfg).role and cls.central_actor.role
         per_update = cfg.ppo.horizon * cfg.envs.num_envs  # 16 x 8
-        want = cfg.finetune.buffer_rollouts if name == "offline" else cfg.finetune.updates
+        want = cfg.finetune.buffer_rollouts if name in ("offline", "offline_pd") else cfg.finetune.updates
         assert algorithms.steps_per_iteration(cfg) == want * per_update
     # offline teachers only collect, so they may keep more rollouts than N_F
     load_config(ROOT / "configs/smoke.yaml", ["algo=offline", "expert_checkpoints={breakout: x.pt}",

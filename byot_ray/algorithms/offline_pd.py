@@ -25,17 +25,17 @@ import ray
 
 from byot_ray.algorithms.byot import BYOT
 from byot_ray.config import Config, ConfigError
+from byot_ray.runtime.offline_sources import DatasetReader, ExpertPlayer
 
 
 class OfflinePD(BYOT):
     name = "offline_pd"
+    game_actor = ExpertPlayer  # or DatasetReader: see game_actor_for
     spawns_teachers = False
     trains_per_game = False  # experts only collect: buffer_rollouts may exceed N_F
 
     @classmethod
     def game_actor_for(cls, cfg: Config) -> type:
-        from byot_ray.runtime.offline_sources import DatasetReader, ExpertPlayer
-
         return DatasetReader if cfg.offline_pd.dataset else ExpertPlayer
 
     @classmethod
