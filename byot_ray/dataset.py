@@ -503,41 +503,51 @@ class DatasetStream:
     """One game's rows streamed through Ray Data, in a seeded order that is a function of
     the position alone, so a restarted reader continues exactly where it was.
 
-    Epoch e reads the game's files in a permutation drawn from ``(seed, game_id, e)``
-    (``read_parquet``, order preserved) through a local shuffle buffer of ``shuffle_rows``
-    rows seeded the same way. ``take(position, rows)`` returns rows ``[position, position +
-    rows)`` of the endless sequence epoch 0, epoch 1, ... Only the shuffle buffer and the
-    blocks in flight are in memory.
+    Pass e over the game's files reads them in a permutation drawn from ``(seed, game_id,
+    e)``. One Ray Data pipeline (``read_parquet``, order preserved, then a local shuffle
+    buffer of ``shuffle_rows`` rows seeded the same way) reads ``passes_per_read``
+    consecutive passes (``rows_per_read`` rows or more, at most ``MAX_PATHS_PER_READ`` files),
+    so a small dataset does not pay a pipeline's start-up every pass; every row appears exactly ``passes_per_read`` times
+    in a read. ``take(position, rows)`` returns rows ``[position, position + rows)`` of the
+    endless sequence read 0, read 1, ... Only the shuffle buffer and the blocks in flight
+    are in memory.
     """
 
-    def __init__(self, dataset: ExpertDataset, game: str, seed: int, shuffle_rows: int):
+    MAX_PATHS_PER_READ = 256  # a pipeline costs ~3 s to start plus ~8 ms per file (2 cores)
+
+    def __init__(self, dataset: ExpertDataset, game: str, seed: int, shuffle_rows: int,
+                 rows_per_read: int = 8192):
         self.files = [str(p) for p in dataset.files(game)]
         self.total = dataset.rows(game)
         self.layout = dataset.layout(game)
         self.seed, self.shuffle_rows = seed, shuffle_rows
+        self.passes_per_read = max(1, min(math.ceil(rows_per_read / self.total),
+                                          self.MAX_PATHS_PER_READ // len(self.files)))
         self.position: int | None = None
         self._stream = None
         self._pending: pa.Table | None = None
 
-    def _epoch(self, epoch: int):
+    def _read(self, read: int):
         import ray.data
 
         ctx = ray.data.DataContext.get_current()
         ctx.execution_options.preserve_order = True
         ctx.enable_progress_bars = False
-        logging.getLogger("ray.data").setLevel(logging.WARNING)  # no per-epoch execution plans
+        logging.getLogger("ray.data").setLevel(logging.WARNING)  # no execution plan per read
         warnings.filterwarnings("ignore", message=".*concurrent tasks for 'ListFiles'")
-        rng = np.random.default_rng([self.seed, self.layout.game_id, epoch])
-        files = [self.files[i] for i in rng.permutation(len(self.files))]
+        files = []
+        for e in range(read * self.passes_per_read, (read + 1) * self.passes_per_read):
+            order = np.random.default_rng([self.seed, self.layout.game_id, e]).permutation(len(self.files))
+            files += [self.files[i] for i in order]
         ds = ray.data.read_parquet(files, num_cpus=0)  # reading waits on the disk, not the CPU
+        shuffle_seed = int(np.random.default_rng([self.seed, self.layout.game_id, read, 1]).integers(1 << 31))
         yield from ds.iter_batches(batch_size=min(256, self.total), batch_format="pyarrow",
-                                   local_shuffle_buffer_size=self.shuffle_rows,
-                                   local_shuffle_seed=int(rng.integers(1 << 31)))
+                                   local_shuffle_buffer_size=self.shuffle_rows, local_shuffle_seed=shuffle_seed)
 
-    def _endless(self, epoch: int):
+    def _endless(self, read: int):
         while True:
-            yield from self._epoch(epoch)
-            epoch += 1
+            yield from self._read(read)
+            read += 1
 
     def _next(self) -> pa.Table:
         if self._pending is not None:
@@ -553,9 +563,9 @@ class DatasetStream:
 
     def take(self, position: int, rows: int) -> pa.Table:
         if self.position != position:  # a new or restarted reader: seek
-            epoch, offset = divmod(position, self.total)
+            read, offset = divmod(position, self.total * self.passes_per_read)
             self.close()
-            self._stream = self._endless(epoch)
+            self._stream = self._endless(read)
             while offset > 0:
                 batch = self._next()
                 if batch.num_rows > offset:

@@ -240,6 +240,11 @@ def local_ray():
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
+    import threading
+
+    for t in threading.enumerate():  # Ray Data's executors end after their streams close
+        if t.name.startswith(("StreamingExecutor", "iter_threaded")):
+            t.join(timeout=60)
     ray.shutdown()
 
 
@@ -247,14 +252,15 @@ def test_stream_is_a_seeded_function_of_the_position(tmp_path, local_ray):
     root = _collect(tmp_path / "ds", transitions=8 * 16 * 5)  # 5 files of 8 rows
     ds = ExpertDataset(root)
     key = lambda t: list(zip(t.column("chunk").to_pylist(), t.column("env").to_pylist()))  # noqa: E731
-    streams = [DatasetStream(ds, "breakout", seed=s, shuffle_rows=16) for s in (0, 0, 1, 0)]
+    streams = [DatasetStream(ds, "breakout", seed=s, shuffle_rows=16, rows_per_read=100) for s in (0, 0, 1, 0)]
     stream, fresh, other, third = streams
-    epoch0 = key(stream.take(0, 40))
-    assert sorted(epoch0) == [(k, n) for k in range(5) for n in range(8)]  # every row once per epoch
-    assert epoch0 != sorted(epoch0)  # shuffled
-    further = [key(stream.take(40 + 6 * i, 6)) for i in range(3)]  # into the next epoch
-    assert key(fresh.take(46, 6))  # a restarted reader continues where the first one was == further[1] and key(fresh.take(52, 6)) == further[2]
-    assert key(other.take(0, 40)) != epoch0
+    assert stream.passes_per_read == 3  # 40 rows a pass: 3 passes make one read of >= 100 rows
+    read0 = key(stream.take(0, 120))
+    assert sorted(read0) == sorted([(k, n) for k in range(5) for n in range(8)] * 3)  # every row 3 times
+    assert read0[:40] != sorted(read0[:40])  # shuffled
+    further = [key(stream.take(120 + 7 * i, 7)) for i in range(3)]  # into the next read
+    assert key(fresh.take(127, 7)) == further[1] and key(fresh.take(134, 7)) == further[2]  # a restarted reader
+    assert key(other.take(0, 40)) != read0[:40]  # another seed, another order
     rows = third.take(3, 2)
     for s in streams:
         s.close()

@@ -43,21 +43,31 @@ def _metrics(game: str, instance: str, table: pa.Table, horizon: int, read_s: fl
             "peak_rss_mb": peak_rss_mb(), **extra}
 
 
-class DatasetReader:
-    role = "reader"
+class OfflineSource:
+    """What both sources share: built like every per-game actor (``runtime.actors``)."""
+
+    role = "source"
 
     def __init__(self, game: str, game_id: int, cfg_dict: dict, shape: ModelShape, seed: int,
                  torch_threads: int = 1, device: str = "cpu"):
-        self.cfg = cfg = actor_setup(cfg_dict, torch_threads)
-        self.game, self.game_id = game, game_id
-        self.instance = f"{os.getpid()}:{time.time_ns()}"
+        self.cfg = actor_setup(cfg_dict, torch_threads)
+        self.game, self.game_id, self.seed, self.torch_threads = game, game_id, seed, torch_threads
+        self.instance = f"{os.getpid()}:{time.time_ns()}"  # a Ray restart is a new process
+
+    def ping(self) -> str:
+        return self.game
+
+
+class DatasetReader(OfflineSource):
+    role = "reader"
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        cfg, game = self.cfg, self.game
         dataset = ExpertDataset(cfg.offline_pd.dataset)
         self.expert = dataset.manifest(game)["expert_eval"]
         self.stream = DatasetStream(dataset, game, cfg.seed, cfg.offline_pd.shuffle_rows)
         self.rows = rows_per_iteration(cfg, self.stream.layout.horizon)
-
-    def ping(self) -> str:
-        return self.game
 
     def expert_evaluation(self) -> dict:
         """The expert's score recorded when the dataset was collected."""
@@ -73,29 +83,24 @@ class DatasetReader:
                         dataset_epochs=epochs), table
 
 
-class ExpertPlayer:
+class ExpertPlayer(OfflineSource):
     role = "expert"
 
-    def __init__(self, game: str, game_id: int, cfg_dict: dict, shape: ModelShape, seed: int,
-                 torch_threads: int = 1, device: str = "cpu"):
+    def __init__(self, *args, **kwargs):
         from byot_ray.envs import make_vec_env
         from byot_ray.runtime.common import settings_for
         from byot_ray.teachers import load_teacher
 
-        self.cfg = cfg = actor_setup(cfg_dict, torch_threads)
-        self.game, self.game_id = game, game_id
-        self.instance = f"{os.getpid()}:{time.time_ns()}"
+        super().__init__(*args, **kwargs)
+        cfg, game, game_id, seed = self.cfg, self.game, self.game_id, self.seed
         self.env = make_vec_env(game, cfg.envs.num_envs, settings_for(cfg, game, train=True), seed=seed,
-                                num_threads=torch_threads)
+                                num_threads=self.torch_threads)
         self.teacher = load_teacher(cfg.expert_checkpoints[game], game, self.env.spec, cfg.model.kind)
         spec = self.env.spec
         self.layout = GameLayout(game, game_id, cfg.ppo.horizon, tuple(spec.obs_shape), spec.frame_stack,
                                  spec.num_actions)
         self.recorder = TrajectoryRecorder(self.teacher, self.env, self.layout, seed=seed)
         self.chunks = 0
-
-    def ping(self) -> str:
-        return self.game
 
     def expert_evaluation(self) -> dict:
         """The expert's score by the evaluation protocol, with the student's settings and seeds."""
