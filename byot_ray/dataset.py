@@ -539,7 +539,7 @@ class DatasetStream:
         for e in range(read * self.passes_per_read, (read + 1) * self.passes_per_read):
             order = np.random.default_rng([self.seed, self.layout.game_id, e]).permutation(len(self.files))
             files += [self.files[i] for i in order]
-        ds = ray.data.read_parquet(files, num_cpus=0)  # reading waits on the disk, not the CPU
+        ds = ray.data.read_parquet(files)  # its tasks take the CPU the plan leaves (0 CPU: unbounded workers)
         shuffle_seed = int(np.random.default_rng([self.seed, self.layout.game_id, read, 1]).integers(1 << 31))
         yield from ds.iter_batches(batch_size=min(256, self.total), batch_format="pyarrow",
                                    local_shuffle_buffer_size=self.shuffle_rows, local_shuffle_seed=shuffle_seed)
