@@ -150,7 +150,9 @@ class OfflinePDConfig:
     dataset is smaller)."""
 
     dataset: str | None = None
-    shuffle_rows: int = 2048  # dataset rows (one env's ppo.horizon steps each) in the shuffle buffer
+    # dataset rows (one env's ppo.horizon steps each: 128 KB of frames on MinAtar, ~0.9 MB on
+    # Atari) in each reader's shuffle buffer, which also draws from a new file order every pass
+    shuffle_rows: int = 512
 
 
 @dataclass

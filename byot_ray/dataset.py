@@ -516,7 +516,7 @@ class DatasetStream:
     MAX_PATHS_PER_READ = 256  # a pipeline costs ~3 s to start plus ~8 ms per file (2 cores)
 
     def __init__(self, dataset: ExpertDataset, game: str, seed: int, shuffle_rows: int,
-                 rows_per_read: int = 8192):
+                 rows_per_read: int = 2048):
         self.files = [str(p) for p in dataset.files(game)]
         self.total = dataset.rows(game)
         self.layout = dataset.layout(game)
