@@ -2,6 +2,7 @@
 against one real smoke run (module fixture) and a few runs written straight to MLflow."""
 
 import csv
+import json
 import math
 import os
 from pathlib import Path
@@ -233,9 +234,67 @@ def test_experiment_opens_on_model_training(smoke):
     exp = _client(smoke["tracking_uri"]).get_experiment_by_name("byot_ray_smoke")
     assert exp.tags[EXPERIMENT_KIND_TAG] == "custom_model_development"
     assert "eval/ens_iqm" in exp.tags["mlflow.note.content"]
-    assert exp.tags["mlflow.experiment.primaryMetric.name"] == "eval/ens_iqm"  # its charts come first
-    assert ui_link("http://127.0.0.1:5000/", "7") == \
-        "http://127.0.0.1:5000/#/experiments/7/runs?workflowType=machine_learning"
+    assert exp.tags["mlflow.experiment.primaryMetric.name"] == "eval/ens_iqm"
+    assert ui_link("http://127.0.0.1:5000/", "7") == ("http://127.0.0.1:5000/#/experiments/7/runs?"
+                                                     "viewStateShareKey=byot_ray&compareRunsMode=CHART"
+                                                     "&workflowType=machine_learning")
+    assert ui_link("http://127.0.0.1:5000", "7", charts=False) == \
+        "http://127.0.0.1:5000/#/experiments/7/runs?viewStateShareKey=byot_ray&workflowType=machine_learning"
+
+
+def test_saved_view_puts_normalised_scores_first(smoke):
+    """The experiment's saved view (what the printed link opens) orders the charts sections
+    eval (aggregates), eval/ens (per game), eval/score, ..., and holds every logged section."""
+    from byot_ray.runtime.tracking import VIEW_NAME, VIEW_TAG, chart_section, view_state
+
+    client = _client(smoke["tracking_uri"])
+    view = json.loads(client.get_experiment_by_name("byot_ray_smoke").tags[VIEW_TAG])
+    assert view["name"] == VIEW_NAME and view["updatedAt"] >= view["createdAt"]
+    state = json.loads(view["state"])  # MLflow 3.18 reads it as JSON (or its compressed form)
+    sections = [s["name"] for s in state["compareRunSections"]]
+    logged = client.get_run(smoke["mlflow_run_id"]).data.metrics
+    assert set(sections) == {chart_section(k) for k in logged}
+    assert sections[:3] == ["eval", "eval/ens", "eval/score"]
+    assert sections.index("distill/kl") > sections.index("train/return") > sections.index("eval/score_ci_high")
+    assert sections[-1] == "perf" or sections[-1].startswith("perf/")
+    assert state["isAccordionReordered"] is True  # else MLflow sorts the sections A-Z again
+    assert [c["metricKey"] for c in state["compareRunCharts"]] == \
+        ["eval/ens_iqm", "eval/ens_median", "eval/ens_mean", "eval/ens_capped_mean"]
+    assert "metrics.`eval/ens_iqm`" in state["selectedColumns"]
+    both = view_state({"distill/kl/Pong", "eval/hns_mean", "eval/hns_iqm", "eval/hns/Pong", "loss", "perf/eval_s"})
+    assert [s["name"] for s in both["compareRunSections"]] == ["eval", "eval/hns", "distill/kl", "perf",
+                                                               "Model metrics"]
+    assert [c["metricKey"] for c in both["compareRunCharts"]] == ["eval/hns_iqm", "eval/hns_mean"]
+
+
+def test_saved_view_merges_what_each_run_logs(tmp_path):
+    """Runs of one experiment each add their sections to its view, keeping what other runs
+    added meanwhile; an experiment has an (empty) view from its first run on, so the printed
+    link always opens."""
+    from byot_ray.runtime.tracking import VIEW_TAG, Tracker, placed, view_state
+
+    cfg = load_config(ROOT / "configs/smoke.yaml", [f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"])
+    client = _client(cfg.mlflow.tracking_uri)
+
+    def view():
+        return json.loads(client.get_experiment_by_name(cfg.mlflow.experiment).tags[VIEW_TAG])
+
+    first = Tracker(cfg)
+    assert json.loads(view()["state"])["compareRunSections"] == []
+    first.log_metrics({"distill/kl/Pong": 0.1, "perf/eval_s": 1.0}, step=1)
+    first.finish()
+    second = Tracker(cfg)
+    second.log_metrics({"eval/hns_iqm": 0.5, "eval/hns/Pong": 0.5}, step=1)
+    other = view()  # a run elsewhere adds ppo/ meanwhile
+    other["state"] = json.dumps(view_state(placed({"ppo/loss", "eval/hns_iqm", "eval/hns/Pong", "distill/kl/Pong",
+                                                   "perf/eval_s"})))
+    client.set_experiment_tag(second.exp_id, VIEW_TAG, json.dumps(other))
+    second.log_metrics({"train/return/Pong": 1.0, "distill/kl/Breakout": 0.2}, step=2)  # one new section
+    second.finish()
+    state = json.loads(view()["state"])
+    assert [s["name"] for s in state["compareRunSections"]] == ["eval", "eval/hns", "train/return", "distill/kl",
+                                                                 "ppo", "perf"]
+    assert [c["metricKey"] for c in state["compareRunCharts"]] == ["eval/hns_iqm"]
 
 
 def test_report_switch_is_a_checked_config_key():

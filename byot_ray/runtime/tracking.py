@@ -7,8 +7,11 @@ A resumed run re-opens the same MLflow run id, so its curves continue.
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import re
+import time
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +31,25 @@ EXPERIMENT_TAGS = {EXPERIMENT_KIND_TAG: "custom_model_development",
                        "normalised score, step = env steps per game) and the per-game eval/hns/<game> "
                        "or eval/ens/<game>; figures and the per-game table are each run's report/ "
                        "artifacts (python -m byot_ray.report).")}
+
+#: MLflow 3.18 lays out the runs charts by key prefix, sections A-Z ("distill/kl" before
+#: "eval"); the primary metric does not change that. Its saved views (the runs tab's "Views"
+#: menu: experiment tags ``mlflow.sharedViewState.<id>``, opened by
+#: ``?viewStateShareKey=<id>``) keep a section order and chart list of their own, so byot_ray
+#: keeps one view, :data:`VIEW_NAME`, in each experiment: the aggregate normalised scores
+#: first, then the per-game normalised scores, the raw scores, train/, distill/, perf/
+#: (:func:`view_state`). Each run adds the sections of the metrics it logs; the link printed
+#: at the end of a run opens it (:func:`ui_link`).
+VIEW_ID = "byot_ray"
+VIEW_TAG = f"mlflow.sharedViewState.{VIEW_ID}"
+VIEW_NAME = "byot_ray: normalised scores first"
+VIEW_MAX_CHARS = 20_000  # an experiment tag's value, and MLflow 3.18's limit for a saved view
+MODEL_METRICS, SYSTEM_METRICS = "Model metrics", "System metrics"  # MLflow's names: no prefix, system/
+SECTIONS_FIRST = ("eval", "eval/hns", "eval/ens", "eval/score", "eval/score_ci_low", "eval/score_ci_high")
+SECTION_GROUPS = ("eval", "train", "distill", "ppo")  # then the other prefixes A-Z, then perf/
+AGGREGATE_STATS = ("iqm", "median", "mean", "capped_mean")
+#: The runs table's columns in a view without any: MLflow 3.18's defaults.
+DEFAULT_COLUMNS = ["attributes.`Source`", "attributes.`Models`", "attributes.`Dataset`"]
 
 
 def tracking_uri(cfg: Config) -> str:
@@ -63,6 +85,10 @@ class Tracker:
             missing = {k: v for k, v in EXPERIMENT_TAGS.items() if k not in exp.tags}
             for k, v in missing.items():  # a store made before these tags
                 mlflow.tracking.MlflowClient(self.uri).set_experiment_tag(exp_id, k, v)
+        self.exp_id = exp_id
+        self.view_keys: set[str] = set()  # what the experiment's view holds (placed(keys))
+        self.seen_keys: set[str] = set()
+        self.update_view(set(), create_only=True)  # so the printed link always opens
         self.last_steps: dict[str, int] | None = None  # resumed: key -> last step already logged
         if run_id is not None:
             self.run = mlflow.start_run(run_id=run_id)
@@ -102,6 +128,28 @@ class Tracker:
             self.last_steps.update({k: int(step) for k in clean})
         if clean:
             self.mlflow.log_metrics(clean, step=int(step))
+            new = clean.keys() - self.seen_keys
+            if new:
+                self.seen_keys |= new
+                self.update_view(new)
+
+    def update_view(self, keys: set[str], create_only: bool = False) -> None:
+        """Make the experiment's saved view (:data:`VIEW_TAG`) place ``keys`` too: rewritten
+        when they add a section or an aggregate chart, merged with what other runs added."""
+        if keys and placed(keys) <= self.view_keys:
+            return
+        client = self.mlflow.tracking.MlflowClient(self.uri)
+        old = client.get_experiment(self.exp_id).tags.get(VIEW_TAG)
+        known = view_keys(old)
+        self.view_keys = known | placed(keys)
+        if old is not None and (create_only or self.view_keys == known):
+            return
+        now = int(time.time() * 1000)
+        value = json.dumps({"name": VIEW_NAME, "createdAt": _view_created(old) or now, "updatedAt": now,
+                            "state": json.dumps(view_state(self.view_keys), separators=(",", ":"))},
+                           separators=(",", ":"))
+        if len(value) <= VIEW_MAX_CHARS:  # else (hundreds of prefixes) the view keeps its last layout
+            client.set_experiment_tag(self.exp_id, VIEW_TAG, value)
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         self.mlflow.log_artifact(str(path), artifact_path=artifact_path)
@@ -113,10 +161,96 @@ class Tracker:
         self.mlflow.end_run(status=status)
 
 
-def ui_link(base_url: str, experiment_id: str) -> str:
-    """The MLflow UI address of an experiment on its "Model training" view (MLflow 3.18's
-    per-browser GenAI/Model training switch otherwise wins over the experiment's kind)."""
-    return f"{base_url.rstrip('/')}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+def chart_section(key: str) -> str:
+    """The charts section MLflow 3.18 puts a metric in (``extractChartSectionName``): its key
+    up to the last ``/``; keys without one go to "Model metrics", ``system/*`` to "System metrics"."""
+    head = key.rpartition("/")[0]
+    return MODEL_METRICS if not head else SYSTEM_METRICS if head == "system" else head
+
+
+def _section_rank(name: str) -> tuple:
+    if name in SECTIONS_FIRST:
+        return 0, SECTIONS_FIRST.index(name), False, name
+    if name in (MODEL_METRICS, SYSTEM_METRICS):  # last, as MLflow puts them
+        return 4, 0, name != MODEL_METRICS, name
+    top = name.split("/")[0]
+    if top in SECTION_GROUPS:  # train/return before train/ppo/*
+        return 1, SECTION_GROUPS.index(top), name != "train/return", name
+    return (3 if top == "perf" else 2), 0, False, name
+
+
+def _aggregate_rank(key: str) -> tuple:
+    """eval/hns_iqm, _median, _mean, _capped_mean, then eval/ens_*, then the other eval/* aggregates."""
+    m = re.fullmatch(r"eval/(\w+?)_(capped_mean|iqm|median|mean)", key)
+    if m is None:
+        return 3, key, 0
+    norm, stat = m.groups()
+    return {"hns": 0, "ens": 1}.get(norm, 2), norm, AGGREGATE_STATS.index(stat)
+
+
+def _stand_in(key: str) -> str:
+    """What a view keeps of a metric: its own key for an aggregate (a chart of section
+    ``eval``), else ``<section>/*`` (``*`` for "Model metrics"), which lands in the same section."""
+    section = chart_section(key)
+    if section == "eval":
+        return key
+    return "*" if section == MODEL_METRICS else "system/*" if section == SYSTEM_METRICS else f"{section}/*"
+
+
+def placed(keys) -> set[str]:
+    """The view's share of ``keys``: a section each, and a chart for each aggregate."""
+    return {_stand_in(k) for k in keys}
+
+
+def view_state(keys) -> dict:
+    """The saved view's state (MLflow 3.18's runs page UI state, ``ExperimentPageUIState``):
+    the sections of ``keys`` in byot_ray's order (``isAccordionReordered`` keeps MLflow from
+    sorting them again), the aggregate charts (section ``eval``) in the order iqm, median,
+    mean, capped mean; MLflow adds the other charts (sorted within their section) and puts
+    sections this view does not name last. The runs table also shows the ``*_iqm`` columns."""
+    sections = sorted({chart_section(k) for k in keys}, key=_section_rank)
+    sid = {s: f"{VIEW_ID}:{s}" for s in sections}
+    aggregates = sorted((k for k in keys if chart_section(k) == "eval"), key=_aggregate_rank)
+    charts = [{"uuid": f"{VIEW_ID}:{k}", "type": "LINE", "runsCountToCompare": 10, "metricSectionId": sid["eval"],
+               "deleted": False, "isGenerated": True, "displayName": k.split("/")[-1], "metricKey": k,
+               "lineSmoothness": 0, "xAxisScaleType": "linear", "scaleType": "linear", "range": {},
+               "xAxisKey": "step", "selectedXAxisMetricKey": "", "yAxisKey": "metric", "yAxisExpressions": [],
+               "ignoreOutliers": False, "useGlobalXaxisKey": True, "useGlobalLineSmoothing": True}
+              for k in aggregates]
+    return {"compareRunSections": [{"uuid": sid[s], "name": s, "display": True, "isReordered": False}
+                                   for s in sections],
+            "compareRunCharts": charts,
+            "isAccordionReordered": bool(sections),  # an empty view: MLflow's own order
+            "selectedColumns": DEFAULT_COLUMNS + [f"metrics.`{k}`" for k in aggregates if k.endswith("_iqm")]}
+
+
+def view_keys(tag_value: str | None) -> set[str]:
+    """:func:`placed` of the keys a saved view made by :func:`view_state` holds (to merge
+    what other runs added); an unreadable view holds none."""
+    try:
+        state = json.loads(json.loads(tag_value)["state"])
+        names = {s["name"] for s in state["compareRunSections"]} - {"eval"}
+        charts = {c["metricKey"] for c in state["compareRunCharts"]}
+    except (TypeError, ValueError, KeyError):
+        return set()
+    return placed({"x" if n == MODEL_METRICS else "system/x" if n == SYSTEM_METRICS else f"{n}/x"
+                   for n in names} | charts)
+
+
+def _view_created(tag_value: str | None) -> int | None:
+    try:
+        return int(json.loads(tag_value)["createdAt"])
+    except (TypeError, ValueError, KeyError):
+        return None
+
+
+def ui_link(base_url: str, experiment_id: str, charts: bool = True) -> str:
+    """The MLflow UI address of an experiment's byot_ray view (:data:`VIEW_ID`), on its
+    charts (else its runs table), in the "Model training" view (MLflow 3.18's per-browser
+    GenAI/Model training switch otherwise wins over the experiment's kind)."""
+    mode = "&compareRunsMode=CHART" if charts else ""
+    return (f"{base_url.rstrip('/')}/#/experiments/{experiment_id}/runs?viewStateShareKey={VIEW_ID}{mode}"
+            "&workflowType=machine_learning")
 
 
 def ui_hint(uri: str, experiment_id: str) -> str:
