@@ -150,9 +150,10 @@ class OfflinePDConfig:
     dataset is smaller)."""
 
     dataset: str | None = None
-    # dataset rows (one env's ppo.horizon steps each: 128 KB of frames on MinAtar, ~0.9 MB on
-    # Atari) in each reader's shuffle buffer, which also draws from a new file order every pass
-    shuffle_rows: int = 512
+    # dataset rows (one env's ppo.horizon steps each: ~135 KB on MinAtar, ~1 MB on Atari) a
+    # reader holds at a time: one Ray Data read, shuffled in memory (files in a new order
+    # every pass)
+    rows_per_read: int = 512
 
 
 @dataclass
@@ -236,7 +237,7 @@ class Config:
 _POSITIVE_INT = [
     "env_steps_per_game", "envs.num_envs", "envs.eval_num_envs", "ppo.horizon", "ppo.epochs",
     "ppo.minibatches", "finetune.updates", "finetune.buffer_rollouts",
-    "distill.minibatches", "offline_pd.shuffle_rows", "eval.every_iterations", "eval.episodes",
+    "distill.minibatches", "offline_pd.rows_per_read", "eval.every_iterations", "eval.episodes",
     "checkpoint.every_iterations", "envs.atari_train.max_episode_steps",
     "envs.atari_eval.max_episode_steps", "envs.minatar.max_episode_steps",
     "envs.atari_train.stack_num", "envs.atari_eval.stack_num",

@@ -25,7 +25,7 @@ stacks one frame, so it has no heads at all.
 
 The same seed and experts give the same files, byte for byte (no timestamps; seeded envs
 and action sampling; the expert runs on CPU). Distillation streams a dataset through Ray
-Data (``DatasetStream``: ``read_parquet``, a seeded local shuffle, one game's rows per
+Data (``DatasetStream``: ``read_parquet`` a few files at a time, seeded shuffles, one game's rows per
 stream) and never loads it whole.
 """
 
@@ -503,31 +503,44 @@ class DatasetStream:
     """One game's rows streamed through Ray Data, in a seeded order that is a function of
     the position alone, so a restarted reader continues exactly where it was.
 
-    Pass e over the game's files reads them in a permutation drawn from ``(seed, game_id,
-    e)``. One Ray Data pipeline (``read_parquet``, order preserved, then a local shuffle
-    buffer of ``shuffle_rows`` rows seeded the same way) reads ``passes_per_read``
-    consecutive passes (``rows_per_read`` rows or more, at most ``MAX_PATHS_PER_READ`` files),
-    so a small dataset does not pay a pipeline's start-up every pass; every row appears exactly ``passes_per_read`` times
-    in a read. ``take(position, rows)`` returns rows ``[position, position + rows)`` of the
-    endless sequence read 0, read 1, ... Only the shuffle buffer and the blocks in flight
-    are in memory.
+    The files are read in an endless sequence of passes, pass e in a permutation drawn
+    from ``(seed, game_id, e)``. That sequence is cut into reads of about ``rows_per_read``
+    rows (whole files, at most ``MAX_FILES_PER_READ``); each read is one Ray Data pipeline
+    (``read_parquet``, order preserved) drained into memory and shuffled there with a
+    permutation drawn from ``(seed, game_id, read)``. So at most one read is in memory (the
+    dataset never is), and no Ray Data executor stays alive between reads (an idle one
+    polls: five of them took most of two cores). ``take(position, rows)`` returns rows
+    ``[position, position + rows)`` of the sequence.
     """
 
-    MAX_PATHS_PER_READ = 256  # a pipeline costs ~3 s to start plus ~8 ms per file (2 cores)
+    MAX_FILES_PER_READ = 256  # a pipeline costs ~3 s to start plus ~8 ms per file (2 cores)
 
-    def __init__(self, dataset: ExpertDataset, game: str, seed: int, shuffle_rows: int,
-                 rows_per_read: int = 2048):
+    def __init__(self, dataset: ExpertDataset, game: str, seed: int, rows_per_read: int):
+        manifest = dataset.manifest(game)["files"]
         self.files = [str(p) for p in dataset.files(game)]
-        self.total = dataset.rows(game)
+        self.file_rows = [int(f["rows"]) for f in manifest]
+        self.total = sum(self.file_rows)
         self.layout = dataset.layout(game)
-        self.seed, self.shuffle_rows = seed, shuffle_rows
-        self.passes_per_read = max(1, min(math.ceil(rows_per_read / self.total),
-                                          self.MAX_PATHS_PER_READ // len(self.files)))
+        self.seed = seed
+        mean_rows = self.total / len(self.files)
+        self.files_per_read = int(min(self.MAX_FILES_PER_READ, max(1, round(rows_per_read / mean_rows))))
         self.position: int | None = None
-        self._stream = None
-        self._pending: pa.Table | None = None
+        self._read_index, self._read_start, self._rows = -1, 0, None
 
-    def _read(self, read: int):
+    def _file_sequence(self, start: int, count: int) -> list[int]:
+        """Files ``[start, start + count)`` of the endless sequence of passes."""
+        n, out = len(self.files), []
+        for i in range(start, start + count):
+            e, k = divmod(i, n)
+            if k == 0 or not out:
+                order = np.random.default_rng([self.seed, self.layout.game_id, e]).permutation(n)
+            out.append(int(order[k]))
+        return out
+
+    def _read_rows(self, read: int) -> int:
+        return sum(self.file_rows[i] for i in self._file_sequence(read * self.files_per_read, self.files_per_read))
+
+    def _load(self, read: int) -> None:
         import ray.data
 
         ctx = ray.data.DataContext.get_current()
@@ -535,49 +548,36 @@ class DatasetStream:
         ctx.enable_progress_bars = False
         logging.getLogger("ray.data").setLevel(logging.WARNING)  # no execution plan per read
         warnings.filterwarnings("ignore", message=".*concurrent tasks for 'ListFiles'")
-        files = []
-        for e in range(read * self.passes_per_read, (read + 1) * self.passes_per_read):
-            order = np.random.default_rng([self.seed, self.layout.game_id, e]).permutation(len(self.files))
-            files += [self.files[i] for i in order]
+        files = [self.files[i] for i in self._file_sequence(read * self.files_per_read, self.files_per_read)]
         ds = ray.data.read_parquet(files)  # its tasks take the CPU the plan leaves (0 CPU: unbounded workers)
-        shuffle_seed = int(np.random.default_rng([self.seed, self.layout.game_id, read, 1]).integers(1 << 31))
-        yield from ds.iter_batches(batch_size=min(256, self.total), batch_format="pyarrow",
-                                   local_shuffle_buffer_size=self.shuffle_rows, local_shuffle_seed=shuffle_seed)
+        table = pa.concat_tables(list(ds.iter_batches(batch_size=None, batch_format="pyarrow"))).combine_chunks()
+        order = np.random.default_rng([self.seed, self.layout.game_id, read, 1]).permutation(table.num_rows)
+        self._rows, self._read_index = table.take(order), read
 
-    def _endless(self, read: int):
-        while True:
-            yield from self._read(read)
-            read += 1
-
-    def _next(self) -> pa.Table:
-        if self._pending is not None:
-            batch, self._pending = self._pending, None
-            return batch
-        return next(self._stream)
+    def _seek(self, position: int) -> tuple[int, int]:
+        """(read, offset in it) of ``position``; reads before it are only counted."""
+        read, start = 0, 0
+        if self._read_index >= 0 and position >= self._read_start:
+            read, start = self._read_index, self._read_start
+        while position >= start + (n := self._read_rows(read)):
+            read, start = read + 1, start + n
+        return read, start
 
     def close(self) -> None:
-        """Stop the Ray Data execution in flight (before Ray shuts down)."""
-        if self._stream is not None:
-            self._stream.close()
-        self._stream, self._pending, self.position = None, None, None
+        """Drop the read in memory."""
+        self._rows, self._read_index, self._read_start, self.position = None, -1, 0, None
 
     def take(self, position: int, rows: int) -> pa.Table:
-        if self.position != position:  # a new or restarted reader: seek
-            read, offset = divmod(position, self.total * self.passes_per_read)
-            self.close()
-            self._stream = self._endless(read)
-            while offset > 0:
-                batch = self._next()
-                if batch.num_rows > offset:
-                    self._pending = batch.slice(offset)
-                offset -= min(offset, batch.num_rows)
         out, have = [], 0
         while have < rows:
-            batch = self._next()
-            if have + batch.num_rows > rows:
-                batch, self._pending = batch.slice(0, rows - have), batch.slice(rows - have)
-            out.append(batch)
-            have += batch.num_rows
+            read, start = self._seek(position + have)
+            if read != self._read_index:
+                self._load(read)
+                self._read_start = start
+            offset = position + have - start
+            part = self._rows.slice(offset, rows - have)
+            out.append(part)
+            have += part.num_rows
         self.position = position + rows
         return pa.concat_tables(out).combine_chunks()
 

@@ -252,16 +252,17 @@ def test_stream_is_a_seeded_function_of_the_position(tmp_path, local_ray):
     root = _collect(tmp_path / "ds", transitions=8 * 16 * 5)  # 5 files of 8 rows
     ds = ExpertDataset(root)
     key = lambda t: list(zip(t.column("chunk").to_pylist(), t.column("env").to_pylist()))  # noqa: E731
-    streams = [DatasetStream(ds, "breakout", seed=s, shuffle_rows=16, rows_per_read=100) for s in (0, 0, 1, 0)]
-    stream, fresh, other, third = streams
-    assert stream.passes_per_read == 3  # 40 rows a pass: 3 passes make one read of >= 100 rows
-    read0 = key(stream.take(0, 120))
-    assert sorted(read0) == sorted([(k, n) for k in range(5) for n in range(8)] * 3)  # every row 3 times
-    assert read0[:40] != sorted(read0[:40])  # shuffled
-    further = [key(stream.take(120 + 7 * i, 7)) for i in range(3)]  # into the next read
-    assert key(fresh.take(127, 7)) == further[1] and key(fresh.take(134, 7)) == further[2]  # a restarted reader
-    assert key(other.take(0, 40)) != read0[:40]  # another seed, another order
-    rows = third.take(3, 2)
+    streams = [DatasetStream(ds, "breakout", seed=s, rows_per_read=r) for s, r in ((0, 40), (0, 40), (1, 40), (0, 16))]
+    stream, fresh, other, small = streams
+    assert stream.files_per_read == 5 and small.files_per_read == 2
+    pass0 = key(stream.take(0, 40))  # one read = one pass here
+    every_row = [(k, n) for k in range(5) for n in range(8)]
+    assert sorted(pass0) == every_row and pass0 != every_row  # every row once, shuffled
+    further = [key(stream.take(40 + 7 * i, 7)) for i in range(3)]  # into the next pass
+    assert key(fresh.take(47, 7)) == further[1] and key(fresh.take(54, 7)) == further[2]  # a restarted reader
+    assert key(other.take(0, 40)) != pass0  # another seed, another order
+    assert sorted(key(small.take(0, 80))) == sorted(every_row * 2)  # 5 reads of 2 files: two passes
+    rows = small.take(3, 2)
     for s in streams:
         s.close()
     d = decode_rows(rows, ds.layout("breakout"))  # a streamed row decodes like the file's

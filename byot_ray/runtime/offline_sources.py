@@ -66,7 +66,7 @@ class DatasetReader(OfflineSource):
         cfg, game = self.cfg, self.game
         dataset = ExpertDataset(cfg.offline_pd.dataset)
         self.expert = dataset.manifest(game)["expert_eval"]
-        self.stream = DatasetStream(dataset, game, cfg.seed, cfg.offline_pd.shuffle_rows)
+        self.stream = DatasetStream(dataset, game, cfg.seed, cfg.offline_pd.rows_per_read)
         self.rows = rows_per_iteration(cfg, self.stream.layout.horizon)
 
     def expert_evaluation(self) -> dict:
