@@ -130,6 +130,29 @@ def _mean(xs):
     return sum(xs) / len(xs) if xs else None
 
 
+def diagnostics(unit: dict, work: Path) -> dict:
+    """From the unit's MLflow run and dataset: per game the student's 95% interval over
+    episodes, the expert's, the recovery's range they allow (student low / expert high ..
+    student high / expert low), and the KL left to the expert after the last distillation."""
+    import mlflow
+
+    from byot_ray.dataset import ExpertDataset
+
+    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{work / 'mlflow.db'}")
+    m = client.get_run(unit["mlflow_run_id"]).data.metrics
+    ds = ExpertDataset(work / "datasets" / f"n{unit['size']}")
+    out = {}
+    for g in unit["student_score"]:
+        e = ds.manifest(g)["expert_eval"]
+        s_lo, s_hi = m.get(f"eval/score_ci_low/{g}"), m.get(f"eval/score_ci_high/{g}")
+        rng = None
+        if s_lo is not None and e["ci_low"] > 0:
+            rng = [s_lo / e["ci_high"], s_hi / e["ci_low"]]
+        out[g] = {"student_ci": [s_lo, s_hi], "expert_ci": [e["ci_low"], e["ci_high"]], "recovery_range": rng,
+                  "distill_kl_final": m.get(f"distill/kl/{g}")}
+    return out
+
+
 def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
     from byot_ray.runtime.checkpoint import load_checkpoint
 
@@ -150,6 +173,7 @@ def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
             "expert_score": us[0]["expert_score"], "seeds": sorted(u["seed"] for u in us),
             "dataset_transitions_per_game": us[0]["dataset_transitions_per_game"],
             "wall_s_per_run": _mean([u["wall_s"] for u in us]),
+            "diagnostics_per_seed": {str(u["seed"]): diagnostics(u, Path(args.work)) for u in us},
         }
     head = by_size[max(by_size, key=int)] if by_size else {}
     budget = None
