@@ -51,6 +51,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/offline_minatar.json"))
     p.add_argument("--plot", default=str(ROOT / "benchmarks/results/offline_minatar.png"))
     p.add_argument("--from-cache", action="store_true", help="only re-render from the cached units")
+    p.add_argument("--reevaluate", type=int, metavar="EPISODES",
+                   help="also play every finished student and its experts for EPISODES games per game "
+                        "(same protocol, more games: narrows the recovery's interval)")
     p.add_argument("overrides", nargs="*", help="config overrides for the students (key=value)")
     return p.parse_args(argv)
 
@@ -153,6 +156,51 @@ def diagnostics(unit: dict, work: Path) -> dict:
     return out
 
 
+def reevaluate(unit: dict, episodes: int, work: Path, experts_dir: Path) -> dict:
+    """The unit's final student and the experts, each played for ``episodes`` whole games
+    per game by the evaluation protocol (student: its run's evaluation seeds; experts: the
+    dataset's), and the recovery on those scores."""
+    import glob
+
+    import torch
+
+    from byot_ray.config import load_config
+    from byot_ray.dataset import expert_evaluation
+    from byot_ray.envs import env_spec, resolve_games
+    from byot_ray.runtime.checkpoint import load_checkpoint
+    from byot_ray.runtime.common import ModelShape, make_model, settings_for
+    from byot_ray.teachers import load_teacher
+
+    torch.set_num_threads(1)
+    run_dir = Path(sorted(glob.glob(str(work / "runs" / f"offline_pd-n{unit['size']}-seed{unit['seed']}" / "*" / "DONE")))[-1]).parent
+    cfg = load_config(run_dir / "config.yaml")
+    games = resolve_games(cfg.suite, cfg.games)
+    model = make_model(cfg, ModelShape.for_games(cfg, games))
+    model.load_state_dict(load_checkpoint(run_dir / "latest.pt")["student"])
+    out = {}
+    for gid, g in enumerate(games):
+        student = expert_evaluation(cfg, g, gid, model, unit["seed"], episodes, cfg.eval.greedy)
+        teacher = load_teacher(str(experts_dir / g / "latest.pt"), g, env_spec(g, settings_for(cfg, g, train=True)),
+                               cfg.model.kind)
+        expert = expert_evaluation(cfg, g, gid, teacher, 0, episodes, cfg.eval.greedy)
+        out[g] = {"student": student, "expert": expert, "recovery": student["score"] / expert["score"]}
+    out["recovery_mean"] = sum(out[g]["recovery"] for g in games) / len(games)
+    out["episodes"] = episodes
+    return out
+
+
+def _reevaluated(us: list[dict], games: list[str]) -> dict | None:
+    done = [u["reevaluation"] for u in us if "reevaluation" in u]
+    if not done:
+        return None
+    return {"episodes": done[0]["episodes"], "seeds": [u["seed"] for u in us if "reevaluation" in u],
+            "mean_recovery": _mean([d["recovery_mean"] for d in done]),
+            "per_game_recovery": {g: _mean([d[g]["recovery"] for d in done]) for g in games},
+            "per_seed": [{g: {"student": [d[g]["student"][k] for k in ("score", "ci_low", "ci_high")],
+                              "expert": [d[g]["expert"][k] for k in ("score", "ci_low", "ci_high")]}
+                          for g in games} for d in done]}
+
+
 def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
     from byot_ray.runtime.checkpoint import load_checkpoint
 
@@ -174,6 +222,7 @@ def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
             "dataset_transitions_per_game": us[0]["dataset_transitions_per_game"],
             "wall_s_per_run": _mean([u["wall_s"] for u in us]),
             "diagnostics_per_seed": {str(u["seed"]): diagnostics(u, Path(args.work)) for u in us},
+            "reevaluated": _reevaluated(us, games),
         }
     head = by_size[max(by_size, key=int)] if by_size else {}
     budget = None
@@ -250,6 +299,19 @@ def main(argv=None) -> dict:
                 r = cache[key]["result"]
                 print(f"[offline_minatar] {key}: mean recovery {100 * r['recovery_mean']:.1f}% "
                       f"({r['wall_s'] / 60:.1f} min)", flush=True)
+    reeval_path = work / "reevaluations.json"  # apart from units.json: another run may be writing that
+    reevaluations = _load(reeval_path)
+    if args.reevaluate:
+        for key, v in cache.items():
+            r = v["result"]
+            if v["setting"] == setting and r["size"] in args.sizes and r["seed"] in args.seeds \
+                    and reevaluations.get(key, {}).get("episodes") != args.reevaluate:
+                print(f"[offline_minatar] re-evaluating {key} over {args.reevaluate} games per game", flush=True)
+                reevaluations[key] = reevaluate(r, args.reevaluate, work, experts_dir)
+                _save(reeval_path, reevaluations)
+    for key, v in cache.items():
+        if key in reevaluations:
+            v["result"]["reevaluation"] = reevaluations[key]
     units = [v["result"] for k, v in cache.items() if v["setting"] == setting
              and v["result"]["size"] in args.sizes and v["result"]["seed"] in args.seeds]
     command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
