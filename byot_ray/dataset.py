@@ -73,6 +73,11 @@ class GameLayout:
     frame_stack: int  # k: frames per state
     num_actions: int
 
+    @classmethod
+    def of(cls, spec, game_id: int, horizon: int) -> "GameLayout":
+        """The layout of a game's rows of ``horizon`` steps (``spec``: its ``EnvSpec``)."""
+        return cls(spec.game, game_id, horizon, tuple(spec.obs_shape), spec.frame_stack, spec.num_actions)
+
     @property
     def frame_shape(self) -> tuple[int, int, int]:
         c, h, w = self.obs_shape
@@ -368,7 +373,7 @@ def _collect_game(cfg, game: str, plan: dict, gdir: Path, say) -> None:
     settings = settings_for(cfg, game, train=True)
     spec = env_spec(game, settings)
     teacher = load_teacher(g["teacher"], game, spec, cfg.model.kind)
-    layout = GameLayout(game, gid, T, tuple(spec.obs_shape), spec.frame_stack, spec.num_actions)
+    layout = GameLayout.of(spec, gid, T)
     tmp = gdir.with_name(gdir.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -420,6 +425,7 @@ class ExpertDataset:
         self.root = Path(path)
         self.meta = _read_meta(self.root)
         self.games = list(self.meta["games"])
+        self._manifests: dict[str, dict] = {}  # read once per game
 
     def layout(self, game: str) -> GameLayout:
         g = self._game(game)
@@ -432,12 +438,14 @@ class ExpertDataset:
         return self.meta["games"][game]
 
     def manifest(self, game: str) -> dict:
-        self._game(game)
-        path = _game_dir(self.root, game) / MANIFEST
-        if not path.is_file():
-            raise DatasetError(f"{self.root}: game {game!r} is incomplete (no {MANIFEST}: its collection "
-                               "was cut short); run the same collect command again to finish it")
-        return json.loads(path.read_text())
+        if game not in self._manifests:
+            self._game(game)
+            path = _game_dir(self.root, game) / MANIFEST
+            if not path.is_file():
+                raise DatasetError(f"{self.root}: game {game!r} is incomplete (no {MANIFEST}: its collection "
+                                   "was cut short); run the same collect command again to finish it")
+            self._manifests[game] = json.loads(path.read_text())
+        return self._manifests[game]
 
     def files(self, game: str) -> list[Path]:
         return [_game_dir(self.root, game) / f["name"] for f in self.manifest(game)["files"]]
@@ -524,7 +532,6 @@ class DatasetStream:
         self.seed = seed
         mean_rows = self.total / len(self.files)
         self.files_per_read = int(min(self.MAX_FILES_PER_READ, max(1, round(rows_per_read / mean_rows))))
-        self.position: int | None = None
         self._read_index, self._read_start, self._rows = -1, 0, None
 
     def _file_sequence(self, start: int, count: int) -> list[int]:
@@ -565,7 +572,7 @@ class DatasetStream:
 
     def close(self) -> None:
         """Drop the read in memory."""
-        self._rows, self._read_index, self._read_start, self.position = None, -1, 0, None
+        self._rows, self._read_index, self._read_start = None, -1, 0
 
     def take(self, position: int, rows: int) -> pa.Table:
         out, have = [], 0
@@ -578,7 +585,6 @@ class DatasetStream:
             part = self._rows.slice(offset, rows - have)
             out.append(part)
             have += part.num_rows
-        self.position = position + rows
         return pa.concat_tables(out).combine_chunks()
 
 

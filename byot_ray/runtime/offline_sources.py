@@ -96,9 +96,7 @@ class ExpertPlayer(OfflineSource):
         self.env = make_vec_env(game, cfg.envs.num_envs, settings_for(cfg, game, train=True), seed=seed,
                                 num_threads=self.torch_threads)
         self.teacher = load_teacher(cfg.expert_checkpoints[game], game, self.env.spec, cfg.model.kind)
-        spec = self.env.spec
-        self.layout = GameLayout(game, game_id, cfg.ppo.horizon, tuple(spec.obs_shape), spec.frame_stack,
-                                 spec.num_actions)
+        self.layout = GameLayout.of(self.env.spec, game_id, cfg.ppo.horizon)
         self.recorder = TrajectoryRecorder(self.teacher, self.env, self.layout, seed=seed)
         self.chunks = 0
 
