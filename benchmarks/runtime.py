@@ -52,7 +52,8 @@ def _teacher_tables(config: str, game: str, overrides: list[str], copies: int = 
     for _ in range(copies):
         m, t = actor.finetune.options(num_returns=2).remote(student)
         out.append((ray.get(m), t))
-    return cfg, out
+    ray.kill(actor)  # the tables are the driver's objects and outlive it; its CPU is wanted
+    return cfg, out  # by the loaders' Ray Data tasks (with it held, they wait forever)
 
 
 def part_ship() -> dict:
@@ -83,7 +84,7 @@ def part_ship() -> dict:
     return res
 
 
-def part_loaders(games: int = 5) -> dict:
+def part_loaders(games: int = 5, repeats: int = 3) -> dict:
     import ray
     import torch
 
@@ -106,7 +107,7 @@ def part_loaders(games: int = 5) -> dict:
             actor = ray.remote(Distiller).options(num_cpus=1).remote(d, shape, 0, 2, "cpu")
             ray.get(actor.begin.remote())  # a new student, as a run's first iteration has
             runs = []
-            for _ in range(3):
+            for _ in range(repeats):
                 _, mref = actor.distill.options(num_returns=2).remote(refs)
                 runs.append(ray.get(mref))
             best = min(runs, key=lambda r: r["load_s"])
@@ -173,7 +174,7 @@ def main(argv: list[str] | None = None) -> dict:
         else:
             ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
             try:
-                data[part] = part_ship() if part == "ship" else part_loaders()
+                data[part] = part_ship() if part == "ship" else part_loaders(*((2, 2) if a.tiny else ()))
             finally:
                 ray.shutdown()
         data.setdefault("commands", {})[part] = "python benchmarks/runtime.py " + " ".join(

@@ -71,7 +71,8 @@ def test_tiny_atari_run_end_to_end(tmp_path):
                "distill.steps=2", "distill.minibatches=4", "eval.episodes=2", "eval.every_iterations=1",
                "envs.atari_train.max_episode_steps=20",  # so training episodes end (truncated)
                "envs.atari_eval.max_episode_steps=50",  # and evaluation games too
-               "mlflow.report=false")  # the switch: no report at the end (tests/test_report.py has one)
+               "mlflow.report=false",  # the switch: no report at the end (tests/test_report.py has one)
+               "distill.loader=ray_data")  # its tasks need a CPU the plan leaves outside (else: a hang)
     out = train(cfg, progress=False)
     assert out["report_dir"] is None and not (Path(out["run_dir"]) / "report").exists()
     client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])

@@ -81,8 +81,10 @@ class Algorithm(abc.ABC):
     @classmethod
     def cpus_outside_plan(cls, cfg: Config) -> float:
         """CPUs the plan leaves unreserved for tasks the run starts outside its placement
-        group (Ray Data's read tasks, which a placement group's bundles cannot host)."""
-        return 0.0
+        group (Ray Data's tasks, which a placement group's bundles cannot host): with
+        ``distill.loader=ray_data`` the distiller's ``from_arrow_refs`` starts 1-CPU tasks
+        and would wait forever on a cluster the plan had reserved whole."""
+        return 1.0 if cfg.distill.loader == "ray_data" else 0.0
 
     @classmethod
     def check_config(cls, cfg: Config) -> None:

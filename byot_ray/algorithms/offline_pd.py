@@ -42,7 +42,7 @@ class OfflinePD(BYOT):
     def cpus_outside_plan(cls, cfg: Config) -> float:
         """Ray Data lists and reads the dataset's files in tasks of 1 CPU each, which must
         find a CPU outside the run's placement group."""
-        return 1.0 if cfg.offline_pd.dataset else 0.0
+        return max(1.0 if cfg.offline_pd.dataset else 0.0, super().cpus_outside_plan(cfg))
 
     @classmethod
     def steps_per_iteration(cls, cfg: Config) -> int:
