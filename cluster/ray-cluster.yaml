@@ -7,13 +7,31 @@
 # Lines marked EDIT are the ones you are expected to change. Other providers (GCP, Azure,
 # vSphere, on-prem "local") use the same layout: swap `provider` and each `node_config`.
 #
-# Sizing (Atari-40, paper settings): one teacher per game runs 128 envs + PPO on CPU;
-# the distiller receives every game's final batch (~115 MB each, ~4.6 GB per iteration
-# in the Arrow codec of byot_ray/runtime/codec.py) and trains on one GPU.
+# Token authentication (on): make the token once on the machine you run `ray up` from,
+#   ray get-auth-token --generate     # writes a random token to ~/.ray/auth_token
+#   chmod 600 ~/.ray/auth_token       # rsync keeps the mode on the nodes' copies
+# `file_mounts` below copies that file to ~/.ray/auth_token on every node, and every
+# `ray start` runs with RAY_AUTH_MODE=token. Submit with the same file (or RAY_AUTH_TOKEN)
+# and RAY_AUTH_MODE=token on your machine. The token itself is never written in this file.
+#
+# Sizing (Atari-40, configs/atari40.yaml; see "Sizing Atari-40" in cluster/README.md): the
+# cluster starts whole (min_workers = max_workers) because byot_ray plans its placement
+# once, from the nodes alive when the job starts. On 10 x 32-CPU teacher nodes + this GPU
+# node, plan_resources gives each of the 40 teachers 8 CPUs (4 a node) and the distiller
+# the GPU; every game's final batch (~117 MB, ~4.7 GB per iteration in the Arrow codec of
+# byot_ray/runtime/codec.py) lands in the GPU node's object store (8 GB, see
+# worker_start_ray_commands). tests/test_cluster_files.py checks these numbers.
+#
+# Submit (cluster/README.md): ray job submit --address http://127.0.0.1:8265 --working-dir . \
+#   -- python -m byot_ray.main --config configs/atari40.yaml
 
 cluster_name: byot-ray            # EDIT: unique per cluster in your account
 
-max_workers: 12                   # EDIT: upper bound over all worker types
+# Ray's token auth on every node (Ray >= 2.61 launcher key: `ray up` also exports
+# RAY_AUTH_MODE=token in every node's start commands, which set it themselves too).
+auth_mode: token
+
+max_workers: 11                   # EDIT: upper bound over all worker types (10 + 1)
 upscaling_speed: 1.0
 idle_timeout_minutes: 10
 
@@ -43,8 +61,8 @@ available_node_types:
 
   # Teachers: per-game PPO fine-tuners, CPU only.
   cpu_teacher:
-    min_workers: 0
-    max_workers: 10               # EDIT: e.g. 40 games x teacher_cpus / CPUs per node
+    min_workers: 10               # EDIT together: the plan uses the nodes alive at start
+    max_workers: 10               # EDIT: 40 teachers / teachers per node (4 at 8 CPUs each)
     resources: {CPU: 32}          # EDIT: match the instance's vCPUs
     node_config:
       InstanceType: c6i.8xlarge   # EDIT
@@ -57,7 +75,7 @@ available_node_types:
 
   # Distiller: the student network, one GPU.
   gpu_distiller:
-    min_workers: 0
+    min_workers: 1
     max_workers: 1
     resources: {CPU: 16, GPU: 1}  # EDIT: match the instance
     node_config:
@@ -69,9 +87,11 @@ available_node_types:
 
 head_node_type: head
 
-# The repository (run `ray up` from its root) is copied to every node.
+# The repository (run `ray up` from its root) is copied to every node, and so is your Ray
+# auth token file (make it first: `ray get-auth-token --generate`, see the header).
 file_mounts:
   ~/byot_ray: .
+  ~/.ray/auth_token: ~/.ray/auth_token
 rsync_exclude:
   - "**/.git"
   - "**/.git/**"
@@ -95,12 +115,14 @@ head_setup_commands:
 worker_setup_commands: []
 
 # Dashboard on 127.0.0.1 only: reach it with `ray dashboard cluster/ray-cluster.yaml`.
-# MLflow tracking server on the head, also on 127.0.0.1 (port-forward, see README.md).
+# MLflow tracking server on the head, also on 127.0.0.1 (port-forward, see README.md); it
+# needs no Ray token. Jobs' drivers run on the head and inherit RAY_AUTH_MODE=token and
+# ~/.ray/auth_token from the Ray started here.
 head_start_ray_commands:
   - ray stop
   - >-
     ulimit -n 65536;
-    ray start --head --port=6379 --object-manager-port=8076
+    RAY_AUTH_MODE=token ray start --head --port=6379 --object-manager-port=8076
     --autoscaling-config=~/ray_bootstrap_config.yaml
     --dashboard-host=127.0.0.1
   - >-
@@ -110,6 +132,11 @@ head_start_ray_commands:
     --backend-store-uri sqlite:///$HOME/mlruns/mlflow.db
     --default-artifact-root $HOME/mlruns/artifacts > ~/mlflow.log 2>&1 &)
 
+# Object store 8 GB on every worker: the distiller's node receives all 40 final batches
+# at once (~4.7 GB); teacher nodes hold their own 4 (~0.5 GB). EDIT with the plan.
 worker_start_ray_commands:
   - ray stop
-  - ulimit -n 65536; ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076
+  - >-
+    ulimit -n 65536;
+    RAY_AUTH_MODE=token ray start --address=$RAY_HEAD_IP:6379 --object-manager-port=8076
+    --object-store-memory=8000000000

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pyarrow as pa
 import pytest
-import yaml
 
 from byot_ray.batch import FinalBatch
 from byot_ray.runtime.codec import (
@@ -21,7 +18,6 @@ from byot_ray.runtime.codec import (
     serialize_table,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
 ATARI_ACTIONS = 18
 
 
@@ -308,27 +304,3 @@ def test_ray_object_store_and_ray_data(local_ray, atari_resets: FinalBatch) -> N
     assert tuple(batch["value"].shape) == (32,)
     # Rows are env-major: the first 32 rows are env 0 at t = 0..31 (newest frames only).
     assert np.array_equal(batch["frame"].numpy()[:, 0], b.obs[:32, 0, -1])
-
-
-# ----------------------------------------------------------------------------- cluster/
-
-
-def test_cluster_yamls_parse() -> None:
-    launcher = yaml.safe_load((ROOT / "cluster" / "ray-cluster.yaml").read_text())
-    assert launcher["provider"]["type"] == "aws"
-    types = launcher["available_node_types"]
-    assert launcher["head_node_type"] in types
-    assert any(t.get("resources", {}).get("GPU") for t in types.values())
-    assert "--dashboard-host=127.0.0.1" in " ".join(launcher["head_start_ray_commands"])
-    assert any("pip install" in c for c in launcher["setup_commands"])
-
-    job = yaml.safe_load((ROOT / "cluster" / "rayjob.yaml").read_text())
-    assert job["kind"] == "RayJob" and job["apiVersion"].startswith("ray.io/")
-    assert "python -m byot_ray.main --config configs/atari40.yaml" in job["spec"]["entrypoint"]
-    runtime_env = yaml.safe_load(job["spec"]["runtimeEnvYAML"])
-    assert "working_dir" in runtime_env
-    assert "MLFLOW_TRACKING_URI" in runtime_env["env_vars"]
-    groups = job["spec"]["rayClusterSpec"]["workerGroupSpecs"]
-    limits = [g["template"]["spec"]["containers"][0]["resources"]["limits"] for g in groups]
-    assert any("nvidia.com/gpu" in lim for lim in limits)
-    assert any("nvidia.com/gpu" not in lim for lim in limits)
