@@ -60,6 +60,7 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
             logged.update({"perf/env_steps_per_s": per_iter * len(run.games) / iter_s,
                            "perf/iteration_s": iter_s})
             run.tracker.log_metrics(logged, step)
+            run.observe(logged, step)  # the same dict, to the Ray dashboard's metrics
             evaluation.collect(wait=False)
 
             last = state.done(cfg)

@@ -59,17 +59,69 @@ def connect_ray(cfg: Config) -> bool:
     Returns True when this process started Ray (and so must shut it down)."""
     import ray
 
-    if ray.is_initialized():
+    if ray.is_initialized():  # e.g. a test, a notebook or a job entrypoint that called ray.init itself
+        say_dashboard(_connected_dashboard_url())
         return False
     address = cfg.runtime.ray_address or os.environ.get("RAY_ADDRESS")
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
     if address:
         probe(address, "Ray cluster", cfg.runtime.connect_timeout_s, default_port=6379)
-        ray.init(address=address, runtime_env=env)
+        say_dashboard(ray.init(address=address, runtime_env=env).dashboard_url)
         return False
-    ray.init(address="local", num_cpus=cfg.runtime.num_cpus, include_dashboard=cfg.runtime.include_dashboard,
-             dashboard_host=cfg.runtime.dashboard_host, runtime_env=env, logging_level="WARNING")
+    ctx = ray.init(address="local", num_cpus=cfg.runtime.num_cpus, include_dashboard=cfg.runtime.include_dashboard,
+                   dashboard_host=cfg.runtime.dashboard_host, runtime_env=env, logging_level="WARNING")
+    say_dashboard(ctx.dashboard_url)
     return True
+
+
+def _connected_dashboard_url() -> str | None:
+    """What ``ray.init()``'s context says as ``dashboard_url``, for a driver that is already
+    connected (``RayContext`` reads it the same way); None in Ray Client mode."""
+    import ray
+
+    if ray.util.client.ray.is_connected():
+        return None
+    from ray._private.worker import get_dashboard_url
+
+    try:
+        return get_dashboard_url()
+    except Exception:  # noqa: BLE001 - only a hint is lost
+        return None
+
+
+def token_auth_on() -> bool:
+    """Whether this driver runs with Ray's token authentication (``RAY_AUTH_MODE``; Ray 2.61
+    turns it on unless set to ``disabled``, and a client must match its cluster)."""
+    try:
+        from ray._private.authentication.authentication_utils import is_token_auth_enabled
+    except ImportError:  # a Ray without token authentication
+        return False
+    return is_token_auth_enabled()
+
+
+def dashboard_hint(url: str | None, auth: bool) -> str | None:
+    """The line that says where the dashboard is and, with token authentication, how to
+    get the token its "Authentication Token Required" dialog asks for. The token itself
+    is never read: only where it is kept."""
+    if not url:
+        return None
+    if not url.startswith(("http://", "https://")):
+        url = f"http://{url}"
+    text = f"Ray dashboard: {url}"
+    if auth:
+        if os.environ.get("RAY_AUTH_TOKEN"):
+            where = "this shell's $RAY_AUTH_TOKEN"
+        else:
+            where = os.environ.get("RAY_AUTH_TOKEN_PATH") or "~/.ray/auth_token"
+        text += (f" (token authentication is on: it asks for the token, which `ray get-auth-token` "
+                 f"prints on the head node; here it is in {where})")
+    return text
+
+
+def say_dashboard(url: str | None) -> None:
+    hint = dashboard_hint(url, token_auth_on())
+    if hint:
+        print(f"[byot_ray] {hint}", flush=True)
 
 
 def alive_nodes() -> list[dict[str, float]]:

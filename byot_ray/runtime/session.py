@@ -112,6 +112,7 @@ class RunSession:
     def __init__(self, cfg: Config, config_path: str | None, algorithm):
         self.cfg, self.config_path, self.algorithm = cfg, config_path, algorithm
         self.tracker = None
+        self.dashboard = None  # the run's Ray metrics (runtime.dashboard_metrics), once Ray is up
         self.started_ray = False
         self.inputs = None  # what the algorithm's load_inputs read
         self.last_eval: dict | None = None  # {"step", "games": the evaluator's per-game result}
@@ -125,6 +126,7 @@ class RunSession:
         from byot_ray.report import norm_name, normalizer
         from byot_ray.runtime.actors import Actors
         from byot_ray.runtime.connect import alive_nodes, connect_ray, probe
+        from byot_ray.runtime.dashboard_metrics import RunMetrics
         from byot_ray.runtime.checkpoint import load_latest, set_rng_state
         from byot_ray.runtime.common import ModelShape, make_model
         from byot_ray.runtime.planner import leave_cpus, plan_resources, reserve
@@ -165,6 +167,7 @@ class RunSession:
             require_run(uri, self.state.mlflow_run_id, self.run_dir)
         self.started_ray = connect_ray(cfg)
         try:
+            self.dashboard = RunMetrics.for_run(self.games)
             outside = self.algorithm.cpus_outside_plan(cfg)  # e.g. Ray Data's read tasks
             self.plan = plan_resources(leave_cpus(alive_nodes(), outside), len(self.games), cfg.runtime)
             if outside:
@@ -215,6 +218,12 @@ class RunSession:
     def say(text: str) -> None:
         print(f"[byot_ray] {text}", flush=True)
 
+    def observe(self, metrics: dict[str, float], step: int | None = None) -> None:
+        """Hand a dict just logged to MLflow to the run's Ray metrics (the dashboard's
+        Metrics tab); ``step`` (an iteration's env steps per game) sets ``byot_env_steps``."""
+        if self.dashboard is not None:
+            self.dashboard.record(metrics, step)
+
     # ----------------------------------------------------------------- logging
 
     def log_eval(self, result: dict, step: int) -> None:
@@ -232,6 +241,7 @@ class RunSession:
         m.update({f"eval/{k}": v for k, v in agg.items()})
         m["perf/eval_s"] = sum(r["eval_s"] for r in result.values())
         self.tracker.log_metrics(m, step)
+        self.observe(m)
         self.state.eval_scores, self.state.eval_ci, self.state.eval_step = scores, ci, step
         self.last_eval = {"step": step, "games": result}
 
