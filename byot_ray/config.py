@@ -190,6 +190,7 @@ class RuntimeConfig:
     torch_threads: int = 0  # 0: one per reserved CPU
     placement_timeout_s: float = 60.0
     connect_timeout_s: float = 30.0  # an unreachable Ray or MLflow address fails within this
+    node_wait_s: float = 600.0  # a lost node's actors not placed again within this: the run stops
     dashboard_host: str = "127.0.0.1"
     include_dashboard: bool = False
 
@@ -243,7 +244,7 @@ _POSITIVE_INT = [
     "envs.atari_train.stack_num", "envs.atari_eval.stack_num",
 ]
 _POSITIVE_FLOAT = ["finetune.lr", "distill.lr", "ppo.clip", "finetune.max_grad_norm",
-                   "runtime.placement_timeout_s", "runtime.connect_timeout_s", "finetune.adam_eps",
+                   "runtime.placement_timeout_s", "runtime.connect_timeout_s", "runtime.node_wait_s", "finetune.adam_eps",
                    "distill.adam_eps"]
 _NON_NEGATIVE = ["ppo.ent_coef", "ppo.vf_coef", "distill.value_coef", "runtime.teacher_cpus",
                  "runtime.distiller_cpus", "runtime.evaluator_cpus", "runtime.torch_threads"]

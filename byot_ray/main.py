@@ -58,10 +58,13 @@ def cli(argv: list[str] | None = None) -> int:
     from byot_ray.envs import UnknownGameError
     from byot_ray.runtime.checkpoint import CheckpointError
     from byot_ray.runtime.connect import UnreachableError
-    from byot_ray.runtime.planner import PlacementError
+    from byot_ray.runtime.planner import NodeLost, PlacementError
 
     try:
         train(cfg, path, progress=not args.no_progress)
+    except NodeLost as exc:  # the run is checkpointed: the same command resumes it
+        print(f"byot_ray: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 3
     except (ConfigError, PlacementError, CheckpointError, UnknownGameError, UnreachableError) as exc:
         print(f"byot_ray: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2

@@ -127,3 +127,163 @@ def test_a_three_node_cluster_spreads_teachers_and_matches_one_node(tmp_path):
     digests = [det.weights_digest(torch.load(Path(out["run_dir"]) / "latest.pt", weights_only=True)["student"])
                for out in (multi, single)]
     assert digests[0] == digests[1]
+
+
+# ---------------------------------------------------------------- faults on a multi-node cluster
+
+_FAULT_RUN = ["--config", "configs/smoke.yaml", "--no-progress", "games=[breakout, asterix]",
+              "env_steps_per_game=768", "eval.every_iterations=3", "runtime.teacher_cpus=1",
+              "runtime.distiller_cpus=0.5", "runtime.evaluator_cpus=0.5", "runtime.torch_threads=1"]
+
+
+def _checkpointed_iteration(tmp_path) -> int:
+    import torch
+
+    for ckpt in (tmp_path / "runs").glob("*/*/latest.pt"):
+        try:
+            return torch.load(ckpt, weights_only=True)["iteration"]
+        except Exception:  # replaced while being read
+            pass
+    return 0
+
+
+def _wait_for(predicate, what, timeout=240, proc=None):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if predicate():
+            return
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the run ended before {what}: {proc.stdout.read()[-3000:]}")
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _teacher(name):
+    from ray.util.state import list_actors
+
+    found = [a for a in list_actors(filters=[("name", "=", name)], limit=100, detail=True)]
+    return max(found, key=lambda a: a.state == "ALIVE") if found else None
+
+
+def _steps(client, run_id, key):
+    return [m.step for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)]
+
+
+@pytest.fixture
+def worker_nodes():
+    """A head with no CPU (it holds no actor, so any teacher's node can go) and 1-CPU
+    workers added by the test; the test process is connected (for the state API)."""
+    import ray
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    try:
+        yield cluster
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+
+
+def _start(cluster, tmp_path, workers, *extra):
+    import ray
+
+    nodes = [cluster.add_node(num_cpus=1) for _ in range(workers)]
+    cluster.wait_for_nodes()
+    if not ray.is_initialized():
+        ray.init(address=cluster.address, logging_level="ERROR")
+    args = [sys.executable, "-m", "byot_ray.main", *_FAULT_RUN, f"output_dir={tmp_path / 'runs'}",
+            f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", f"runtime.ray_address={cluster.address}", *extra]
+    return nodes, args
+
+
+def test_a_killed_teacher_process_and_a_lost_node_cost_no_step(tmp_path, worker_nodes):
+    """Four 1-CPU workers, three of them reserved (two teachers, distiller + evaluator).
+    After the first checkpoint the breakout teacher's worker process is killed (kill -9);
+    after the second, the node holding the asterix teacher is removed. Ray restarts the
+    one in place and places the other on the spare node; both phases are retried, the run
+    completes, and MLflow's step axis has every iteration once."""
+    nodes, args = _start(worker_nodes, tmp_path, 4)
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_for(lambda: _checkpointed_iteration(tmp_path) >= 1, "the first checkpoint", proc=proc)
+        victim = _teacher("teacher:breakout")
+        os.kill(victim.pid, signal.SIGKILL)
+        _wait_for(lambda: _checkpointed_iteration(tmp_path) >= 2, "the second checkpoint", proc=proc)
+        lost = _teacher("teacher:asterix").node_id
+        worker_nodes.remove_node(next(n for n in nodes if n.node_id == lost), allow_graceful=False)
+        out, _ = proc.communicate(timeout=400)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out[-4000:]
+    assert "the breakout actor was restarted by Ray" in out and "the asterix actor was restarted by Ray" in out
+    assert _teacher("teacher:asterix").node_id != lost  # placed on the spare node
+    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])[0]
+    for key in ("train/return/breakout", "train/return/asterix", "perf/iteration_s"):
+        assert _steps(client, run.info.run_id, key) == [256, 512, 768], key  # no gap, no duplicate
+    assert run.data.metrics["fault/teacher_restarts"] == 2 and run.data.metrics["fault/distiller_restores"] == 0
+
+
+def test_a_lost_node_with_no_room_left_stops_the_run_resumably(tmp_path, worker_nodes):
+    """Three 1-CPU workers, all reserved: when the asterix teacher's node goes, no node
+    can take it. The run says it is waiting, stops after runtime.node_wait_s with how to
+    resume (exit 3); with a node added, the same command continues it in the same MLflow
+    run to the end."""
+    nodes, args = _start(worker_nodes, tmp_path, 3, "runtime.node_wait_s=10")
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_for(lambda: _checkpointed_iteration(tmp_path) >= 1, "the first checkpoint", proc=proc)
+        lost = _teacher("teacher:asterix").node_id
+        worker_nodes.remove_node(next(n for n in nodes if n.node_id == lost), allow_graceful=False)
+        t = time.time()
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 3, out[-4000:]
+    assert "waiting up to 10 s (runtime.node_wait_s)" in out
+    assert "NodeLost: no node took the lost actors within runtime.node_wait_s=10 s" in out
+    assert "run the same command again to resume" in out
+    assert time.time() - t < 10 + 90  # the node's death is noticed, then 15 s of waiting
+    stopped_at = _checkpointed_iteration(tmp_path)
+    worker_nodes.add_node(num_cpus=1)
+    worker_nodes.wait_for_nodes()
+    r = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=400)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "resuming" in r.stdout
+    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED" and stopped_at >= 1
+    assert _steps(client, runs[0].info.run_id, "perf/iteration_s") == [256, 512, 768]
+
+
+def test_teachers_sized_per_node_are_placed_by_ray_or_fall_back_to_equal(worker_nodes):
+    """Nodes of 4 and 3 CPUs, two teachers: equal whole-CPU teachers (2 each) would leave
+    a CPU over; sized per node (2 and 3) the plan reserves all 7, and Ray places it. A
+    sized plan Ray cannot place falls back, said, to every teacher equal."""
+    import ray
+    from ray.util.placement_group import placement_group_table, remove_placement_group
+
+    from byot_ray.config import RuntimeConfig
+    from byot_ray.runtime.connect import alive_nodes
+    from byot_ray.runtime.planner import ActorResources, Plan, plan_resources, reserve_plan
+
+    for cpus in (4, 3):
+        worker_nodes.add_node(num_cpus=cpus)
+    worker_nodes.wait_for_nodes()
+    ray.init(address=worker_nodes.address, logging_level="ERROR")
+    plan = plan_resources(alive_nodes(), 2, RuntimeConfig())
+    assert sorted(t.num_cpus for t in plan.teachers) == [2.0, 3.0] and plan.teacher.num_cpus == 2.0, plan.notes
+    pg, used = reserve_plan(plan, 30)
+    assert used is plan
+    table = placement_group_table(pg)
+    assert table["state"] == "CREATED" and len(set(table["bundles_to_node_id"].values())) == 2
+    assert ray.available_resources().get("CPU", 0.0) == 0.0  # all 7 reserved
+    remove_placement_group(pg)
+    said = []
+    too_big = Plan(ActorResources(2.0, 0.0, 2), plan.distiller, plan.evaluator, 2, 7.0, 0.0, [],
+                   per_teacher=[ActorResources(3.0, 0.0, 3)] * 2)  # 8 CPUs: Ray never places it
+    pg, used = reserve_plan(too_big, 5, said.append)
+    assert used.per_teacher is None and used.teacher.num_cpus == 2.0
+    assert said == ["Ray did not place the teachers sized per node; every teacher takes 2 CPU"]
+    assert placement_group_table(pg)["state"] == "CREATED"
+    remove_placement_group(pg)

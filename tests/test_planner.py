@@ -78,33 +78,54 @@ SUITE_GAMES = {"atari40": 40, "atari18": 18, "minatar5": 5}
 @pytest.mark.parametrize("shape", list(SHAPES))
 @pytest.mark.parametrize("suite", list(SUITE_GAMES))
 def test_every_cluster_shape_gets_a_placeable_plan(shape, suite):
-    """Every shape x suite places (first-fit over the nodes), and the plan says what it
-    reserves. Known limits of one bundle shape for every teacher, asserted as they are:
-    a GPU node with too few CPUs for the teachers gets the distiller only; 16 x 4 GPUs
-    have more GPUs than actors (a teacher takes at most one); first-fit packs MinAtar-5's
-    5 teachers onto 3 of 4 GPU nodes; whole-CPU teachers leave
-    CPUs unreserved when the teachers do not divide the nodes (Atari-18, MinAtar-5 on
-    the large shapes)."""
+    """Every shape x suite places (first-fit over the nodes), reserves at least 90% of the
+    CPUs and holds every GPU node, and the plan says what it reserves. Teachers are sized
+    per node where equal ones leave CPUs over (Atari-18, MinAtar-5 on large nodes). Two
+    limits are arithmetic, asserted as they are: an actor sits on one node, so MinAtar-5's
+    7 actors cannot reserve 16 nodes (at most 6 of them: 37.5%); and an actor takes at
+    most one GPU, so 16 x 4 GPUs give each GPU-capable actor (teachers + distiller) one."""
     from byot_ray.runtime.planner import check_fits
 
     nodes, teachers = SHAPES[shape], SUITE_GAMES[suite]
     plan = plan_resources(nodes, teachers, RuntimeConfig())
     used = check_fits(plan, nodes)
     assert sum(u["teachers"] for u in used) == teachers
-    cpu_share = sum(u["CPU"] for u in used) / plan.cluster_cpus
+    reserved_cpus = sum(u["CPU"] for u in used)
     gpu_nodes = [i for i, n in enumerate(nodes) if n.get("GPU")]
-    if suite == "atari40" and shape != "16 x (32 CPUs + 4 GPUs)":
-        assert cpu_share >= 0.90, (shape, suite, cpu_share)
-    if shape == "16 x (32 CPUs + 4 GPUs)":  # 64 GPUs, teachers + 1 actors: one whole GPU each
-        assert plan.teacher.num_gpus == 1.0 and plan.distiller.num_gpus == 1.0
-    elif suite == "minatar5" and len(gpu_nodes) > 1:  # first-fit packs 5 teachers on 3 of 4 nodes
-        assert sum(1 for i in gpu_nodes if used[i]["GPU"] > 0) == 3
+    if (shape, suite) == ("16 x (32 CPUs + 4 GPUs)", "minatar5"):  # one node per teacher, the central on a 6th
+        assert reserved_cpus == 5 * 32 + 2 and [u["teachers"] for u in used].count(1) == 5
+        assert sum(1 for i in gpu_nodes if used[i]["GPU"] > 0) == 6
     else:
-        assert all(used[i]["GPU"] > 0 for i in gpu_nodes), (shape, suite, used)  # every GPU used
-    if nodes[0].get("CPU", 0) >= 16:  # the distiller's threads use its node while teachers wait
-        assert plan.distiller.torch_threads >= 16
+        assert reserved_cpus / plan.cluster_cpus >= 0.90, (shape, suite, reserved_cpus, plan.describe())
+        assert all(used[i]["GPU"] > 0 for i in gpu_nodes), (shape, suite, used)  # every GPU node used
+    if shape == "16 x (32 CPUs + 4 GPUs)":  # 64 GPUs, teachers + 1 GPU actors: one whole GPU each
+        assert all(t.num_gpus == 1.0 for t in plan.teachers) and plan.distiller.num_gpus == 1.0
+        assert sum(u["GPU"] for u in used) == teachers + 1
+    elif gpu_nodes and plan.teacher.num_gpus:
+        assert sum(u["GPU"] for u in used) >= 0.66 * sum(n["GPU"] for n in nodes)
+    # the distiller's threads use its node's CPUs while the teachers wait (a GPU distiller: a GPU node's)
+    d_node = max(n["CPU"] for n in nodes if n.get("GPU", 0) >= plan.distiller.num_gpus)
+    assert plan.distiller.torch_threads == (2 if d_node == 2 else d_node)
+    assert all(t.torch_threads == max(1, int(t.num_cpus)) for t in plan.teachers) or plan.cluster_cpus < teachers + 2
     if len(nodes) > 1 or gpu_nodes:
         assert any("reserves" in n and "teachers per node" in n for n in plan.notes)
+
+
+def test_teachers_sized_per_node_split_each_nodes_cpus():
+    """Known answer: 18 teachers on 4 x 64 CPUs. Equal whole-CPU teachers (12 each, 5 a
+    node at most) reserved 218 of 256 CPUs; sized per node, the distiller's node (62
+    free) holds 4 teachers of 15-16 CPUs, two nodes 5 of 12-13, one 4 of 16: all 256."""
+    nodes = [{"CPU": 64.0}] * 4
+    plan = plan_resources(nodes, 18, RuntimeConfig())
+    cpus = sorted(t.num_cpus for t in plan.teachers)
+    assert sum(cpus) + plan.distiller.num_cpus + plan.evaluator.num_cpus == 256
+    assert cpus == [12.0] * 2 + [13.0] * 8 + [15.0] * 2 + [16.0] * 6, cpus  # 4 + 5 + 5 + 4 a node
+    assert plan.teacher.num_cpus == 12 and "12-16 CPU" in plan.describe()
+    assert any("teachers sized per node: 254 CPUs for 18 teachers instead of 216 with 12 each" in n
+               for n in plan.notes), plan.notes
+    # set by hand, or too small a cluster for whole CPUs: every teacher equal, as before
+    assert plan_resources(nodes, 18, RuntimeConfig(teacher_cpus=4)).per_teacher is None
+    assert plan_resources([{"CPU": 2.0}], 5, RuntimeConfig()).per_teacher is None
 
 
 def test_atari40_on_four_gpu_nodes_puts_teachers_on_every_gpu():

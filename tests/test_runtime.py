@@ -228,11 +228,10 @@ def test_analysis_draws_the_papers_figures_from_mlflow(tmp_path):
     assert steps == [256, 512] and len(values) == 2
 
 
-@pytest.mark.parametrize("victim", ["distiller", "teacher:breakout"])
-def test_a_crashed_actor_is_restored_counted_and_said(tmp_path, capfd, victim):
-    """Killed after the first checkpoint: the distiller is reloaded from it, a teacher is
-    restarted by Ray; either way the run finishes, and the fault is counted in MLflow
-    (``fault/distiller_restores``, ``fault/teacher_restarts``) and said in the output."""
+def test_a_crashed_distiller_is_restored_counted_and_said(tmp_path, capfd):
+    """Killed after the first checkpoint: the distiller is reloaded from it; the run
+    finishes, and the fault is counted in MLflow (``fault/distiller_restores``) and said.
+    (A teacher's faults, kill -9 and a lost node: tests/test_cluster.py.)"""
     import threading
 
     cfg = _cfg(tmp_path, "configs/smoke.yaml", "env_steps_per_game=1280", "eval.every_iterations=5",
@@ -244,7 +243,7 @@ def test_a_crashed_actor_is_restored_counted_and_said(tmp_path, capfd, victim):
         while time.time() < deadline:
             ckpts = list((tmp_path / "runs").glob("*/*/latest.pt"))
             if ckpts and ray.is_initialized():
-                actor = ray.get_actor(victim, namespace=f"byot_ray-{ckpts[0].parent.name}")
+                actor = ray.get_actor("distiller", namespace=f"byot_ray-{ckpts[0].parent.name}")
                 ray.kill(actor, no_restart=False)  # Ray restarts it empty
                 killed.append(True)
                 return
@@ -259,13 +258,11 @@ def test_a_crashed_actor_is_restored_counted_and_said(tmp_path, capfd, victim):
     client = mlflow.tracking.MlflowClient(tracking_uri=out["tracking_uri"])
     run = client.get_run(out["mlflow_run_id"])
     assert run.info.status == "FINISHED"
-    if victim == "distiller":
-        assert "restoring the last checkpoint" in printed.out and "restores so far: 1" in printed.out
-        assert run.data.metrics["fault/distiller_restores"] == 1
-    else:
-        assert "the breakout actor was restarted by Ray" in printed.out
-        assert run.data.metrics["fault/teacher_restarts"] == 1
-        assert run.data.metrics["fault/distiller_restores"] == 0
+    assert "restoring the last checkpoint" in printed.out and "restores so far: 1" in printed.out
+    assert run.data.metrics["fault/distiller_restores"] == 1
+    for key in ("perf/iteration_s", "distill/kl/breakout", "train/return/asterix"):  # no gap, no step twice
+        steps = [m.step for m in client.get_metric_history(out["mlflow_run_id"], key)]
+        assert sorted(steps) == [256, 512, 768, 1024, 1280], (key, steps)
     assert out["env_steps_per_game"] == 1280 and out["iterations"] == 5
 
 

@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import time
 
-import ray
-
 from byot_ray.algorithms.base import Algorithm, IterationResult, get_outputs
 from byot_ray.runtime.distiller import Distiller
 from byot_ray.runtime.teacher import Teacher
@@ -58,7 +56,7 @@ class BYOT(Algorithm):
     def fine_tune(self) -> tuple[list[dict], list]:
         """Steps 1-3 on every teacher in parallel: ``(metrics per game, final batch refs)``."""
         calls = [t.finetune.options(num_returns=2).remote(self.weights_ref) for t in self.per_game]
-        return ray.get([m for m, _ in calls]), [table for _, table in calls]
+        return self.run.gather([m for m, _ in calls]), [table for _, table in calls]
 
     def distill(self, final_batches: list) -> dict:
         """Step 4: N_D distillation steps on the union of the B_i; the new student's

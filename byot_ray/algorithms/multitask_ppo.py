@@ -10,8 +10,6 @@ shared learner's (see ``FinetuneConfig``).
 
 from __future__ import annotations
 
-import ray
-
 from byot_ray.algorithms.base import Algorithm, IterationResult, get_outputs
 from byot_ray.runtime.collector import RolloutCollector
 from byot_ray.runtime.learner import MultiGameLearner
@@ -33,7 +31,7 @@ class MultiTaskPPO(Algorithm):
     def iteration(self) -> IterationResult:
         for _ in range(self.cfg.finetune.updates):  # rollouts of every game -> one multi-game update
             calls = [c.collect.options(num_returns=2).remote(self.weights_ref) for c in self.per_game]
-            game_metrics = ray.get([m for m, _ in calls])
+            game_metrics = self.run.gather([m for m, _ in calls])
             self.weights_ref, metrics_ref = self.central.update.options(num_returns=2).remote(
                 *[rollout for _, rollout in calls])
             learner_metrics = get_outputs(metrics_ref, self.weights_ref)

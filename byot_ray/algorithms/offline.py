@@ -61,4 +61,4 @@ class OfflineBYOT(BYOT):
         """Steps 1-3 without training: every expert collects its final batch."""
         calls = [t.collect_final_batch.options(num_returns=2).remote(ref)
                  for t, ref in zip(self.per_game, self.expert_refs)]
-        return ray.get([m for m, _ in calls]), [table for _, table in calls]
+        return self.run.gather([m for m, _ in calls]), [table for _, table in calls]

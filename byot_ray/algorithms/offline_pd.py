@@ -109,7 +109,7 @@ class OfflinePD(BYOT):
         """Step 1: every game's B_i, from its reader or its expert."""
         i = self.run.state.iteration
         calls = [a.next_batch.options(num_returns=2).remote(i) for a in self.per_game]
-        return ray.get([m for m, _ in calls]), [table for _, table in calls]
+        return self.run.gather([m for m, _ in calls]), [table for _, table in calls]
 
     def eval_metrics(self, result: dict[str, dict]) -> dict[str, float]:
         return recovery_metrics({g: r["score"] for g, r in result.items()}, self.expert_scores,

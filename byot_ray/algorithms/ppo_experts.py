@@ -31,7 +31,7 @@ class PPOExperts(Algorithm):
                  for g, e in zip(self.games, self.per_game)])
 
     def iteration(self) -> IterationResult:
-        game_metrics = ray.get([e.train.remote() for e in self.per_game])
+        game_metrics = self.run.gather([e.train.remote() for e in self.per_game])
         ray.get(self.central.keep.remote(self.games, [e.get_state.remote() for e in self.per_game]))
         return IterationResult(game_metrics=game_metrics)
 

@@ -18,6 +18,11 @@ class PlacementError(RuntimeError):
     """The cluster cannot hold the plan; the message names what is short."""
 
 
+class NodeLost(PlacementError):
+    """Nodes holding part of the run's placement group left and no node took their
+    actors within ``runtime.node_wait_s``; the run stops, resumable from its checkpoint."""
+
+
 @dataclass(frozen=True)
 class ActorResources:
     num_cpus: float
@@ -33,22 +38,34 @@ class ActorResources:
 
 @dataclass
 class Plan:
-    teacher: ActorResources
+    teacher: ActorResources  # the smallest teacher (every teacher, unless sized per node)
     distiller: ActorResources
     evaluator: ActorResources
     num_teachers: int
     cluster_cpus: float
     cluster_gpus: float
     notes: list[str] = field(default_factory=list)
+    per_teacher: list[ActorResources] | None = None  # teacher i's resources, when they differ
+
+    @property
+    def teachers(self) -> list[ActorResources]:
+        """Teacher ``i``'s resources (bundle ``i`` of the placement group, game ``i``)."""
+        return self.per_teacher or [self.teacher] * self.num_teachers
 
     def bundles(self) -> list[dict[str, float]]:
         """Teachers first, then the distiller, then the evaluator."""
-        return ([self.teacher.bundle()] * self.num_teachers
-                + [self.distiller.bundle(), self.evaluator.bundle()])
+        return [t.bundle() for t in self.teachers] + [self.distiller.bundle(), self.evaluator.bundle()]
 
     def describe(self) -> str:
         t, d, e = self.teacher, self.distiller, self.evaluator
-        return (f"{self.num_teachers} teachers x {t.num_cpus:g} CPU + {t.num_gpus:g} GPU ({t.torch_threads} torch thread"
+
+        def span(values, unit):
+            lo, hi = min(values), max(values)
+            return f"{lo:g}{'' if lo == hi else f'-{hi:g}'}{unit}"
+
+        ts = self.teachers
+        return (f"{self.num_teachers} teachers x {span([x.num_cpus for x in ts], ' CPU')} + "
+                f"{span([x.num_gpus for x in ts], ' GPU')} ({span([x.torch_threads for x in ts], '')} torch thread"
                 f"{'s' if t.torch_threads > 1 else ''}), distiller {d.num_cpus:g} CPU + {d.num_gpus:g} GPU "
                 f"({d.torch_threads} threads), evaluator {e.num_cpus:g} CPU; cluster "
                 f"{self.cluster_cpus:g} CPU, {self.cluster_gpus:g} GPU")
@@ -156,17 +173,73 @@ def plan_resources(node_resources: list[dict[str, float]], num_teachers: int,
                      "evaluator's CPUs are idle while they fine-tune)")
     teacher = ActorResources(t_cpus, t_gpus, t_threads)
     # the teachers wait while the distiller runs: its threads may use its node's CPUs
-    d_threads = threads or max(1, math.floor(min(max_node_cpus, cpus) + 1e-6))
+    d_node_cpus = max((n.get("CPU", 0.0) for n in node_resources if n.get("GPU", 0.0) + 1e-9 >= d_gpus),
+                      default=max_node_cpus) if d_gpus else max_node_cpus  # a GPU distiller: a GPU node's
+    d_threads = threads or max(1, math.floor(min(d_node_cpus, cpus) + 1e-6))
     distiller = ActorResources(d_cpus, d_gpus, d_threads)
     evaluator = ActorResources(e_cpus, 0.0, threads or max(1, math.floor(e_cpus)))
     plan = Plan(teacher, distiller, evaluator, num_teachers, cpus, gpus, notes)
     used = check_fits(plan, node_resources)
+    if not small and not rt.teacher_cpus and t_cpus >= 1:
+        sized = _teachers_sized_per_node(node_resources, num_teachers, d_cpus + e_cpus, d_gpus,
+                                         rt.teacher_gpus if rt.teacher_gpus >= 0 else (None if t_gpus else 0.0),
+                                         threads)
+        if sized is not None and sum(x.num_cpus for x in sized) > t_cpus * num_teachers:
+            wider = Plan(min(sized, key=lambda x: (x.num_cpus, x.num_gpus)), distiller, evaluator, num_teachers,
+                         cpus, gpus, notes, per_teacher=sized)
+            try:
+                used, plan = check_fits(wider, node_resources), wider
+                notes.append(f"teachers sized per node: {sum(x.num_cpus for x in sized):g} CPUs for "
+                             f"{num_teachers} teachers instead of {t_cpus * num_teachers:g} with "
+                             f"{t_cpus:g} each (each node's free CPUs split among its teachers)")
+            except PlacementError:
+                pass  # the equal plan places: keep it
     if len(node_resources) > 1 or gpus:  # the reasoning, printed at start with the plan
         reserved_cpu, reserved_gpu = sum(u["CPU"] for u in used), sum(u["GPU"] for u in used)
         notes.append(f"reserves {reserved_cpu:g} of {cpus:g} CPUs ({100 * reserved_cpu / cpus:.0f}%)"
                      + (f" and {reserved_gpu:g} of {gpus:g} GPUs" if gpus else "")
                      + "; teachers per node: " + " ".join(str(u["teachers"]) for u in used))
     return plan
+
+
+def _teachers_sized_per_node(nodes: list[dict[str, float]], num_teachers: int, central_cpus: float,
+                             d_gpus: float, teacher_gpus: float | None, threads: int) -> list[ActorResources] | None:
+    """Whole-CPU teachers sized by the node they land on, so that a cluster whose nodes
+    the teachers do not divide is still reserved whole: each teacher goes where one more
+    would get the most whole CPUs (the distiller and evaluator keep ``central_cpus`` on
+    the distiller's node, the first with its CPUs and GPU share), then each node's free CPUs are
+    split among its teachers (the remainder one CPU more each). ``teacher_gpus`` None:
+    teachers on a GPU node share what the distiller leaves of it, at most one each."""
+    best = None
+    for central, c in enumerate(nodes):  # the distiller's node: whichever leaves the teachers most
+        if c.get("CPU", 0.0) + 1e-9 < central_cpus or c.get("GPU", 0.0) + 1e-9 < d_gpus:
+            continue
+        room = [n.get("CPU", 0.0) - (central_cpus if i == central else 0.0) for i, n in enumerate(nodes)]
+        count = [0] * len(nodes)
+        for _ in range(num_teachers):
+            i = max(range(len(nodes)), key=lambda i: (math.floor(room[i] / (count[i] + 1) + 1e-9), room[i], -i))
+            if math.floor(room[i] / (count[i] + 1) + 1e-9) < 1:
+                break
+            count[i] += 1
+        else:
+            total = sum(math.floor(r + 1e-9) for r, k in zip(room, count) if k)
+            if best is None or total > best[0]:
+                best = (total, central, room, count)
+    if best is None:
+        return None
+    _, central, room, count = best
+    gpu = teacher_gpus
+    if gpu is None:  # one share for all (the tightest GPU node's), so no bundle must find one node
+        shares = [(n.get("GPU", 0.0) - (d_gpus if i == central else 0.0)) / k
+                  for i, (n, k) in enumerate(zip(nodes, count)) if k and n.get("GPU", 0.0) > 0]
+        gpu = _round_down(min(1.0, min(shares)), 0.001) if shares and min(shares) > 0 else 0.0
+    out = []
+    for i, (node, k) in enumerate(zip(nodes, count)):
+        if k:
+            base, extra = divmod(math.floor(room[i] + 1e-9), k)
+            on_gpu = gpu if node.get("GPU", 0.0) > 0 or teacher_gpus else 0.0
+            out += [ActorResources(float(base + (j < extra)), on_gpu, threads or base + (j < extra)) for j in range(k)]
+    return out
 
 
 def _teachers_per_node(nodes: list[dict[str, float]], t_cpus: float, central_cpus: float,
@@ -230,3 +303,18 @@ def reserve(plan: Plan, timeout_s: float):
         raise PlacementError(f"the plan ({plan.describe()}) was not placed within {timeout_s:g} s: "
                              f"the cluster's free resources are {ray.available_resources()}")
     return pg
+
+
+def reserve_plan(plan: Plan, timeout_s: float, say=print) -> tuple[object, Plan]:
+    """Reserve ``plan``; a plan with teachers sized per node that Ray's packing does not
+    place within a few seconds falls back to the plan with every teacher equal (its
+    smallest), which places wherever the check did. Returns (placement group, plan used)."""
+    if plan.per_teacher is None:
+        return reserve(plan, timeout_s), plan
+    try:
+        return reserve(plan, min(timeout_s, 15.0)), plan
+    except PlacementError:
+        equal = Plan(plan.teacher, plan.distiller, plan.evaluator, plan.num_teachers, plan.cluster_cpus,
+                     plan.cluster_gpus, [n for n in plan.notes if not n.startswith("teachers sized per node")])
+        say(f"Ray did not place the teachers sized per node; every teacher takes {plan.teacher.num_cpus:g} CPU")
+        return reserve(equal, timeout_s), equal

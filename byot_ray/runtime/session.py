@@ -129,7 +129,7 @@ class RunSession:
         from byot_ray.runtime.dashboard_metrics import RunMetrics
         from byot_ray.runtime.checkpoint import load_latest, set_rng_state
         from byot_ray.runtime.common import ModelShape, make_model
-        from byot_ray.runtime.planner import leave_cpus, plan_resources, reserve
+        from byot_ray.runtime.planner import leave_cpus, plan_resources, reserve_plan
         from byot_ray.runtime.tracking import Tracker, public_config, require_run, tracking_uri
 
         cfg = self.cfg
@@ -173,7 +173,7 @@ class RunSession:
             if outside:
                 self.plan.notes.append(f"{outside:g} CPU left outside the run's reservation for Ray Data's "
                                        "read tasks")
-            self.pg = reserve(self.plan, cfg.runtime.placement_timeout_s)
+            self.pg, self.plan = reserve_plan(self.plan, cfg.runtime.placement_timeout_s, self.say)
             self.say(f"{cfg.algo} on {len(self.games)} games ({', '.join(self.games)}); "
                      f"plan: {self.plan.describe()}")
             for note in self.plan.notes:
@@ -268,6 +268,40 @@ class RunSession:
             self.instances[g] = instance
         return {"fault/teacher_restarts": self.state.teacher_restarts,
                 "fault/distiller_restores": self.state.central_restores}
+
+    def gather(self, refs: list) -> list:
+        """``ray.get(refs)`` of a phase's per-game calls, watching the placement group. A
+        killed worker is restarted by Ray in its bundle and its task retried; a lost node's
+        bundles are placed again by Ray on a node with room, and their actors restart
+        there. While no node has room, say so and wait at most ``runtime.node_wait_s``, then
+        stop (``NodeLost``): the last checkpoint stays, and the same command resumes."""
+        import ray
+        from ray.util.placement_group import placement_group_table
+
+        from byot_ray.runtime.planner import NodeLost
+
+        wait_s, deadline = self.cfg.runtime.node_wait_s, None
+        while True:
+            _, pending = ray.wait(refs, num_returns=len(refs), timeout=min(5.0, wait_s))
+            if not pending:
+                return ray.get(refs)
+            state = placement_group_table(self.pg).get("state")
+            if state == "CREATED":
+                if deadline is not None:
+                    self.say("the placement group is whole again: the lost actors were placed on other nodes")
+                deadline = None
+                continue
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + wait_s
+                self.say(f"a node holding part of the run's placement group is gone (state {state}); "
+                         f"waiting up to {wait_s:g} s (runtime.node_wait_s) for a node with room "
+                         f"for its actors ({self.plan.describe()})")
+            elif now > deadline:
+                raise NodeLost(
+                    f"no node took the lost actors within runtime.node_wait_s={wait_s:g} s (placement group "
+                    f"{state}). The run stopped at iteration {self.state.iteration}; its last checkpoint is in "
+                    f"{self.run_dir}: add nodes and run the same command again to resume it")
 
     def checkpoint(self, extra: dict | None = None) -> None:
         """The central actor's state (student + optimizer) plus counters, atomically."""
