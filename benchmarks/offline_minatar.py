@@ -259,11 +259,15 @@ def plot(summary: dict, path: Path) -> None:
         ax.plot(x, [100 * (summary["by_size"][s]["per_game_recovery"][g] or float("nan")) for s in sizes],
                 marker="o", alpha=0.6, label=g)
     ax.plot(x, [100 * summary["by_size"][s]["mean_recovery"] for s in sizes], color="black", lw=2.5,
-            marker="s", label="mean")
+            marker="s", label="mean (the runs' evaluation)")
+    again = [summary["by_size"][s].get("reevaluated") for s in sizes]
+    if all(again):  # the same students and experts over more games: the precise figure
+        ax.plot(x, [100 * r["mean_recovery"] for r in again], color="black", lw=2.5, ls="--", marker="D",
+                label=f"mean, re-evaluated over {again[0]['episodes']} games")
     ax.axhline(95, color="grey", ls="--", lw=1)
     ax.axhline(100, color="grey", ls=":", lw=1)
     ax.set_xscale("log")
-    ax.set_xlabel("dataset size (transitions per game)")
+    ax.set_xlabel("dataset size (transitions per game); per-game lines: the runs' own evaluation")
     ax.set_ylabel("recovery: student score / expert score (%)")
     ax.set_title("Offline policy distillation on MinAtar-5: recovery of the experts' scores")
     ax.legend(fontsize=8)
