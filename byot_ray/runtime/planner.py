@@ -9,7 +9,7 @@ failure raises :class:`PlacementError` saying what is short, within seconds.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from byot_ray.config import RuntimeConfig
 
@@ -216,9 +216,13 @@ def _teachers_sized_per_node(nodes: list[dict[str, float]], num_teachers: int, c
             continue
         room = [n.get("CPU", 0.0) - (central_cpus if i == central else 0.0) for i, n in enumerate(nodes)]
         count = [0] * len(nodes)
+
+        def one_more(i):  # whole CPUs each of node i's teachers would get with one more
+            return math.floor(room[i] / (count[i] + 1) + 1e-9)
+
         for _ in range(num_teachers):
-            i = max(range(len(nodes)), key=lambda i: (math.floor(room[i] / (count[i] + 1) + 1e-9), room[i], -i))
-            if math.floor(room[i] / (count[i] + 1) + 1e-9) < 1:
+            i = max(range(len(nodes)), key=lambda i: (one_more(i), room[i], -i))
+            if one_more(i) < 1:
                 break
             count[i] += 1
         else:
@@ -314,7 +318,7 @@ def reserve_plan(plan: Plan, timeout_s: float, say=print) -> tuple[object, Plan]
     try:
         return reserve(plan, min(timeout_s, 15.0)), plan
     except PlacementError:
-        equal = Plan(plan.teacher, plan.distiller, plan.evaluator, plan.num_teachers, plan.cluster_cpus,
-                     plan.cluster_gpus, [n for n in plan.notes if not n.startswith("teachers sized per node")])
+        equal = replace(plan, per_teacher=None,
+                        notes=[n for n in plan.notes if not n.startswith("teachers sized per node")])
         say(f"Ray did not place the teachers sized per node; every teacher takes {plan.teacher.num_cpus:g} CPU")
         return reserve(equal, timeout_s), equal
