@@ -69,3 +69,22 @@ def test_resuming_with_a_changed_config_is_refused_naming_the_keys(tmp_path, cap
         check_resumed_config(tmp_path, changed, force=False)
     check_resumed_config(tmp_path, changed, force=True)
     assert "resume forced despite changed keys: games, ppo.clip" in capsys.readouterr().out
+
+
+def test_resuming_a_run_started_before_a_key_existed_accepts_only_its_default(tmp_path, capsys):
+    """A byot_ray upgrade mid-run adds config keys: at their defaults they are not a change
+    (the run had the default behaviour); set to anything else they are refused by name."""
+    import yaml
+
+    from byot_ray.runtime.session import check_resumed_config
+    from byot_ray.runtime.tracking import public_config
+
+    started = public_config(load_config(ROOT / "configs/smoke.yaml"))
+    del started["offline_pd"]["rows_per_read"], started["distill"]["stop_kl"]  # keys added since
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(started, sort_keys=False))
+    check_resumed_config(tmp_path, public_config(load_config(ROOT / "configs/smoke.yaml")), force=False)
+    assert ("resuming a run started before these keys existed (at their defaults now): "
+            "distill.stop_kl, offline_pd.rows_per_read") in capsys.readouterr().out
+    changed = public_config(load_config(ROOT / "configs/smoke.yaml", ["distill.stop_kl=0.01"]))
+    with pytest.raises(ConfigError, match=r"another config \(distill\.stop_kl: None -> 0\.01\)"):
+        check_resumed_config(tmp_path, changed, force=False)

@@ -91,9 +91,20 @@ def check_resumed_config(run_dir: Path, config: dict, force: bool) -> None:
     saved_path = run_dir / "config.yaml"
     if not saved_path.exists():
         return
+    from byot_ray.config import Config
+    from byot_ray.runtime.tracking import public_config
+
     saved, now = flatten(yaml.safe_load(saved_path.read_text()) or {}), flatten(config)
+    # a key the run's byot_ray did not have yet, now at its default, is not a change: the
+    # option did not exist, so the run had its default behaviour (checked by the tests of
+    # each option's default)
+    defaults = flatten(public_config(Config()))
+    added = sorted(k for k in set(now) - set(saved) if k in defaults and now[k] == defaults[k])
     changed = sorted(k for k in set(saved) | set(now)
-                     if saved.get(k) != now.get(k) and not k.startswith(RESUMABLE_CHANGES))
+                     if saved.get(k) != now.get(k) and not k.startswith(RESUMABLE_CHANGES) and k not in added)
+    if added:
+        print(f"[byot_ray] resuming a run started before these keys existed (at their defaults now): "
+              f"{', '.join(added)}", flush=True)
     if changed and not force:
         detail = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in changed[:8])
         raise ConfigError(f"resume: the unfinished run {str(run_dir)!r} was started with another config "
