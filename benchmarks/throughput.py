@@ -31,6 +31,10 @@ each case in a fresh child process, so its threads and peak memory are its own):
   game until the 27,000-step cap, and the loop always evaluates after the last iteration. The first iteration of every
   run is a warm-up; the rest are the repeats.
 
+``--bf16`` adds ``model.precision=bf16`` (bf16 autocast in the learners' forward/backward)
+for 1 Atari game and the MinAtar games, and the CleanRL loop with the same autocast, so
+``ratios.bf16`` has byot bf16 over the fp32 recipe and like for like over the bf16 recipe.
+
 ``ratios``: ``byot_vs_cleanrl`` (full iteration over the same-network CleanRL loop, per
 number of games), ``byot_vs_rllib``, ``rollout_vs_limit`` (byot's rollout steps/s over the
 env + inference limit), ``ray_layer_share`` (spawn, shipping and waiting as a share of an
@@ -201,6 +205,10 @@ def case_cleanrl(p: dict) -> dict:
         params = count_parameters(model)
         agent = _OurNet(model)
     opt = torch.optim.Adam(agent.parameters(), lr=2.5e-4, eps=1e-5)
+    # precision "bf16": the update's forward in bf16 autocast, exactly as byot_ray's
+    # model.precision=bf16 does (acting and the loss stay float32)
+    autocast = torch.autocast(device_type=device.type, dtype=torch.bfloat16,
+                              enabled=p.get("precision", "fp32") == "bf16")
     obs_shape = envs.observation_space.shape
     obs = torch.zeros((T, n) + obs_shape, device=device)
     actions = torch.zeros((T, n), device=device)
@@ -251,7 +259,9 @@ def case_cleanrl(p: dict) -> dict:
             np.random.shuffle(idx)
             for s in range(0, batch, mb):
                 i = idx[s:s + mb]
-                logits, new_v = agent(b_obs[i])
+                with autocast:
+                    logits, new_v = agent(b_obs[i])
+                logits, new_v = logits.float(), new_v.float()
                 dist = torch.distributions.Categorical(logits=logits)
                 logratio = dist.log_prob(b_act[i]) - b_logp[i]
                 ratio = logratio.exp()
@@ -494,6 +504,10 @@ def measure(args) -> dict:
             say(f"cleanrl: {net} network")
             res["cleanrl"][net] = run_child("cleanrl", dict(base, net=net, threads=n_cores,
                                                             updates=size["cleanrl_updates"]))
+        if args.bf16:
+            say("cleanrl: ours network, bf16 autocast in the update")
+            res["cleanrl"]["ours_bf16"] = run_child("cleanrl", dict(base, net="ours", threads=n_cores, precision="bf16",
+                                                                    updates=size["cleanrl_updates"]))
         res["cleanrl"]["side_by_side"] = {}
         for n in args.atari_games:
             if n == 1:
@@ -526,6 +540,11 @@ def measure(args) -> dict:
             res["byot"]["atari"][str(n)] = run_child("byot", dict(
                 config="configs/atari40.yaml", games=list(ATARI_GAMES[:n]), iterations=iters,
                 overrides=size["atari_overrides"] + eval_off + dev))
+        if args.bf16:
+            say("byot: 1 Atari game, model.precision=bf16")
+            res["byot"]["atari_bf16"] = {"1": run_child("byot", dict(
+                config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
+                overrides=size["atari_overrides"] + eval_off + dev + ["model.precision=bf16"]))}
         if args.one_thread_baseline:  # the plan before teachers' threads followed the phase
             say("byot: 1 Atari game, runtime.torch_threads=1")
             res["byot"]["atari_one_thread"] = {"1": run_child("byot", dict(
@@ -547,6 +566,11 @@ def measure(args) -> dict:
             res["byot"]["minatar"][str(n)] = run_child("byot", dict(
                 config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
                 overrides=size["minatar_overrides"] + eval_off + dev))
+            if args.bf16:
+                say(f"byot: {n} MinAtar game(s), model.precision=bf16")
+                res["byot"].setdefault("minatar_bf16", {})[str(n)] = run_child("byot", dict(
+                    config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
+                    overrides=size["minatar_overrides"] + eval_off + dev + ["model.precision=bf16"]))
     res["ratios"] = ratios(res)
     return res
 
@@ -578,6 +602,18 @@ def ratios(res: dict) -> dict:
             out["byot_vs_rllib_catalog_network"] = byot["1"]["iteration_env_steps_per_s"] / res["rllib"]["catalog"]["env_steps_per_s"]
     if "1" in byot and res.get("limit"):
         out["rollout_vs_limit"] = byot["1"]["rollout_env_steps_per_s_per_game"] / res["limit"]["env_inference"]["env_steps_per_s"]
+    bf16 = res.get("byot", {}).get("atari_bf16", {}).get("1")
+    if bf16:  # model.precision=bf16 against the fp32 recipe, and like for like
+        it = bf16["iteration_env_steps_per_s"]
+        out["bf16"] = {k: v for k, v in {
+            "byot_vs_cleanrl": it / peer["ours"]["env_steps_per_s"] if peer.get("ours") else None,
+            "byot_vs_cleanrl_bf16": it / peer["ours_bf16"]["env_steps_per_s"] if peer.get("ours_bf16") else None,
+            "byot_vs_rllib": it / res["rllib"]["ours"]["env_steps_per_s"] if res.get("rllib") else None,
+            "byot_vs_byot_fp32": it / byot["1"]["iteration_env_steps_per_s"] if "1" in byot else None,
+        }.items() if v is not None}
+        mm, mb = res["byot"].get("minatar", {}), res["byot"].get("minatar_bf16", {})
+        out["bf16"]["minatar_byot_vs_byot_fp32"] = {
+            n: mb[n]["iteration_env_steps_per_s"] / mm[n]["iteration_env_steps_per_s"] for n in mb if n in mm}
     if "1" in byot:
         out["ray_layer_share"] = byot["1"]["ray_layer_share"]
         out["ray_layer_share_at_nf100"] = byot["1"]["ray_layer_share_at_nf100"]
@@ -651,6 +687,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "2 cores before its threads followed the phase)")
     p.add_argument("--no-eval-on", dest="eval_on", action="store_false",
                    help="skip the 1-game run with overlapped evaluation")
+    p.add_argument("--bf16", action="store_true",
+                   help="also model.precision=bf16 (1 Atari game, the MinAtar games) and the CleanRL "
+                        "loop with the same bf16 autocast, beside the fp32 figures")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--tiny", action="store_true", help="every path at a check-it-runs size")
     p.add_argument("--out", default=str(RESULTS))

@@ -79,6 +79,10 @@ class ModelConfig:
 
     kind: Literal["auto", "nature_cnn", "resnet", "shared_decoder", "minatar_cnn"] = "auto"
     game_conditioning: bool = False  # one-hot game id concatenated after the encoder
+    # the learners' forward/backward (PPO updates, distillation steps): fp32, or bf16 autocast
+    # (2-3x faster updates where the CPU has AMX / AVX512-BF16 or on a GPU; weights,
+    # optimiser, losses, acting and relabelling stay float32). Changes results.
+    precision: Literal["fp32", "bf16"] = "fp32"
 
 
 @dataclass

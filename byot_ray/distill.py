@@ -18,6 +18,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from byot_ray.config import DistillConfig
+from byot_ray.models import learner_autocast
 
 # --------------------------------------------------------------------------- pure functions
 
@@ -109,9 +110,10 @@ class PolicyDistiller:
     ``distill.steps`` gradient steps or ``distill.epochs`` passes over B (``DistillConfig``)."""
 
     def __init__(self, model: nn.Module, cfg: DistillConfig, device: str | torch.device = "cpu",
-                 seed: int = 0):
+                 seed: int = 0, precision: str = "fp32"):
         self.model = model.to(device)
         self.cfg = cfg
+        self.precision = precision  # model.precision: of the steps' forward/backward; measure() is fp32
         self.device = torch.device(device)
         self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
         self.generator = torch.Generator().manual_seed(seed)
@@ -160,7 +162,9 @@ class PolicyDistiller:
         while done < steps:
             idx, j = next(batches)
             obs, t_logits, t_values, game_index, game_ids = self._minibatch(data, idx)
-            s_logits, s_values = self.model(obs, game_ids)
+            with learner_autocast(self.precision, self.device):
+                s_logits, s_values = self.model(obs, game_ids)
+            s_logits, s_values = s_logits.float(), s_values.float()
             loss, _, _ = distill_loss(s_logits, s_values, t_logits, t_values, game_index,
                                       len(data), self.cfg.value_coef)
             self.optimizer.zero_grad(set_to_none=True)

@@ -53,6 +53,34 @@ ATARI_NUM_ACTIONS = 18
 MINATAR_OBS_SHAPE = (10, 10, 10)
 MINATAR_NUM_ACTIONS = 6
 
+PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
+"""``model.precision``: the dtype of the learners' forward and backward passes."""
+
+
+def learner_autocast(precision: str, device: torch.device | str):
+    """Autocast for a learner's forward pass (PPO updates, distillation steps).
+
+    ``bf16`` runs convolutions and matrix products in bfloat16, where CPUs with AMX or
+    AVX512-BF16 and GPUs with tensor cores are 2-3x faster; weights, their gradients, the
+    optimiser and the losses stay float32 (the caller casts the outputs up). Acting, the
+    teachers' relabelling and every measurement stay float32. ``fp32`` is a no-op."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"model.precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
+    device_type = torch.device(device).type
+    return torch.autocast(device_type=device_type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+def native_bf16(device: torch.device | str = "cpu") -> bool:
+    """Whether ``device`` runs bfloat16 natively (a CPU without it emulates it, slower than fp32)."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 NATURE_MIN_HW = 36  # smallest H, W the Nature CNN's valid 8/4, 4/2, 3/1 convs accept
 MINATAR_MAX_HW = 32  # beyond this the flatten -> torso layer of minatar_cnn explodes
 RESNET_CHANNELS = (64, 128, 64)

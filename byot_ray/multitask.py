@@ -19,6 +19,7 @@ import torch
 import torch.nn as nn
 
 from byot_ray.config import FinetuneConfig, PPOConfig
+from byot_ray.models import learner_autocast
 from byot_ray.ppo import ppo_loss
 
 # --------------------------------------------------------------------------- pure functions
@@ -90,11 +91,12 @@ class MultiTaskPPOLearner:
     """PPO epochs over all games' rollouts at once; ``method`` is "sum" or "pcgrad"."""
 
     def __init__(self, model: nn.Module, ppo: PPOConfig, finetune: FinetuneConfig, method: str,
-                 device: str | torch.device = "cpu", seed: int = 0):
+                 device: str | torch.device = "cpu", seed: int = 0, precision: str = "fp32"):
         if method not in ("sum", "pcgrad"):
             raise ValueError(f"method: expected 'sum' or 'pcgrad', got {method!r}")
         self.model = model.to(device)
         self.ppo, self.cfg, self.method = ppo, finetune, method
+        self.precision = precision  # model.precision: of the forward/backward only
         self.device = torch.device(device)
         self.optimizer = torch.optim.Adam(model.parameters(), lr=finetune.lr, eps=finetune.adam_eps)
         self.generator = torch.Generator().manual_seed(seed)
@@ -104,7 +106,9 @@ class MultiTaskPPOLearner:
         mb = {k: getattr(r, k)[idx].to(self.device) for k in
               ("obs", "actions", "logprobs", "values", "advantages", "returns", "valid")}
         ids = torch.full((len(idx),), r.game_id, dtype=torch.long, device=self.device)
-        logits, values = self.model(mb["obs"], ids)
+        with learner_autocast(self.precision, self.device):
+            logits, values = self.model(mb["obs"], ids)
+        logits, values = logits.float(), values.float()
         return ppo_loss(logits, values, mb["actions"], mb["logprobs"], mb["values"],
                         mb["advantages"], mb["returns"], mb["valid"], self.ppo)
 

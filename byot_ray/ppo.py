@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from byot_ray.batch import FinalBatch
 from byot_ray.config import FinetuneConfig, PPOConfig
 from byot_ray.envs import VecEnv
+from byot_ray.models import learner_autocast
 
 # --------------------------------------------------------------------------- pure functions
 
@@ -121,8 +122,10 @@ class PPOFineTuner:
     """
 
     def __init__(self, model: nn.Module, env: VecEnv, ppo: PPOConfig, finetune: FinetuneConfig,
-                 game: str, game_id: int, device: str | torch.device = "cpu", seed: int = 0):
+                 game: str, game_id: int, device: str | torch.device = "cpu", seed: int = 0,
+                 precision: str = "fp32"):
         self.model = model.to(device)
+        self.precision = precision  # model.precision: of the update's forward/backward only
         self.env = env
         self.ppo = ppo
         self.cfg = finetune
@@ -212,7 +215,9 @@ class PPOFineTuner:
             perm = torch.randperm(batch, generator=self.generator)
             for start in range(0, mb_size * cfg.minibatches, mb_size):
                 idx = perm[start:start + mb_size]
-                logits, values = self._forward(obs[idx])
+                with learner_autocast(self.precision, self.device):
+                    logits, values = self._forward(obs[idx])
+                logits, values = logits.float(), values.float()
                 mb = {k: v[idx].to(self.device) for k, v in flat.items()}
                 loss, info = ppo_loss(logits, values, mb["actions"], mb["logprobs"],
                                       mb["values"], mb["advantages"], mb["returns"],

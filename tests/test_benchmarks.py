@@ -90,7 +90,7 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
     bench = _script("throughput")
     out, plot = tmp_path / "throughput.json", tmp_path / "throughput.png"
     res = bench.main(["--tiny", "--quiet", "--atari-games", "1", "2", "--byot-atari-games", "1", "--minatar-games", "1",
-                      "--num-envs-sweep", "--no-eval-on", "--out", str(out), "--plot", str(plot)])
+                      "--num-envs-sweep", "--no-eval-on", "--bf16", "--out", str(out), "--plot", str(plot)])
     assert json.loads(out.read_text())["ratios"] == res["ratios"]
     assert plot.stat().st_size > 10_000
     assert res["cleanrl"]["ours"]["parameters"] == 4_874_931 == res["rllib"]["ours"]["parameters"]
@@ -107,4 +107,11 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
                 "bytes_per_transition"):
         assert key in res["ratios"], key
     assert set(res["ratios"]["byot_vs_cleanrl"]) == {"1"}
+    # --bf16: the same cases under model.precision=bf16, and the recipe with the same autocast
+    assert res["byot"]["atari_bf16"]["1"]["env_steps_per_iteration"] == 4 * 16 * 1
+    assert res["byot"]["minatar_bf16"]["1"]["env_steps_per_iteration"] == 4 * 16 * 1
+    assert res["cleanrl"]["ours_bf16"]["parameters"] == 4_874_931
+    assert set(res["ratios"]["bf16"]) == {"byot_vs_cleanrl", "byot_vs_cleanrl_bf16", "byot_vs_rllib",
+                                          "byot_vs_byot_fp32", "minatar_byot_vs_byot_fp32"}
+    assert set(res["ratios"]["bf16"]["minatar_byot_vs_byot_fp32"]) == {"1"}
     assert res["command"].startswith("python benchmarks/throughput.py --tiny") and res["machine"]

@@ -68,7 +68,8 @@ class Distiller(CentralActor):
         self.device = torch.device(device)
         torch.manual_seed(seed)
         self.model = make_model(cfg, shape)
-        self.core = PolicyDistiller(self.model, cfg.distill, self.device, seed=seed)
+        self.core = PolicyDistiller(self.model, cfg.distill, self.device, seed=seed,
+                                    precision=cfg.model.precision)
 
     # ----------------------------------------------------------------- weights and state
 

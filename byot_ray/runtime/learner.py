@@ -18,7 +18,8 @@ class MultiGameLearner(CentralActor):
         cfg = actor_setup(cfg_dict, torch_threads)
         torch.manual_seed(seed)
         self.model = make_model(cfg, shape)
-        self.core = MultiTaskPPOLearner(self.model, cfg.ppo, cfg.finetune, method, device, seed)
+        self.core = MultiTaskPPOLearner(self.model, cfg.ppo, cfg.finetune, method, device, seed,
+                                        precision=cfg.model.precision)
 
     def weights(self) -> dict[str, torch.Tensor]:
         return state_dict_cpu(self.model)

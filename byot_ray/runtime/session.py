@@ -19,6 +19,7 @@ from pathlib import Path
 import yaml
 
 from byot_ray.config import Config, ConfigError
+from byot_ray.models import native_bf16
 
 
 @dataclass
@@ -187,6 +188,9 @@ class RunSession:
             self.pg, self.plan = reserve_plan(self.plan, cfg.runtime.placement_timeout_s, self.say)
             self.say(f"{cfg.algo} on {len(self.games)} games ({', '.join(self.games)}); "
                      f"plan: {self.plan.describe()}")
+            if cfg.model.precision == "bf16" and not self.plan.distiller.num_gpus and not native_bf16("cpu"):
+                self.plan.notes.append("model.precision=bf16 on a CPU without native bfloat16 (AMX or "
+                                       "AVX512-BF16 on this driver's node): emulated, slower than fp32")
             for note in self.plan.notes:
                 self.say(f"note: {note}")
             self.tracker = Tracker(cfg, run_id=self.state.mlflow_run_id,
