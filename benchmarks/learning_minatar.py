@@ -60,6 +60,8 @@ class Method(NamedTuple):
 # byot_keep_adam is the option SPEC.md asks us to measure beside the paper's
 # fresh-Adam-per-spawn BYOT (each game's teacher keeps its Adam state across phases);
 # byot_nf5 halves the fine-tuning updates per phase (so twice the distillation rounds).
+# byot_bf16 / byot_nd300_bf16: the same with model.precision=bf16 (bf16 autocast in the
+# learners' forward/backward): does the faster arithmetic learn as well?
 # multitask_ppo_sum / pcgrad_sum: the old gradient rule (the summed gradient's norm clipped)
 # beside the default per-game clipping.
 METHOD_SPECS = {
@@ -69,6 +71,9 @@ METHOD_SPECS = {
     "byot_stop_kl": Method("byot", ("distill.steps=1000", "distill.stop_kl=0.002"), "BYOT, KL < 0.002 (<= 1000 steps)", "tab:red"),
     "byot_keep_adam": Method("byot", ("finetune.keep_optimizer_state=true",), "BYOT, teacher Adam kept", "tab:cyan"),
     "byot_nf5": Method("byot", ("finetune.updates=5",), "BYOT, N_F = 5", "tab:olive"),
+    "byot_bf16": Method("byot", ("model.precision=bf16",), "BYOT (paper), bf16 learners", "darkblue"),
+    "byot_nd300_bf16": Method("byot", ("distill.steps=300", "model.precision=bf16"), "BYOT, N_D = 300, bf16 learners",
+                              "saddlebrown"),
     "multitask_ppo": Method("multitask_ppo", (), "multi-task PPO", "tab:orange"),
     "multitask_ppo_sum": Method("multitask_ppo", ("finetune.multigame_clip=sum",), "multi-task PPO, sum clipped", "navajowhite"),
     "pcgrad": Method("pcgrad", (), "PCGrad", "tab:green"),

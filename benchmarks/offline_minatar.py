@@ -128,6 +128,11 @@ def run_student(args, dataset: Path, size: int, seed: int, work: Path) -> dict:
             "dataset_transitions_per_game": ds.meta["transitions_per_game"]}
 
 
+def _pct(x) -> str:
+    """A recovery as a percentage; undefined (an expert that scored 0) as n/a."""
+    return "n/a" if x is None else f"{100 * x:.1f}%"
+
+
 def _mean(xs):
     xs = [x for x in xs if x is not None and math.isfinite(x)]
     return sum(xs) / len(xs) if xs else None
@@ -183,8 +188,9 @@ def reevaluate(unit: dict, episodes: int, work: Path, experts_dir: Path) -> dict
         teacher = load_teacher(str(experts_dir / g / "latest.pt"), g, env_spec(g, settings_for(cfg, g, train=True)),
                                cfg.model.kind)
         expert = expert_evaluation(cfg, g, gid, teacher, 0, episodes, cfg.eval.greedy)
-        out[g] = {"student": student, "expert": expert, "recovery": student["score"] / expert["score"]}
-    out["recovery_mean"] = sum(out[g]["recovery"] for g in games) / len(games)
+        recovery = student["score"] / expert["score"] if expert["score"] > 0 else None  # undefined at 0
+        out[g] = {"student": student, "expert": expert, "recovery": recovery}
+    out["recovery_mean"] = _mean([out[g]["recovery"] for g in games])
     out["episodes"] = episodes
     return out
 
@@ -301,7 +307,7 @@ def main(argv=None) -> dict:
                 cache[key] = {"setting": setting, "result": run_student(args, dataset, size, seed, work)}
                 _save(cache_path, cache)
                 r = cache[key]["result"]
-                print(f"[offline_minatar] {key}: mean recovery {100 * r['recovery_mean']:.1f}% "
+                print(f"[offline_minatar] {key}: mean recovery {_pct(r['recovery_mean'])} "
                       f"({r['wall_s'] / 60:.1f} min)", flush=True)
     reeval_path = work / "reevaluations.json"  # apart from units.json: another run may be writing that
     reevaluations = _load(reeval_path)
@@ -323,8 +329,8 @@ def main(argv=None) -> dict:
     Path(args.out).write_text(json.dumps(summary, indent=1) + "\n")
     plot(summary, Path(args.plot))
     for size, s in summary["by_size"].items():
-        print(f"[offline_minatar] n={int(size):,}: mean recovery {100 * s['mean_recovery']:.1f}% "
-              f"(ENS-based {100 * s['mean_recovery_ens']:.1f}%), {s['games_over_95pct']}/5 games >= 95%, "
+        print(f"[offline_minatar] n={int(size):,}: mean recovery {_pct(s['mean_recovery'])} "
+              f"(ENS-based {_pct(s['mean_recovery_ens'])}), {s['games_over_95pct']}/5 games >= 95%, "
               f"{s['games_over_100pct']}/5 >= 100%, seeds {s['seeds']}")
     return summary
 

@@ -42,14 +42,23 @@ def test_determinism_recording_matches_the_committed_one(tmp_path):
     assert det.compare(committed, now) == []
 
 
-def test_experts_benchmark_trains_through_algo_ppo_experts(tmp_path):
+@pytest.fixture(scope="module")
+def tiny_experts(tmp_path_factory):
+    """Two single-game experts trained by benchmarks/minatar_experts.py at a tiny size."""
+    tmp = tmp_path_factory.mktemp("experts")
+    ref = tmp / "reference.json"
+    out = _script("minatar_experts").main([
+        "--config", str(ROOT / "configs/smoke.yaml"), "--budget", "256", "--games", "breakout", "space_invaders",
+        "--episodes", "4", "--work", str(tmp / "w"), "--reference", str(ref), "--no-progress",
+        "--set", "runtime.num_cpus=2"])
+    return tmp, ref, out
+
+
+def test_experts_benchmark_trains_through_algo_ppo_experts(tiny_experts, tmp_path):
     bench = _script("minatar_experts")
-    ref = tmp_path / "reference.json"
-    out = bench.main(["--config", str(ROOT / "configs/smoke.yaml"), "--budget", "256", "--games", "breakout",
-                      "asterix", "--episodes", "4", "--work", str(tmp_path / "w"),
-                      "--reference", str(ref), "--no-progress", "--set", "runtime.num_cpus=2"])
+    _tmp, ref, out = tiny_experts
     data = json.loads(ref.read_text())
-    assert set(data["expert"]) == {"breakout", "asterix"} and data["expert"] == json.loads(json.dumps(out))
+    assert set(data["expert"]) == {"breakout", "space_invaders"} and data["expert"] == json.loads(json.dumps(out))
     for g, r in out.items():
         assert r["episodes"] == 4 and r["env_steps"] == 256 and r["train_curve"][-1][0] == 256
         ckpt = torch.load(r["checkpoint"], weights_only=True)  # loadable as an offline expert
@@ -60,6 +69,48 @@ def test_experts_benchmark_trains_through_algo_ppo_experts(tmp_path):
     again = bench.main(["--from-run", str(run_dir), "--reference", str(tmp_path / "again.json")])
     assert {g: {k: v for k, v in r.items() if k != "train_s"} for g, r in again.items()} == \
         {g: {k: v for k, v in r.items() if k != "train_s"} for g, r in json.loads(json.dumps(out)).items()}
+
+
+def test_offline_benchmark_distils_the_experts_caches_units_and_reevaluates(tiny_experts, tmp_path):
+    """benchmarks/offline_minatar.py on those experts: a dataset, one student, the recovery
+    equal to its definition on the logged scores; a re-run trains nothing; --reevaluate
+    plays exactly the asked number of games for the student and each expert."""
+    bench = _script("offline_minatar")
+    _tmp, _ref, experts = tiny_experts
+    experts_dir = Path(experts["breakout"]["checkpoint"]).parents[1]
+    config = tmp_path / "tiny.yaml"
+    # whole games long enough that an expert scores (space_invaders), and one that may not (breakout)
+    config.write_text(f"base: {ROOT / 'configs/smoke.yaml'}\ngames: [breakout, space_invaders]\n"
+                      "envs: {minatar: {max_episode_steps: 300}}\neval: {episodes: 8}\n")
+    argv = ["--config", str(config), "--experts-dir", str(experts_dir), "--sizes", "256", "--seeds", "0",
+            "--budget", "512", "--eval-every", "1", "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o.json"),
+            "--plot", str(tmp_path / "o.png"), "runtime.num_cpus=2", "mlflow.report=false"]
+    first = bench.main(argv)
+    unit = json.loads((tmp_path / "w/units.json").read_text())["n256-seed0"]["result"]
+    assert first["by_size"]["256"]["seeds"] == [0] and first["student_budget_transitions_per_game"] == 512
+    assert unit["dataset_transitions_per_game"] >= 256 and unit["iterations"] >= 1
+    assert unit["expert_score"]["space_invaders"] > 0
+    defined = {}
+    for g in ("breakout", "space_invaders"):  # student / expert; undefined where the expert scored 0
+        expert = unit["expert_score"][g]
+        assert unit["recovery"][g] == (pytest.approx(unit["student_score"][g] / expert) if expert else None)
+        if expert:
+            defined[g] = unit["recovery"][g]
+    assert first["mean_recovery"] == pytest.approx(sum(defined.values()) / len(defined))
+    assert first["games_over_100pct"] == sum(v >= 1.0 for v in defined.values())
+    assert json.loads((tmp_path / "o.json").read_text()) == json.loads(json.dumps(first))
+    assert (tmp_path / "o.png").stat().st_size > 10_000
+    again = bench.main(argv)  # cached: the same student, not a new run
+    assert json.loads((tmp_path / "w/units.json").read_text())["n256-seed0"]["result"]["mlflow_run_id"] == \
+        unit["mlflow_run_id"]
+    assert again["by_size"]["256"]["mean_recovery"] == first["by_size"]["256"]["mean_recovery"]
+    re = bench.main(["--from-cache", "--reevaluate", "6"] + argv)["by_size"]["256"]["reevaluated"]
+    assert re["episodes"] == 6 and re["seeds"] == [0]
+    done = json.loads((tmp_path / "w/reevaluations.json").read_text())["n256-seed0"]
+    assert done["space_invaders"]["expert"]["score"] > 0
+    for g in ("space_invaders",):
+        assert done[g]["student"]["episodes"] == done[g]["expert"]["episodes"] == 6
+        assert done[g]["recovery"] == pytest.approx(done[g]["student"]["score"] / done[g]["expert"]["score"])
 
 
 def test_runtime_benchmark_runs_tiny(tmp_path):
