@@ -1,5 +1,5 @@
 # Online BYOT on Atari-40: the paper's Table I (hyperparameters) and Table III (wrappers).
-# Our reading where the paper is ambiguous (see ../shared/SPEC.md and docs/configs.md):
+# Our reading where the paper is ambiguous (see ../shared/SPEC.md and docs/reading.md):
 # * "Fine-tuning steps 100" = 100 PPO updates per fine-tuning phase (N_F). One update is a
 #   rollout of 128 steps on each of 128 envs, so one iteration is 1,638,400 env steps per
 #   game and the 2e8 budget is ~122 iterations. (Table I's "n-iterations 2e6" cannot be
@@ -53,6 +53,8 @@ envs:
 model:
   kind: nature_cnn                  # paper Fig. 6 left, ~4.88M parameters
   game_conditioning: false
+  precision: fp32                   # the paper's; bf16: autocast in the learners (1.4x an iteration
+                                    # on an AMX CPU, README "bf16"; learning checked on MinAtar, 1 seed)
 ppo:
   horizon: 128
   epochs: 4
