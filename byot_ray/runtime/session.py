@@ -88,13 +88,11 @@ def check_resumed_config(run_dir: Path, config: dict, force: bool) -> None:
     """Refuse to continue a run whose saved config differs from ``config`` in a key that
     changes results (naming the keys), unless ``force``."""
     from byot_ray.config import flatten
+    from byot_ray.runtime.tracking import public_config
 
     saved_path = run_dir / "config.yaml"
     if not saved_path.exists():
         return
-    from byot_ray.config import Config
-    from byot_ray.runtime.tracking import public_config
-
     saved, now = flatten(yaml.safe_load(saved_path.read_text()) or {}), flatten(config)
     # a key the run's byot_ray did not have yet, now at its default, is not a change: the
     # option did not exist, so the run had its default behaviour (checked by the tests of
