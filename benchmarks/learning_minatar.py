@@ -378,6 +378,42 @@ def diagnostics(entries: list[dict], games: list[str], expert: dict, random: dic
     return out
 
 
+def training_vs_experts(entries: list[dict], expert_entries: list[dict], games: list[str],
+                        random: dict[str, float], last: int = 3) -> dict:
+    """Where a method's score is lost: its acting policy during training against the
+    experts' at the same steps, both measured the same way.
+
+    ``train/return/<game>`` of every method is the mean return of the last finished
+    training episodes (stochastic policy, training envs): BYOT's is its teachers' (each
+    fine-tuned from the student for one phase), multi-task PPO's and PCGrad's is the shared
+    network's, the experts' is the expert's. Each is averaged over the last ``last`` logged
+    steps and the seeds (one logged step is 16 episodes: noisy). ``train_ens`` puts it on
+    the experts' training scale, (train - random) / (expert train - random): below 1 the
+    method's policy already trains behind the experts, so the loss is in the learning, not
+    in the distillation (whose part is ``distill_kl``, BYOT's KL left after distilling).
+    """
+    def late(es: list[dict], key: str) -> float:
+        vals = []
+        for e in es:
+            pts = sorted(e["history"].get(key, []))[-last:]
+            if not pts:
+                return math.nan
+            vals.append(_mean(v for _, v in pts))
+        return _mean(vals)
+
+    out = {}
+    for g in games:
+        mine, theirs = late(entries, f"train/return/{g}"), late(expert_entries, f"train/return/{g}")
+        row = {"train_return": _finite(mine), "expert_train_return": _finite(theirs)}
+        denom = theirs - random[g]
+        row["train_ens"] = _finite((mine - random[g]) / denom) if denom > 0 else None
+        kl = late(entries, f"distill/kl/{g}")
+        if math.isfinite(kl):
+            row["distill_kl"] = kl
+        out[g] = row
+    return out
+
+
 def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
     from byot_ray.metrics import aggregate
     from byot_ray.references import minatar_reference_scores
@@ -457,6 +493,13 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
             for m, spec in METHOD_SPECS.items() if spec.algo in ("byot", "centroid") and m in done}
     if diag:
         out["diagnostics"] = diag
+    if "ppo_experts" in done:
+        experts = [entries[_key("ppo_experts", s)] for s in done["ppo_experts"]]
+        out["training_vs_experts"] = {
+            "last_logged_steps": 3,
+            "notes": " ".join(training_vs_experts.__doc__.split()),
+            "methods": {m: training_vs_experts([entries[_key(m, s)] for s in seeds], experts, games, random)
+                        for m, seeds in done.items() if m != "ppo_experts"}}
     return out
 
 
@@ -549,6 +592,28 @@ def markdown_table(summary: dict) -> str:
                      + f" | {r['wall_s'] / 60:.1f} min |")
     lines.append("| random (stored reference) | 0% | 0% | 0% | "
                  + " | ".join(f"{summary['random_scores'][g]:.2f}" for g in games) + " | |")
+    return "\n".join(lines)
+
+
+def training_table(summary: dict) -> str:
+    """Per game: the experts' training return, each method's (and its training ENS), and
+    BYOT's KL left after distilling: is the score lost in learning or in distillation?"""
+    tv = summary.get("training_vs_experts")
+    if not tv:
+        return ""
+    games, methods = summary["games"], tv["methods"]
+    first = next(iter(methods.values()), {})
+    lines = ["| game | experts' training return | " + " | ".join(
+                 f"{METHOD_SPECS[m].label}: training return (ENS)" for m in methods) + " |",
+             "|---" * (2 + len(methods)) + "|"]
+    for g in games:
+        cells = []
+        for m, rows in methods.items():
+            r = rows[g]
+            kl = f", KL {r['distill_kl']:.4f}" if "distill_kl" in r else ""
+            ens = "n/a" if r["train_ens"] is None else f"{100 * r['train_ens']:.0f}%"
+            cells.append(f"{r['train_return']:.2f} ({ens}{kl})")
+        lines.append(f"| {g} | {first[g]['expert_train_return']:.2f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -647,6 +712,8 @@ def main(argv: list[str] | None = None) -> dict:
         write_report(cache, args, Path(args.report))
     if args.markdown:
         print("\n" + markdown_table(summary))
+        if summary.get("training_vs_experts"):
+            print("\n" + training_table(summary))
     print(f"[learning_minatar] wrote {_path(args.out)} and {_path(args.plot)}"
           + ("" if summary["complete"] else " (incomplete: some (method, seed) pairs are missing)"))
     return summary

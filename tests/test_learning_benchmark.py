@@ -58,6 +58,8 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     if data["expert_reference"] == "same_run":  # experts against themselves
         for g in set(games) - set(data["expert_reference_fallback_games"]):
             assert data["methods"]["ppo_experts"]["per_game_ens"][g] == pytest.approx(1.0)
+    assert set(data["training_vs_experts"]["methods"]) == {"byot"}
+    assert set(data["training_vs_experts"]["methods"]["byot"]) == set(games)
     kl = data["diagnostics"]["byot"]["kl"]
     assert kl["steps"] == [256, 512] and len(kl["before_mean"]) == len(kl["after_mean"]) == 2
 
@@ -140,3 +142,23 @@ def test_variant_is_its_algo_plus_its_overrides(tmp_path):
     nf5 = load_config(ROOT / "configs/minatar5.yaml", bench.overrides(args, "byot_nf5", 0, tmp_path))
     full = load_config(ROOT / "configs/minatar5.yaml", bench.overrides(args, "byot", 0, tmp_path))
     assert nf5.finetune.updates == 5 and steps_per_iteration(nf5) * 2 == steps_per_iteration(full)
+
+
+def test_training_vs_experts_known_answer():
+    """The last 3 logged training returns, averaged per seed then over seeds, on the
+    experts' training scale; BYOT's KL left after distilling beside it."""
+    bench = _load_script()
+    hist = lambda *vals: [[256 * (i + 1), v] for i, v in enumerate(vals)]  # noqa: E731
+    byot = [{"history": {"train/return/g": hist(0.0, 3.0, 3.0, 3.0), "distill/kl/g": hist(9.0, 0.02, 0.02, 0.02)}},
+            {"history": {"train/return/g": hist(0.0, 5.0, 5.0, 5.0), "distill/kl/g": hist(9.0, 0.04, 0.04, 0.04)}}]
+    mt = [{"history": {"train/return/g": hist(7.0, 1.0, 2.0, 3.0)}}]
+    experts = [{"history": {"train/return/g": hist(0.0, 9.0, 9.0, 9.0)}},
+               {"history": {"train/return/g": hist(0.0, 11.0, 11.0, 11.0)}}]
+    rows = bench.training_vs_experts(byot, experts, ["g"], {"g": 2.0})["g"]
+    assert rows["train_return"] == pytest.approx(4.0) and rows["expert_train_return"] == pytest.approx(10.0)
+    assert rows["train_ens"] == pytest.approx((4.0 - 2.0) / (10.0 - 2.0))
+    assert rows["distill_kl"] == pytest.approx(0.03)
+    rows = bench.training_vs_experts(mt, experts, ["g"], {"g": 2.0})["g"]  # the first step (7.0) is not late
+    assert rows["train_return"] == pytest.approx(2.0) and "distill_kl" not in rows
+    rows = bench.training_vs_experts(mt, experts, ["g"], {"g": 12.0})["g"]  # experts not above random
+    assert rows["train_ens"] is None
