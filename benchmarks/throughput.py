@@ -35,6 +35,11 @@ each case in a fresh child process, so its threads and peak memory are its own):
 for 1 Atari game and the MinAtar games, and the CleanRL loop with the same autocast, so
 ``ratios.bf16`` has byot bf16 over the fp32 recipe and like for like over the bf16 recipe.
 
+``--fused-adam`` adds ``model.fused_adam=true`` (the learners' Adam as torch's fused kernel)
+the same way (with ``--bf16``, also both at once), and the CleanRL loop with ``fused=True``:
+``ratios.fused_adam`` / ``ratios.bf16_fused`` compare them against the recipe as CleanRL
+writes it (default Adam) and like for like.
+
 ``ratios``: ``byot_vs_cleanrl`` (full iteration over the same-network CleanRL loop, per
 number of games), ``byot_vs_rllib``, ``rollout_vs_limit`` (byot's rollout steps/s over the
 env + inference limit), ``ray_layer_share`` (spawn, shipping and waiting as a share of an
@@ -204,7 +209,8 @@ def case_cleanrl(p: dict) -> dict:
         model = our_network(p["game"], p["device"])
         params = count_parameters(model)
         agent = _OurNet(model)
-    opt = torch.optim.Adam(agent.parameters(), lr=2.5e-4, eps=1e-5)
+    opt = torch.optim.Adam(agent.parameters(), lr=2.5e-4, eps=1e-5,
+                           **({"fused": True} if p.get("fused_adam") else {}))
     # precision "bf16": the update's forward in bf16 autocast, exactly as byot_ray's
     # model.precision=bf16 does (acting and the loss stay float32)
     autocast = torch.autocast(device_type=device.type, dtype=torch.bfloat16,
@@ -281,6 +287,7 @@ def case_cleanrl(p: dict) -> dict:
     steps = p["updates"] * batch
     total = sum(batch / s for s in per_update)
     return {"env_steps_per_s": steps / total, "repeats": per_update, "parameters": params,
+            "precision": p.get("precision", "fp32"), "fused_adam": bool(opt.param_groups[0].get("fused")),
             "split_s": split, "peak_rss_mb": peak_rss_mb(), "finished_at": time.time(),
             "started_at": time.time() - total}
 
@@ -504,10 +511,11 @@ def measure(args) -> dict:
             say(f"cleanrl: {net} network")
             res["cleanrl"][net] = run_child("cleanrl", dict(base, net=net, threads=n_cores,
                                                             updates=size["cleanrl_updates"]))
-        if args.bf16:
-            say("cleanrl: ours network, bf16 autocast in the update")
-            res["cleanrl"]["ours_bf16"] = run_child("cleanrl", dict(base, net="ours", threads=n_cores, precision="bf16",
-                                                                    updates=size["cleanrl_updates"]))
+        for name, (precision, fused) in variants(args).items():
+            say(f"cleanrl: ours network, {name}")
+            res["cleanrl"][f"ours_{name}"] = run_child("cleanrl", dict(
+                base, net="ours", threads=n_cores, precision=precision, fused_adam=fused,
+                updates=size["cleanrl_updates"]))
         res["cleanrl"]["side_by_side"] = {}
         for n in args.atari_games:
             if n == 1:
@@ -540,11 +548,11 @@ def measure(args) -> dict:
             res["byot"]["atari"][str(n)] = run_child("byot", dict(
                 config="configs/atari40.yaml", games=list(ATARI_GAMES[:n]), iterations=iters,
                 overrides=size["atari_overrides"] + eval_off + dev))
-        if args.bf16:
-            say("byot: 1 Atari game, model.precision=bf16")
-            res["byot"]["atari_bf16"] = {"1": run_child("byot", dict(
+        for name, (precision, fused) in variants(args).items():
+            say(f"byot: 1 Atari game, {name}")
+            res["byot"][f"atari_{name}"] = {"1": run_child("byot", dict(
                 config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
-                overrides=size["atari_overrides"] + eval_off + dev + ["model.precision=bf16"]))}
+                overrides=size["atari_overrides"] + eval_off + dev + variant_overrides(precision, fused)))}
         if args.one_thread_baseline:  # the plan before teachers' threads followed the phase
             say("byot: 1 Atari game, runtime.torch_threads=1")
             res["byot"]["atari_one_thread"] = {"1": run_child("byot", dict(
@@ -566,13 +574,29 @@ def measure(args) -> dict:
             res["byot"]["minatar"][str(n)] = run_child("byot", dict(
                 config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
                 overrides=size["minatar_overrides"] + eval_off + dev))
-            if args.bf16:
-                say(f"byot: {n} MinAtar game(s), model.precision=bf16")
-                res["byot"].setdefault("minatar_bf16", {})[str(n)] = run_child("byot", dict(
+            for name, (precision, fused) in variants(args).items():
+                say(f"byot: {n} MinAtar game(s), {name}")
+                res["byot"].setdefault(f"minatar_{name}", {})[str(n)] = run_child("byot", dict(
                     config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
-                    overrides=size["minatar_overrides"] + eval_off + dev + ["model.precision=bf16"]))
+                    overrides=size["minatar_overrides"] + eval_off + dev + variant_overrides(precision, fused)))
     res["ratios"] = ratios(res)
     return res
+
+
+def variants(args: argparse.Namespace) -> dict[str, tuple[str, bool]]:
+    """The learner variants measured beside the defaults: name -> (model.precision, model.fused_adam)."""
+    out = {}
+    if args.bf16:
+        out["bf16"] = ("bf16", False)
+    if args.fused_adam:
+        out["fused"] = ("fp32", True)
+        if args.bf16:
+            out["bf16_fused"] = ("bf16", True)
+    return out
+
+
+def variant_overrides(precision: str, fused: bool) -> list[str]:
+    return [f"model.precision={precision}"] + (["model.fused_adam=true"] if fused else [])
 
 
 def _ppo():
@@ -602,18 +626,23 @@ def ratios(res: dict) -> dict:
             out["byot_vs_rllib_catalog_network"] = byot["1"]["iteration_env_steps_per_s"] / res["rllib"]["catalog"]["env_steps_per_s"]
     if "1" in byot and res.get("limit"):
         out["rollout_vs_limit"] = byot["1"]["rollout_env_steps_per_s_per_game"] / res["limit"]["env_inference"]["env_steps_per_s"]
-    bf16 = res.get("byot", {}).get("atari_bf16", {}).get("1")
-    if bf16:  # model.precision=bf16 against the fp32 recipe, and like for like
-        it = bf16["iteration_env_steps_per_s"]
-        out["bf16"] = {k: v for k, v in {
+    for name in ("bf16", "fused", "bf16_fused"):  # each variant against the recipe as CleanRL
+        # writes it (fp32, default Adam), like for like (the recipe with the same change), and
+        # against byot's defaults
+        var = res.get("byot", {}).get(f"atari_{name}", {}).get("1")
+        if not var:
+            continue
+        it = var["iteration_env_steps_per_s"]
+        key = "fused_adam" if name == "fused" else name
+        out[key] = {k: v for k, v in {
             "byot_vs_cleanrl": it / peer["ours"]["env_steps_per_s"] if peer.get("ours") else None,
-            "byot_vs_cleanrl_bf16": it / peer["ours_bf16"]["env_steps_per_s"] if peer.get("ours_bf16") else None,
+            f"byot_vs_cleanrl_{name}": it / peer[f"ours_{name}"]["env_steps_per_s"] if peer.get(f"ours_{name}") else None,
             "byot_vs_rllib": it / res["rllib"]["ours"]["env_steps_per_s"] if res.get("rllib") else None,
             "byot_vs_byot_fp32": it / byot["1"]["iteration_env_steps_per_s"] if "1" in byot else None,
         }.items() if v is not None}
-        mm, mb = res["byot"].get("minatar", {}), res["byot"].get("minatar_bf16", {})
-        out["bf16"]["minatar_byot_vs_byot_fp32"] = {
-            n: mb[n]["iteration_env_steps_per_s"] / mm[n]["iteration_env_steps_per_s"] for n in mb if n in mm}
+        mm, mv = res["byot"].get("minatar", {}), res["byot"].get(f"minatar_{name}", {})
+        out[key]["minatar_byot_vs_byot_fp32"] = {
+            n: mv[n]["iteration_env_steps_per_s"] / mm[n]["iteration_env_steps_per_s"] for n in mv if n in mm}
     if "1" in byot:
         out["ray_layer_share"] = byot["1"]["ray_layer_share"]
         out["ray_layer_share_at_nf100"] = byot["1"]["ray_layer_share_at_nf100"]
@@ -690,6 +719,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--bf16", action="store_true",
                    help="also model.precision=bf16 (1 Atari game, the MinAtar games) and the CleanRL "
                         "loop with the same bf16 autocast, beside the fp32 figures")
+    p.add_argument("--fused-adam", action="store_true",
+                   help="also model.fused_adam=true (with --bf16, also both), and the CleanRL loop "
+                        "with torch's fused Adam, beside the default figures")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--tiny", action="store_true", help="every path at a check-it-runs size")
     p.add_argument("--out", default=str(RESULTS))

@@ -83,6 +83,10 @@ class ModelConfig:
     # (2-3x faster updates where the CPU has AMX / AVX512-BF16 or on a GPU; weights,
     # optimiser, losses, acting and relabelling stay float32). Changes results.
     precision: Literal["fp32", "bf16"] = "fp32"
+    # the learners' Adam as one fused kernel per step (torch's ``fused=True``): the same update
+    # rule, rounded differently (not bit-identical to the default), measured 1.6x faster
+    # distillation steps and 1.13x faster PPO updates on 2 CPU cores. Changes results.
+    fused_adam: bool = False
 
 
 @dataclass

@@ -18,7 +18,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from byot_ray.config import DistillConfig
-from byot_ray.models import learner_autocast
+from byot_ray.models import learner_autocast, make_adam
 
 # --------------------------------------------------------------------------- pure functions
 
@@ -110,12 +110,12 @@ class PolicyDistiller:
     ``distill.steps`` gradient steps or ``distill.epochs`` passes over B (``DistillConfig``)."""
 
     def __init__(self, model: nn.Module, cfg: DistillConfig, device: str | torch.device = "cpu",
-                 seed: int = 0, precision: str = "fp32"):
+                 seed: int = 0, precision: str = "fp32", fused_adam: bool = False):
         self.model = model.to(device)
         self.cfg = cfg
         self.precision = precision  # model.precision: of the steps' forward/backward; measure() is fp32
         self.device = torch.device(device)
-        self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+        self.optimizer = make_adam(model.parameters(), cfg.lr, cfg.adam_eps, fused_adam)
         self.generator = torch.Generator().manual_seed(seed)
 
     def _minibatch(self, data: list[GameData], idx: list[torch.Tensor]):

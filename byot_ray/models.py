@@ -70,6 +70,12 @@ def learner_autocast(precision: str, device: torch.device | str):
     return torch.autocast(device_type=device_type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def make_adam(params, lr: float, eps: float, fused: bool = False) -> torch.optim.Adam:
+    """A learner's Adam; ``fused`` (``model.fused_adam``) updates all parameters in one fused
+    kernel instead of torch's default multi-tensor loop: the same rule, other rounding."""
+    return torch.optim.Adam(params, lr=lr, eps=eps, **({"fused": True} if fused else {}))
+
+
 def native_bf16(device: torch.device | str = "cpu") -> bool:
     """Whether ``device`` runs bfloat16 natively (a CPU without it emulates it, slower than fp32)."""
     device = torch.device(device)

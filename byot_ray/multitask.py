@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 
 from byot_ray.config import FinetuneConfig, PPOConfig
-from byot_ray.models import learner_autocast
+from byot_ray.models import learner_autocast, make_adam
 from byot_ray.ppo import ppo_loss
 
 # --------------------------------------------------------------------------- pure functions
@@ -91,14 +91,15 @@ class MultiTaskPPOLearner:
     """PPO epochs over all games' rollouts at once; ``method`` is "sum" or "pcgrad"."""
 
     def __init__(self, model: nn.Module, ppo: PPOConfig, finetune: FinetuneConfig, method: str,
-                 device: str | torch.device = "cpu", seed: int = 0, precision: str = "fp32"):
+                 device: str | torch.device = "cpu", seed: int = 0, precision: str = "fp32",
+                 fused_adam: bool = False):
         if method not in ("sum", "pcgrad"):
             raise ValueError(f"method: expected 'sum' or 'pcgrad', got {method!r}")
         self.model = model.to(device)
         self.ppo, self.cfg, self.method = ppo, finetune, method
         self.precision = precision  # model.precision: of the forward/backward only
         self.device = torch.device(device)
-        self.optimizer = torch.optim.Adam(model.parameters(), lr=finetune.lr, eps=finetune.adam_eps)
+        self.optimizer = make_adam(model.parameters(), finetune.lr, finetune.adam_eps, fused_adam)
         self.generator = torch.Generator().manual_seed(seed)
         self.params = [p for p in model.parameters() if p.requires_grad]
 

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from byot_ray.batch import FinalBatch
 from byot_ray.config import FinetuneConfig, PPOConfig
 from byot_ray.envs import VecEnv
-from byot_ray.models import learner_autocast
+from byot_ray.models import learner_autocast, make_adam
 
 # --------------------------------------------------------------------------- pure functions
 
@@ -123,9 +123,10 @@ class PPOFineTuner:
 
     def __init__(self, model: nn.Module, env: VecEnv, ppo: PPOConfig, finetune: FinetuneConfig,
                  game: str, game_id: int, device: str | torch.device = "cpu", seed: int = 0,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", fused_adam: bool = False):
         self.model = model.to(device)
         self.precision = precision  # model.precision: of the update's forward/backward only
+        self.fused_adam = fused_adam  # model.fused_adam
         self.env = env
         self.ppo = ppo
         self.cfg = finetune
@@ -142,7 +143,7 @@ class PPOFineTuner:
         self.game_ids = torch.full((env.num_envs,), game_id, dtype=torch.long, device=self.device)
 
     def _new_optimizer(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr, eps=self.cfg.adam_eps)
+        return make_adam(self.model.parameters(), self.cfg.lr, self.cfg.adam_eps, self.fused_adam)
 
     def load_student(self, state_dict: dict[str, torch.Tensor]) -> None:
         """Spawn: theta_i <- theta_hat. A fresh Adam unless finetune.keep_optimizer_state."""

@@ -55,6 +55,8 @@ model:
   game_conditioning: false
   precision: fp32                   # the paper's; bf16: autocast in the learners (1.4x an iteration
                                     # on an AMX CPU, README "bf16"; learning checked on MinAtar, 1 seed)
+  fused_adam: false                 # torch's default Adam; true: one fused kernel per step (faster,
+                                    # other rounding; README "fused Adam")
 ppo:
   horizon: 128
   epochs: 4

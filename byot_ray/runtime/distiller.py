@@ -69,7 +69,7 @@ class Distiller(CentralActor):
         torch.manual_seed(seed)
         self.model = make_model(cfg, shape)
         self.core = PolicyDistiller(self.model, cfg.distill, self.device, seed=seed,
-                                    precision=cfg.model.precision)
+                                    precision=cfg.model.precision, fused_adam=cfg.model.fused_adam)
 
     # ----------------------------------------------------------------- weights and state
 

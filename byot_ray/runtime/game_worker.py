@@ -34,7 +34,8 @@ class GameWorker:
         torch.manual_seed(seed)
         model = make_model(cfg, shape)
         self.finetuner = PPOFineTuner(model, self.env, cfg.ppo, cfg.finetune, game, game_id,
-                                      device=device, seed=seed, precision=cfg.model.precision)
+                                      device=device, seed=seed, precision=cfg.model.precision,
+                                      fused_adam=cfg.model.fused_adam)
 
     def weights(self) -> dict[str, torch.Tensor]:
         """The network's parameters now (after the last phase)."""
