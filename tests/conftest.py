@@ -13,3 +13,22 @@ os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 def minatar_settings():
     from byot_ray.config import MinAtarSettings
     return MinAtarSettings()
+
+
+@pytest.fixture
+def tiny_finetuner():
+    """``make(seed=0, **learner_kw)``: a PPOFineTuner on MinAtar breakout (8 envs, horizon
+    16, 2 updates of 4 minibatches); ``learner_kw`` (e.g. ``precision``, ``fused_adam``)
+    reaches the learner as given, nothing when omitted."""
+    def make(seed: int = 0, **learner_kw):
+        from byot_ray.config import FinetuneConfig, MinAtarSettings, PPOConfig
+        from byot_ray.envs import make_vec_env
+        from byot_ray.models import build_model
+        from byot_ray.ppo import PPOFineTuner
+
+        env = make_vec_env("breakout", 8, MinAtarSettings(), seed=seed)
+        torch.manual_seed(seed)
+        model = build_model("minatar_cnn", env.spec.obs_shape, env.spec.num_actions)
+        return PPOFineTuner(model, env, PPOConfig(horizon=16, minibatches=4),
+                            FinetuneConfig(updates=2, buffer_rollouts=1), "breakout", 0, seed=seed, **learner_kw)
+    return make

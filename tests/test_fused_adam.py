@@ -16,10 +16,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from byot_ray.config import ConfigError, FinetuneConfig, MinAtarSettings, PPOConfig, load_config, to_dict
-from byot_ray.envs import make_vec_env
-from byot_ray.models import build_model, make_adam
-from byot_ray.ppo import PPOFineTuner
+from byot_ray.config import ConfigError, load_config, to_dict
+from byot_ray.models import make_adam
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -48,18 +46,9 @@ def test_one_fused_step_is_adams_rule():
         assert torch.allclose(w.detach().double(), expected, atol=1e-6, rtol=0), (fused, w, expected)
 
 
-def _finetuner(fused_adam: bool | None, seed: int = 0) -> PPOFineTuner:
-    env = make_vec_env("breakout", 8, MinAtarSettings(), seed=seed)
-    torch.manual_seed(seed)
-    model = build_model("minatar_cnn", env.spec.obs_shape, env.spec.num_actions)
-    kw = {} if fused_adam is None else {"fused_adam": fused_adam}
-    return PPOFineTuner(model, env, PPOConfig(horizon=16, minibatches=4), FinetuneConfig(updates=2, buffer_rollouts=1),
-                        "breakout", 0, seed=seed, **kw)
-
-
-def test_off_is_bit_identical_to_the_default_and_on_is_reproducible():
+def test_off_is_bit_identical_to_the_default_and_on_is_reproducible(tiny_finetuner):
     def trained(fused_adam):
-        tuner = _finetuner(fused_adam)
+        tuner = tiny_finetuner(**({} if fused_adam is None else {"fused_adam": fused_adam}))
         tuner.run()
         return [p.detach().clone() for p in tuner.model.parameters()]
 
@@ -70,7 +59,7 @@ def test_off_is_bit_identical_to_the_default_and_on_is_reproducible():
     assert max(float((a - b).abs().max()) for a, b in zip(off, on_a)) < 1e-3
 
 
-def test_the_run_config_reaches_every_learner_and_the_state_round_trips():
+def test_the_run_config_reaches_every_learner_and_the_state_round_trips(tiny_finetuner):
     from byot_ray.runtime.common import ModelShape
     from byot_ray.runtime.distiller import Distiller
     from byot_ray.runtime.learner import MultiGameLearner
@@ -89,7 +78,7 @@ def test_the_run_config_reaches_every_learner_and_the_state_round_trips():
         assert _fused(MultiGameLearner(to_dict(cfg), shape, 0, method="pcgrad").core.optimizer) == flag
 
     # a fused optimiser with state saves and loads as checkpoints do (weights_only=True)
-    tuner = _finetuner(True)
+    tuner = tiny_finetuner(fused_adam=True)
     tuner.run()
     buf = io.BytesIO()
     torch.save(tuner.optimizer.state_dict(), buf)

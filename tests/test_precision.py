@@ -15,12 +15,12 @@ import pytest
 import torch
 import torch.nn as nn
 
-from byot_ray.config import ConfigError, DistillConfig, FinetuneConfig, MinAtarSettings, PPOConfig, load_config
+from byot_ray.config import ConfigError, DistillConfig, MinAtarSettings, load_config
 from byot_ray.distill import GameData, PolicyDistiller
 from byot_ray.envs import make_vec_env
 from byot_ray.models import build_model, learner_autocast
 from byot_ray.multitask import GameRollout, MultiTaskPPOLearner
-from byot_ray.ppo import PPOFineTuner, compute_gae
+from byot_ray.ppo import compute_gae
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -38,23 +38,14 @@ class DtypeLog:
         self.seen.setdefault(self.phase, set()).add(out.dtype)
 
 
-def _finetuner(precision: str | None, seed: int = 0) -> PPOFineTuner:
-    env = make_vec_env("breakout", 8, MinAtarSettings(), seed=seed)
-    torch.manual_seed(seed)
-    model = build_model("minatar_cnn", env.spec.obs_shape, env.spec.num_actions)
-    kw = {} if precision is None else {"precision": precision}
-    return PPOFineTuner(model, env, PPOConfig(horizon=16, minibatches=4), FinetuneConfig(updates=2, buffer_rollouts=1),
-                        "breakout", 0, seed=seed, **kw)
-
-
 def _float32_state(model: nn.Module, optimizer: torch.optim.Optimizer) -> None:
     assert {p.dtype for p in model.parameters()} == {torch.float32}
     assert {p.grad.dtype for p in model.parameters() if p.grad is not None} == {torch.float32}
     assert {v.dtype for s in optimizer.state.values() for k, v in s.items() if k != "step"} == {torch.float32}
 
 
-def test_bf16_ppo_update_runs_the_learner_in_bf16_and_acting_in_fp32():
-    tuner = _finetuner("bf16")
+def test_bf16_ppo_update_runs_the_learner_in_bf16_and_acting_in_fp32(tiny_finetuner):
+    tuner = tiny_finetuner(precision="bf16")
     log = DtypeLog(tuner.model)
     log.phase = "rollout"
     rollout = tuner.collect_rollout()
@@ -68,9 +59,9 @@ def test_bf16_ppo_update_runs_the_learner_in_bf16_and_acting_in_fp32():
     _float32_state(tuner.model, tuner.optimizer)
 
 
-def test_fp32_is_bit_identical_to_the_default_and_bf16_is_reproducible():
+def test_fp32_is_bit_identical_to_the_default_and_bf16_is_reproducible(tiny_finetuner):
     def trained(precision):
-        tuner = _finetuner(precision)
+        tuner = tiny_finetuner(**({} if precision is None else {"precision": precision}))
         tuner.run()
         return [p.detach().clone() for p in tuner.model.parameters()]
 
@@ -80,8 +71,8 @@ def test_fp32_is_bit_identical_to_the_default_and_bf16_is_reproducible():
     assert not all(torch.equal(a, b) for a, b in zip(fp32, bf16_a))  # it did change the arithmetic
 
 
-def test_bf16_multitask_update_and_distillation_steps_are_bf16_their_measures_fp32():
-    tuner = _finetuner("fp32")
+def test_bf16_multitask_update_and_distillation_steps_are_bf16_their_measures_fp32(tiny_finetuner):
+    tuner = tiny_finetuner(precision="fp32")
     r = tuner.collect_rollout()
     adv, ret = compute_gae(r.rewards, r.values, r.last_value, r.terminated, r.truncated, 0.99, 0.95)
     rollouts = [GameRollout(g, r.obs.flatten(0, 1), r.actions.flatten(), r.logprobs.flatten(),
