@@ -35,10 +35,14 @@ each case in a fresh child process, so its threads and peak memory are its own):
 for 1 Atari game and the MinAtar games, and the CleanRL loop with the same autocast, so
 ``ratios.bf16`` has byot bf16 over the fp32 recipe and like for like over the bf16 recipe.
 
-``--fused-adam`` adds ``model.fused_adam=true`` (the learners' Adam as torch's fused kernel)
-the same way (with ``--bf16``, also both at once), and the CleanRL loop with ``fused=True``:
-``ratios.fused_adam`` / ``ratios.bf16_fused`` compare them against the recipe as CleanRL
-writes it (default Adam) and like for like.
+``--variants`` measures other learner settings the same way, each a name of ``_``-joined
+parts: ``bf16`` (``model.precision=bf16``), ``fused`` (``model.fused_adam=true``: torch's
+fused Adam), ``compile`` (``model.compile=true``: torch.compile of the updates' forward);
+e.g. ``--variants fused fused_compile bf16_fused_compile``. Each runs for 1 Atari game and
+the MinAtar games, beside the CleanRL loop with the same change (its update's forward
+autocast / its Adam fused / its update's forward compiled), and ``ratios.<name>`` compares
+it with the recipe as CleanRL writes it (fp32, default Adam, eager), like for like, and
+with byot's defaults. ``--bf16`` is ``--variants bf16``.
 
 ``ratios``: ``byot_vs_cleanrl`` (full iteration over the same-network CleanRL loop, per
 number of games), ``byot_vs_rllib``, ``rollout_vs_limit`` (byot's rollout steps/s over the
@@ -211,6 +215,11 @@ def case_cleanrl(p: dict) -> dict:
         agent = _OurNet(model)
     opt = torch.optim.Adam(agent.parameters(), lr=2.5e-4, eps=1e-5,
                            **({"fused": True} if p.get("fused_adam") else {}))
+    # compile: the update's forward through torch.compile, as byot_ray's model.compile does
+    # (acting stays eager)
+    learner = agent
+    if p.get("compile"):
+        learner = _OurNet(torch.compile(model)) if p["net"] != "cleanrl" else torch.compile(agent)
     # precision "bf16": the update's forward in bf16 autocast, exactly as byot_ray's
     # model.precision=bf16 does (acting and the loss stay float32)
     autocast = torch.autocast(device_type=device.type, dtype=torch.bfloat16,
@@ -266,7 +275,7 @@ def case_cleanrl(p: dict) -> dict:
             for s in range(0, batch, mb):
                 i = idx[s:s + mb]
                 with autocast:
-                    logits, new_v = agent(b_obs[i])
+                    logits, new_v = learner(b_obs[i])
                 logits, new_v = logits.float(), new_v.float()
                 dist = torch.distributions.Categorical(logits=logits)
                 logratio = dist.log_prob(b_act[i]) - b_logp[i]
@@ -288,6 +297,7 @@ def case_cleanrl(p: dict) -> dict:
     total = sum(batch / s for s in per_update)
     return {"env_steps_per_s": steps / total, "repeats": per_update, "parameters": params,
             "precision": p.get("precision", "fp32"), "fused_adam": bool(opt.param_groups[0].get("fused")),
+            "compile": learner is not agent,
             "split_s": split, "peak_rss_mb": peak_rss_mb(), "finished_at": time.time(),
             "started_at": time.time() - total}
 
@@ -511,11 +521,10 @@ def measure(args) -> dict:
             say(f"cleanrl: {net} network")
             res["cleanrl"][net] = run_child("cleanrl", dict(base, net=net, threads=n_cores,
                                                             updates=size["cleanrl_updates"]))
-        for name, (precision, fused) in variants(args).items():
+        for name, v in variants(args).items():
             say(f"cleanrl: ours network, {name}")
             res["cleanrl"][f"ours_{name}"] = run_child("cleanrl", dict(
-                base, net="ours", threads=n_cores, precision=precision, fused_adam=fused,
-                updates=size["cleanrl_updates"]))
+                base, net="ours", threads=n_cores, updates=size["cleanrl_updates"], **v))
         res["cleanrl"]["side_by_side"] = {}
         for n in args.atari_games:
             if n == 1:
@@ -548,11 +557,11 @@ def measure(args) -> dict:
             res["byot"]["atari"][str(n)] = run_child("byot", dict(
                 config="configs/atari40.yaml", games=list(ATARI_GAMES[:n]), iterations=iters,
                 overrides=size["atari_overrides"] + eval_off + dev))
-        for name, (precision, fused) in variants(args).items():
+        for name, v in variants(args).items():
             say(f"byot: 1 Atari game, {name}")
             res["byot"][f"atari_{name}"] = {"1": run_child("byot", dict(
                 config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
-                overrides=size["atari_overrides"] + eval_off + dev + variant_overrides(precision, fused)))}
+                overrides=size["atari_overrides"] + eval_off + dev + variant_overrides(v)))}
         if args.one_thread_baseline:  # the plan before teachers' threads followed the phase
             say("byot: 1 Atari game, runtime.torch_threads=1")
             res["byot"]["atari_one_thread"] = {"1": run_child("byot", dict(
@@ -574,29 +583,39 @@ def measure(args) -> dict:
             res["byot"]["minatar"][str(n)] = run_child("byot", dict(
                 config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
                 overrides=size["minatar_overrides"] + eval_off + dev))
-            for name, (precision, fused) in variants(args).items():
+            for name, v in variants(args).items():
                 say(f"byot: {n} MinAtar game(s), {name}")
                 res["byot"].setdefault(f"minatar_{name}", {})[str(n)] = run_child("byot", dict(
                     config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
-                    overrides=size["minatar_overrides"] + eval_off + dev + variant_overrides(precision, fused)))
+                    overrides=size["minatar_overrides"] + eval_off + dev + variant_overrides(v)))
     res["ratios"] = ratios(res)
     return res
 
 
-def variants(args: argparse.Namespace) -> dict[str, tuple[str, bool]]:
-    """The learner variants measured beside the defaults: name -> (model.precision, model.fused_adam)."""
-    out = {}
-    if args.bf16:
-        out["bf16"] = ("bf16", False)
-    if args.fused_adam:
-        out["fused"] = ("fp32", True)
-        if args.bf16:
-            out["bf16_fused"] = ("bf16", True)
+VARIANT_PARTS = {"bf16": ("precision", "bf16"), "fused": ("fused_adam", True), "compile": ("compile", True)}
+
+
+def parse_variant(name: str) -> dict:
+    """``bf16_fused_compile`` -> {"precision": "bf16", "fused_adam": True, "compile": True}."""
+    out = {"precision": "fp32", "fused_adam": False, "compile": False}
+    parts = name.split("_")
+    for part in parts:
+        if part not in VARIANT_PARTS or parts.count(part) > 1:
+            raise ValueError(f"--variants: {name!r} is not '_'-joined distinct parts of {', '.join(VARIANT_PARTS)}")
+        key, value = VARIANT_PARTS[part]
+        out[key] = value
     return out
 
 
-def variant_overrides(precision: str, fused: bool) -> list[str]:
-    return [f"model.precision={precision}"] + (["model.fused_adam=true"] if fused else [])
+def variants(args: argparse.Namespace) -> dict[str, dict]:
+    """The learner variants measured beside the defaults: name -> the settings it changes."""
+    names = (["bf16"] if args.bf16 else []) + [n for n in args.variants if n != "bf16" or not args.bf16]
+    return {n: parse_variant(n) for n in names}
+
+
+def variant_overrides(v: dict) -> list[str]:
+    return [f"model.precision={v['precision']}", f"model.fused_adam={str(v['fused_adam']).lower()}",
+            f"model.compile={str(v['compile']).lower()}"]
 
 
 def _ppo():
@@ -626,14 +645,16 @@ def ratios(res: dict) -> dict:
             out["byot_vs_rllib_catalog_network"] = byot["1"]["iteration_env_steps_per_s"] / res["rllib"]["catalog"]["env_steps_per_s"]
     if "1" in byot and res.get("limit"):
         out["rollout_vs_limit"] = byot["1"]["rollout_env_steps_per_s_per_game"] / res["limit"]["env_inference"]["env_steps_per_s"]
-    for name in ("bf16", "fused", "bf16_fused"):  # each variant against the recipe as CleanRL
-        # writes it (fp32, default Adam), like for like (the recipe with the same change), and
-        # against byot's defaults
-        var = res.get("byot", {}).get(f"atari_{name}", {}).get("1")
+    names = [k[len("atari_"):] for k in res.get("byot", {}) if k.startswith("atari_")]
+    for name in names:  # each variant against the recipe as CleanRL writes it (fp32, default
+        # Adam, eager), like for like (the recipe with the same change), and byot's defaults
+        if name in ("eval_on", "num_envs", "one_thread"):
+            continue
+        var = res["byot"][f"atari_{name}"].get("1")
         if not var:
             continue
         it = var["iteration_env_steps_per_s"]
-        key = "fused_adam" if name == "fused" else name
+        key = name
         out[key] = {k: v for k, v in {
             "byot_vs_cleanrl": it / peer["ours"]["env_steps_per_s"] if peer.get("ours") else None,
             f"byot_vs_cleanrl_{name}": it / peer[f"ours_{name}"]["env_steps_per_s"] if peer.get(f"ours_{name}") else None,
@@ -719,9 +740,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--bf16", action="store_true",
                    help="also model.precision=bf16 (1 Atari game, the MinAtar games) and the CleanRL "
                         "loop with the same bf16 autocast, beside the fp32 figures")
-    p.add_argument("--fused-adam", action="store_true",
-                   help="also model.fused_adam=true (with --bf16, also both), and the CleanRL loop "
-                        "with torch's fused Adam, beside the default figures")
+    p.add_argument("--variants", nargs="*", default=[], metavar="NAME",
+                   help="other learner settings, each '_'-joined parts of bf16, fused (fused Adam), "
+                        "compile (torch.compile of the updates): e.g. fused fused_compile bf16_fused_compile")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--tiny", action="store_true", help="every path at a check-it-runs size")
     p.add_argument("--out", default=str(RESULTS))
@@ -729,6 +750,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--child", nargs=2, metavar=("CASE", "PARAMS"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    for name in args.variants:
+        try:
+            parse_variant(name)
+        except ValueError as exc:
+            p.error(str(exc))
     if args.device.startswith("cuda"):
         import torch
 

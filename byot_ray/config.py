@@ -87,6 +87,11 @@ class ModelConfig:
     # rule, rounded differently (not bit-identical to the default), measured 1.6x faster
     # distillation steps and 1.13x faster PPO updates on 2 CPU cores. Changes results.
     fused_adam: bool = False
+    # torch.compile the learners' forward/backward (PPO updates, distillation steps; acting,
+    # relabelling and measures stay eager): 1.28x faster Atari PPO updates on 2 CPU cores
+    # (1.40x with fused_adam), after a one-off compile of ~5-30 s per process. Needs a C++
+    # compiler on CPU. Changes results (other rounding).
+    compile: bool = False
 
 
 @dataclass

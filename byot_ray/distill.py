@@ -18,7 +18,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from byot_ray.config import DistillConfig
-from byot_ray.models import learner_autocast, make_adam
+from byot_ray.models import learner_autocast, learner_module, make_adam
 
 # --------------------------------------------------------------------------- pure functions
 
@@ -110,12 +110,13 @@ class PolicyDistiller:
     ``distill.steps`` gradient steps or ``distill.epochs`` passes over B (``DistillConfig``)."""
 
     def __init__(self, model: nn.Module, cfg: DistillConfig, device: str | torch.device = "cpu",
-                 seed: int = 0, precision: str = "fp32", fused_adam: bool = False):
+                 seed: int = 0, precision: str = "fp32", fused_adam: bool = False, compile: bool = False):
         self.model = model.to(device)
         self.cfg = cfg
         self.precision = precision  # model.precision: of the steps' forward/backward; measure() is fp32
         self.device = torch.device(device)
         self.optimizer = make_adam(model.parameters(), cfg.lr, cfg.adam_eps, fused_adam)
+        self.learner = learner_module(self.model, compile)  # model.compile: what the steps call
         self.generator = torch.Generator().manual_seed(seed)
 
     def _minibatch(self, data: list[GameData], idx: list[torch.Tensor]):
@@ -163,7 +164,7 @@ class PolicyDistiller:
             idx, j = next(batches)
             obs, t_logits, t_values, game_index, game_ids = self._minibatch(data, idx)
             with learner_autocast(self.precision, self.device):
-                s_logits, s_values = self.model(obs, game_ids)
+                s_logits, s_values = self.learner(obs, game_ids)
             s_logits, s_values = s_logits.float(), s_values.float()
             loss, _, _ = distill_loss(s_logits, s_values, t_logits, t_values, game_index,
                                       len(data), self.cfg.value_coef)

@@ -76,6 +76,24 @@ def make_adam(params, lr: float, eps: float, fused: bool = False) -> torch.optim
     return torch.optim.Adam(params, lr=lr, eps=eps, **({"fused": True} if fused else {}))
 
 
+def learner_module(model: nn.Module, compile: bool = False) -> nn.Module:
+    """What a learner's updates call: ``model`` itself, or (``model.compile``) a
+    ``torch.compile`` wrapper sharing its parameters, so acting, relabelling, measures and
+    checkpoints keep using the eager ``model``."""
+    return torch.compile(model) if compile else model
+
+
+def cpp_compiler() -> str | None:
+    """The C++ compiler torch.compile (inductor) would use here, or None: without one, the
+    first compiled update fails deep inside an actor, so the run checks this at start."""
+    try:
+        from torch._inductor.cpp_builder import get_cpp_compiler
+
+        return get_cpp_compiler()
+    except Exception:  # noqa: BLE001 - inductor raises its own error types; any means "none usable"
+        return None
+
+
 def native_bf16(device: torch.device | str = "cpu") -> bool:
     """Whether ``device`` runs bfloat16 natively (a CPU without it emulates it, slower than fp32)."""
     device = torch.device(device)

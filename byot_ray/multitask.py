@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 
 from byot_ray.config import FinetuneConfig, PPOConfig
-from byot_ray.models import learner_autocast, make_adam
+from byot_ray.models import learner_autocast, learner_module, make_adam
 from byot_ray.ppo import ppo_loss
 
 # --------------------------------------------------------------------------- pure functions
@@ -92,7 +92,7 @@ class MultiTaskPPOLearner:
 
     def __init__(self, model: nn.Module, ppo: PPOConfig, finetune: FinetuneConfig, method: str,
                  device: str | torch.device = "cpu", seed: int = 0, precision: str = "fp32",
-                 fused_adam: bool = False):
+                 fused_adam: bool = False, compile: bool = False):
         if method not in ("sum", "pcgrad"):
             raise ValueError(f"method: expected 'sum' or 'pcgrad', got {method!r}")
         self.model = model.to(device)
@@ -100,6 +100,7 @@ class MultiTaskPPOLearner:
         self.precision = precision  # model.precision: of the forward/backward only
         self.device = torch.device(device)
         self.optimizer = make_adam(model.parameters(), finetune.lr, finetune.adam_eps, fused_adam)
+        self.learner = learner_module(self.model, compile)  # model.compile: what the updates call
         self.generator = torch.Generator().manual_seed(seed)
         self.params = [p for p in model.parameters() if p.requires_grad]
 
@@ -108,7 +109,7 @@ class MultiTaskPPOLearner:
               ("obs", "actions", "logprobs", "values", "advantages", "returns", "valid")}
         ids = torch.full((len(idx),), r.game_id, dtype=torch.long, device=self.device)
         with learner_autocast(self.precision, self.device):
-            logits, values = self.model(mb["obs"], ids)
+            logits, values = self.learner(mb["obs"], ids)
         logits, values = logits.float(), values.float()
         return ppo_loss(logits, values, mb["actions"], mb["logprobs"], mb["values"],
                         mb["advantages"], mb["returns"], mb["valid"], self.ppo)

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from byot_ray.batch import FinalBatch
 from byot_ray.config import FinetuneConfig, PPOConfig
 from byot_ray.envs import VecEnv
-from byot_ray.models import learner_autocast, make_adam
+from byot_ray.models import learner_autocast, learner_module, make_adam
 
 # --------------------------------------------------------------------------- pure functions
 
@@ -123,10 +123,11 @@ class PPOFineTuner:
 
     def __init__(self, model: nn.Module, env: VecEnv, ppo: PPOConfig, finetune: FinetuneConfig,
                  game: str, game_id: int, device: str | torch.device = "cpu", seed: int = 0,
-                 precision: str = "fp32", fused_adam: bool = False):
+                 precision: str = "fp32", fused_adam: bool = False, compile: bool = False):
         self.model = model.to(device)
         self.precision = precision  # model.precision: of the update's forward/backward only
         self.fused_adam = fused_adam  # model.fused_adam
+        self.learner = learner_module(self.model, compile)  # model.compile: what update() calls
         self.env = env
         self.ppo = ppo
         self.cfg = finetune
@@ -153,12 +154,12 @@ class PPOFineTuner:
 
     # ----------------------------------------------------------------------- acting
 
-    def _forward(self, obs: torch.Tensor, game_ids: torch.Tensor | None = None):
+    def _forward(self, obs: torch.Tensor, game_ids: torch.Tensor | None = None, module: nn.Module | None = None):
         obs = obs.to(self.device, non_blocking=True)
         ids = self.game_ids[: obs.shape[0]] if game_ids is None else game_ids
         if ids.shape[0] != obs.shape[0]:
             ids = torch.full((obs.shape[0],), self.game_id, dtype=torch.long, device=self.device)
-        return self.model(obs, ids)
+        return (self.model if module is None else module)(obs, ids)
 
     @torch.no_grad()
     def collect_rollout(self) -> Rollout:
@@ -217,7 +218,7 @@ class PPOFineTuner:
             for start in range(0, mb_size * cfg.minibatches, mb_size):
                 idx = perm[start:start + mb_size]
                 with learner_autocast(self.precision, self.device):
-                    logits, values = self._forward(obs[idx])
+                    logits, values = self._forward(obs[idx], module=self.learner)
                 logits, values = logits.float(), values.float()
                 mb = {k: v[idx].to(self.device) for k, v in flat.items()}
                 loss, info = ppo_loss(logits, values, mb["actions"], mb["logprobs"],

@@ -57,6 +57,8 @@ model:
                                     # on an AMX CPU, README "bf16"; learning checked on MinAtar, 1 seed)
   fused_adam: false                 # torch's default Adam; true: one fused kernel per step (faster,
                                     # other rounding; README "fused Adam")
+  compile: false                    # eager; true: torch.compile of the learners' updates (faster after a
+                                    # one-off compile per process; needs a C++ compiler; other rounding)
 ppo:
   horizon: 128
   epochs: 4

@@ -1,6 +1,7 @@
 """Bad input is one line on stderr and exit code 2, before Ray starts and before an MLflow
 run exists (no traceback, no FAILED run left behind)."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,10 +13,11 @@ from byot_ray.config import ConfigError, load_config
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _cli(tmp_path, *overrides):
+def _cli(tmp_path, *overrides, env=None):
     return subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
                            f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}", *overrides],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+                          cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          env=None if env is None else {**os.environ, **env})
 
 
 def _refused_before_ray(r, tmp_path, message):
@@ -37,7 +39,7 @@ def test_repeated_games_are_refused():
         load_config(ROOT / "configs/smoke.yaml", ["games=[breakout, asterix, breakout]"])
 
 
-@pytest.mark.parametrize("case", ["mixed_suites", "unwritable_output_dir", "corrupt_expert"])
+@pytest.mark.parametrize("case", ["mixed_suites", "unwritable_output_dir", "corrupt_expert", "no_cpp_compiler"])
 def test_bad_input_is_refused_before_ray(tmp_path, case):
     out = [f"output_dir={tmp_path / 'runs'}"]
     if case == "mixed_suites":
@@ -47,6 +49,10 @@ def test_bad_input_is_refused_before_ray(tmp_path, case):
         (tmp_path / "a_file").write_text("")
         r = _cli(tmp_path, f"output_dir={tmp_path / 'a_file' / 'runs'}")
         _refused_before_ray(r, tmp_path, "output_dir: cannot write run folders under")
+    elif case == "no_cpp_compiler":  # model.compile without a compiler inductor can use
+        r = _cli(tmp_path, *out, "model.compile=true", env={"CXX": str(tmp_path / "no-such-c++")})
+        _refused_before_ray(r, tmp_path, "model.compile=true: torch.compile needs a C++ compiler")
+        assert not (tmp_path / "runs").exists()  # no run folder either
     else:
         (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
         r = _cli(tmp_path, *out, "algo=offline", "games=[breakout]", f"expert_checkpoints={{breakout: {tmp_path / 'broken.pt'}}}")

@@ -169,32 +169,40 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
 
 
 def test_throughput_variants_and_their_ratios_known_answer():
-    """--bf16 / --fused-adam: which variants run with which overrides, the CleanRL loop with
-    fused Adam really fuses it, and each variant's ratios from numbers known in advance."""
+    """--bf16 / --variants: which variants run with which overrides (a bad name is refused
+    naming it), the CleanRL loop with fused Adam and a compiled update really has them,
+    and each variant's ratios from numbers known in advance."""
     from byot_ray.config import load_config
 
     bench = _script("throughput")
-    both = bench.variants(bench.parse_args(["--bf16", "--fused-adam"]))
-    assert both == {"bf16": ("bf16", False), "fused": ("fp32", True), "bf16_fused": ("bf16", True)}
-    assert bench.variants(bench.parse_args(["--fused-adam"])) == {"fused": ("fp32", True)}
+    got = bench.variants(bench.parse_args(["--bf16", "--variants", "fused", "bf16_fused_compile"]))
+    assert got == {"bf16": {"precision": "bf16", "fused_adam": False, "compile": False},
+                   "fused": {"precision": "fp32", "fused_adam": True, "compile": False},
+                   "bf16_fused_compile": {"precision": "bf16", "fused_adam": True, "compile": True}}
     assert bench.variants(bench.parse_args([])) == {}
-    for precision, fused in both.values():
-        cfg = load_config(ROOT / "configs/atari40.yaml", bench.variant_overrides(precision, fused))
-        assert (cfg.model.precision, cfg.model.fused_adam) == (precision, fused)
+    for bad in ("fp16", "fused_fused"):
+        with pytest.raises(SystemExit):
+            bench.parse_args(["--variants", bad])
+    with pytest.raises(ValueError, match="'fp16' is not"):
+        bench.parse_variant("fp16")
+    for v in got.values():
+        cfg = load_config(ROOT / "configs/atari40.yaml", bench.variant_overrides(v))
+        assert (cfg.model.precision, cfg.model.fused_adam, cfg.model.compile) == (v["precision"], v["fused_adam"], v["compile"])
 
     loop = bench.case_cleanrl({"game": "Breakout", "device": "cpu", "num_envs": 2, "horizon": 8, "threads": 1,
-                               "net": "cleanrl", "updates": 1, "fused_adam": True})
-    assert loop["fused_adam"] is True and loop["precision"] == "fp32" and loop["env_steps_per_s"] > 0
+                               "net": "cleanrl", "updates": 1, "fused_adam": True, "compile": True})
+    assert loop["fused_adam"] is True and loop["compile"] is True and loop["precision"] == "fp32"
+    assert loop["env_steps_per_s"] > 0
 
     it = lambda v: {"1": {"iteration_env_steps_per_s": v, "finetune_env_steps_per_s": v, "ray_layer_share": 0.0,  # noqa: E731
                           "ray_layer_share_at_nf100": 0.0, "bytes_per_transition": 1.0,
                           "rollout_env_steps_per_s_per_game": v}}
     res = {"cleanrl": {"ours": {"env_steps_per_s": 200.0}, "cleanrl": {"env_steps_per_s": 250.0},
                        "ours_fused": {"env_steps_per_s": 220.0}},
-           "byot": {"atari": it(160.0), "atari_fused": it(176.0),
+           "byot": {"atari": it(160.0), "atari_fused": it(176.0), "atari_eval_on": it(150.0),
                     "minatar": {"5": {"iteration_env_steps_per_s": 8000.0}},
                     "minatar_fused": {"5": {"iteration_env_steps_per_s": 9000.0}}}}
-    r = bench.ratios(res)["fused_adam"]
-    assert r == {"byot_vs_cleanrl": 176.0 / 200.0, "byot_vs_cleanrl_fused": 176.0 / 220.0,
-                 "byot_vs_byot_fp32": 176.0 / 160.0, "minatar_byot_vs_byot_fp32": {"5": 9000.0 / 8000.0}}
-    assert "bf16" not in bench.ratios(res)
+    ratios = bench.ratios(res)
+    assert ratios["fused"] == {"byot_vs_cleanrl": 176.0 / 200.0, "byot_vs_cleanrl_fused": 176.0 / 220.0,
+                               "byot_vs_byot_fp32": 176.0 / 160.0, "minatar_byot_vs_byot_fp32": {"5": 9000.0 / 8000.0}}
+    assert "bf16" not in ratios and "eval_on" not in ratios

@@ -69,7 +69,8 @@ class Distiller(CentralActor):
         torch.manual_seed(seed)
         self.model = make_model(cfg, shape)
         self.core = PolicyDistiller(self.model, cfg.distill, self.device, seed=seed,
-                                    precision=cfg.model.precision, fused_adam=cfg.model.fused_adam)
+                                    precision=cfg.model.precision, fused_adam=cfg.model.fused_adam,
+                                    compile=cfg.model.compile)
 
     # ----------------------------------------------------------------- weights and state
 

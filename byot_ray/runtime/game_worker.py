@@ -35,7 +35,7 @@ class GameWorker:
         model = make_model(cfg, shape)
         self.finetuner = PPOFineTuner(model, self.env, cfg.ppo, cfg.finetune, game, game_id,
                                       device=device, seed=seed, precision=cfg.model.precision,
-                                      fused_adam=cfg.model.fused_adam)
+                                      fused_adam=cfg.model.fused_adam, compile=cfg.model.compile)
 
     def weights(self) -> dict[str, torch.Tensor]:
         """The network's parameters now (after the last phase)."""

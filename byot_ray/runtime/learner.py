@@ -19,7 +19,8 @@ class MultiGameLearner(CentralActor):
         torch.manual_seed(seed)
         self.model = make_model(cfg, shape)
         self.core = MultiTaskPPOLearner(self.model, cfg.ppo, cfg.finetune, method, device, seed,
-                                        precision=cfg.model.precision, fused_adam=cfg.model.fused_adam)
+                                        precision=cfg.model.precision, fused_adam=cfg.model.fused_adam,
+                                        compile=cfg.model.compile)
 
     def weights(self) -> dict[str, torch.Tensor]:
         return state_dict_cpu(self.model)

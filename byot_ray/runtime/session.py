@@ -19,7 +19,7 @@ from pathlib import Path
 import yaml
 
 from byot_ray.config import Config, ConfigError
-from byot_ray.models import native_bf16
+from byot_ray.models import cpp_compiler, native_bf16
 
 
 @dataclass
@@ -160,6 +160,10 @@ class RunSession:
             make_model(cfg, self.shape)
         except ValueError as exc:
             raise ConfigError(f"model.kind: {exc}") from None
+        if cfg.model.compile and cpp_compiler() is None:
+            raise ConfigError("model.compile=true: torch.compile needs a C++ compiler (g++, or $CXX) on "
+                              "the run's nodes and none was found on the driver's; install one or set "
+                              "model.compile=false")
         torch.manual_seed(cfg.seed)
         self.base = run_base_name(cfg, self.config_path)
         self.run_dir, resuming = open_run_dir(cfg, self.base)

@@ -1,10 +1,12 @@
-"""``model.fused_adam``: the learners' Adam as torch's fused kernel.
+"""``model.fused_adam`` and ``model.compile``: faster kernels for the learners, same rule.
 
-Known answers: one fused step is Adam's rule computed by hand (to float32 rounding) and
-matches the default implementation to 1e-6; off, the learners are bit-identical to ones
-built without the argument; on, a run is reproducible per seed; the run's config reaches
-the teacher (also after a spawn's fresh Adam), the distiller and the multi-task learner;
-the fused optimiser's state survives a checkpoint round trip (``weights_only=True``).
+Known answers: one fused Adam step is Adam's rule computed by hand (to float32 rounding)
+and matches the default implementation to 1e-6; each option off leaves the learners
+bit-identical to ones built without it; on, a run is reproducible per seed and close to
+the default; ``compile`` wraps only what the updates call (the eager network, shared,
+still acts, relabels and is checkpointed); the run's config reaches the teacher (also
+after a spawn's fresh Adam), the distiller and the multi-task learner; the fused
+optimiser's state survives a checkpoint round trip (``weights_only=True``).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import io
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -24,6 +27,14 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def _fused(opt: torch.optim.Optimizer) -> bool:
     return bool(opt.param_groups[0].get("fused"))
+
+
+def _compiled_over(learner: torch.nn.Module, model: torch.nn.Module) -> bool:
+    """True: ``learner`` is a torch.compile wrapper of ``model``; False: it is ``model``."""
+    if learner is model:
+        return False
+    assert getattr(learner, "_orig_mod", None) is model, type(learner)
+    return True
 
 
 def test_one_fused_step_is_adams_rule():
@@ -66,7 +77,8 @@ def test_the_run_config_reaches_every_learner_and_the_state_round_trips(tiny_fin
     from byot_ray.runtime.teacher import Teacher
 
     for flag in (False, True):
-        cfg = load_config(ROOT / "configs/smoke.yaml", [f"model.fused_adam={str(flag).lower()}",
+        on = str(flag).lower()
+        cfg = load_config(ROOT / "configs/smoke.yaml", [f"model.fused_adam={on}", f"model.compile={on}",
                                                         "games=[breakout, asterix]"])
         shape = ModelShape.for_games(cfg, cfg.games)
         teacher = Teacher("breakout", 0, to_dict(cfg), shape, 0)
@@ -75,7 +87,11 @@ def test_the_run_config_reaches_every_learner_and_the_state_round_trips(tiny_fin
         assert _fused(teacher.finetuner.optimizer) == flag
         distiller = Distiller(to_dict(cfg), shape, 0, device="cpu")
         assert _fused(distiller.core.optimizer) == flag
-        assert _fused(MultiGameLearner(to_dict(cfg), shape, 0, method="pcgrad").core.optimizer) == flag
+        learner = MultiGameLearner(to_dict(cfg), shape, 0, method="pcgrad")
+        assert _fused(learner.core.optimizer) == flag
+        for core, model in ((teacher.finetuner, teacher.finetuner.model), (distiller.core, distiller.model),
+                            (learner.core, learner.model)):
+            assert _compiled_over(core.learner, model) == flag
 
     # a fused optimiser with state saves and loads as checkpoints do (weights_only=True)
     tuner = tiny_finetuner(fused_adam=True)
@@ -91,7 +107,22 @@ def test_the_run_config_reaches_every_learner_and_the_state_round_trips(tiny_fin
         assert math.isclose(float(a["step"]), float(b["step"]))
 
 
-def test_fused_adam_is_validated_by_name():
-    with pytest.raises(ConfigError, match=r"model\.fused_adam: expected true/false, got 'maybe'"):
-        load_config(ROOT / "configs/smoke.yaml", ["model.fused_adam=maybe"])
-    assert load_config(ROOT / "configs/smoke.yaml").model.fused_adam is False
+def test_compile_wraps_only_the_updates_and_is_reproducible(tiny_finetuner):
+    def trained(compile):
+        tuner = tiny_finetuner(**({} if compile is None else {"compile": compile}))
+        assert _compiled_over(tuner.learner, tuner.model) == bool(compile)
+        stats = tuner.run().metrics
+        assert all(np.isfinite(v) for v in stats.values())
+        return [p.detach().clone() for p in tuner.model.parameters()]
+
+    default, off, on_a, on_b = trained(None), trained(False), trained(True), trained(True)
+    assert all(torch.equal(a, b) for a, b in zip(default, off))
+    assert all(torch.equal(a, b) for a, b in zip(on_a, on_b))  # same seed, same bits
+    assert max(float((a - b).abs().max()) for a, b in zip(off, on_a)) < 1e-3
+
+
+def test_options_are_validated_by_name():
+    for key in ("fused_adam", "compile"):
+        with pytest.raises(ConfigError, match=rf"model\.{key}: expected true/false, got 'maybe'"):
+            load_config(ROOT / "configs/smoke.yaml", [f"model.{key}=maybe"])
+        assert getattr(load_config(ROOT / "configs/smoke.yaml").model, key) is False
