@@ -59,6 +59,8 @@ class Method(NamedTuple):
 # byot_stop_kl stops distilling once the KL to every teacher is below 0.002 (<= 1,000 steps).
 # byot_keep_adam is the option SPEC.md asks us to measure beside the paper's
 # fresh-Adam-per-spawn BYOT (each game's teacher keeps its Adam state across phases);
+# byot_nd300_keep_adam: the same on the best N_D (do teachers that fall behind the experts,
+# ``training_vs_experts``, lose their progress with the fresh Adam of every spawn?);
 # byot_nf5 halves the fine-tuning updates per phase (so twice the distillation rounds).
 # byot_bf16 / byot_nd300_bf16: the same with model.precision=bf16 (bf16 autocast in the
 # learners' forward/backward): does the faster arithmetic learn as well?
@@ -70,6 +72,8 @@ METHOD_SPECS = {
     "byot_epochs": Method("byot", ("distill.steps=null", "distill.epochs=100"), "BYOT, N_D = 100 passes", "tab:pink"),
     "byot_stop_kl": Method("byot", ("distill.steps=1000", "distill.stop_kl=0.002"), "BYOT, KL < 0.002 (<= 1000 steps)", "tab:red"),
     "byot_keep_adam": Method("byot", ("finetune.keep_optimizer_state=true",), "BYOT, teacher Adam kept", "tab:cyan"),
+    "byot_nd300_keep_adam": Method("byot", ("distill.steps=300", "finetune.keep_optimizer_state=true"),
+                                   "BYOT, N_D = 300, teacher Adam kept", "darkcyan"),
     "byot_nf5": Method("byot", ("finetune.updates=5",), "BYOT, N_F = 5", "tab:olive"),
     "byot_bf16": Method("byot", ("model.precision=bf16",), "BYOT (paper), bf16 learners", "darkblue"),
     "byot_nd300_bf16": Method("byot", ("distill.steps=300", "model.precision=bf16"), "BYOT, N_D = 300, bf16 learners",
