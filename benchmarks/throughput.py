@@ -681,7 +681,9 @@ def plot(res: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     byot = res.get("byot", {})
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    names = [k[len("atari_"):] for k in byot if k.startswith("atari_") and "1" in byot[k]
+             and k[len("atari_"):] not in ("eval_on", "num_envs", "one_thread")]
+    fig, axes = plt.subplots(1, 4 if names else 3, figsize=(19 if names else 14, 4))
     for ax, suite in zip(axes[:2], ("atari", "minatar")):
         rows = sorted(byot.get(suite, {}).items(), key=lambda kv: int(kv[0]))
         if rows:
@@ -711,6 +713,20 @@ def plot(res: dict, path: Path) -> None:
     axes[2].set_title("Atari: throughput against envs.num_envs")
     if axes[2].get_lines():
         axes[2].legend(fontsize=8)
+    if names:  # each learner setting: byot's 1-game iteration beside the CleanRL loop changed alike
+        ax, peer = axes[3], res.get("cleanrl", {})
+        labels = ["defaults"] + names
+        ours = [byot.get("atari", {}).get("1", {}).get("iteration_env_steps_per_s", 0.0)] + [
+            byot[f"atari_{n}"]["1"]["iteration_env_steps_per_s"] for n in names]
+        loop = [peer.get("ours", {}).get("env_steps_per_s", 0.0)] + [
+            peer.get(f"ours_{n}", {}).get("env_steps_per_s", 0.0) for n in names]
+        x = range(len(labels))
+        ax.bar([i - 0.2 for i in x], ours, 0.4, label="byot_ray iteration (1 Atari game)")
+        ax.bar([i + 0.2 for i in x], loop, 0.4, label="CleanRL loop, same change")
+        ax.set_xticks(list(x), labels, rotation=20, ha="right", fontsize=8)
+        ax.set_ylabel("env steps/s")
+        ax.set_title("Atari: learner settings (--bf16 / --variants)")
+        ax.legend(fontsize=8)
     s = res.get("settings", {})
     fig.suptitle(f"byot_ray throughput ({s.get('cores')} cores, {s.get('device')}; {res.get('machine', {}).get('cpu', '')})")
     fig.tight_layout()
@@ -729,7 +745,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--atari-games", type=int, nargs="+", default=[1, 2, 4, 8])
     p.add_argument("--byot-atari-games", type=int, nargs="+",
                    help="byot's Atari game counts, if not those of --atari-games (the CleanRL loops')")
-    p.add_argument("--minatar-games", type=int, nargs="+", default=[1, 2, 4, 5])
+    p.add_argument("--minatar-games", type=int, nargs="*", default=[1, 2, 4, 5], help="(none: no MinAtar runs)")
     p.add_argument("--num-envs-sweep", type=int, nargs="*", default=[8, 16, 32],
                    help="envs.num_envs values for 1 Atari game (none: skip the sweep)")
     p.add_argument("--one-thread-baseline", action="store_true",

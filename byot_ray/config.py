@@ -84,13 +84,13 @@ class ModelConfig:
     # optimiser, losses, acting and relabelling stay float32). Changes results.
     precision: Literal["fp32", "bf16"] = "fp32"
     # the learners' Adam as one fused kernel per step (torch's ``fused=True``): the same update
-    # rule, rounded differently (not bit-identical to the default), measured 1.6x faster
-    # distillation steps and 1.13x faster PPO updates on 2 CPU cores. Changes results.
+    # rule, rounded differently (not bit-identical to the default). Changes results.
     fused_adam: bool = False
     # torch.compile the learners' forward/backward (PPO updates, distillation steps; acting,
-    # relabelling and measures stay eager): 1.28x faster Atari PPO updates on 2 CPU cores
-    # (1.40x with fused_adam), after a one-off compile of ~5-30 s per process. Needs a C++
-    # compiler on CPU. Changes results (other rounding).
+    # relabelling and measures stay eager), after a one-off compile per process. Needs a C++
+    # compiler on CPU. Changes results (other rounding). With fused_adam, measured on 2 CPU
+    # cores (README, "Faster kernels"): a 1-game Atari iteration 1.30x faster, but a
+    # MinAtar-5 one 0.87x (its small CNN gains nothing from compiling).
     compile: bool = False
 
 
