@@ -618,6 +618,13 @@ def variant_overrides(v: dict) -> list[str]:
             f"model.compile={str(v['compile']).lower()}"]
 
 
+def measured_variants(byot: dict) -> list[str]:
+    """The learner variants with a 1-game Atari result (``atari_<name>``; not the other
+    1-game cases kept under ``atari_``)."""
+    return [k[len("atari_"):] for k in byot if k.startswith("atari_") and "1" in byot[k]
+            and k[len("atari_"):] not in ("eval_on", "num_envs", "one_thread")]
+
+
 def _ppo():
     from byot_ray.config import load_config
 
@@ -645,24 +652,18 @@ def ratios(res: dict) -> dict:
             out["byot_vs_rllib_catalog_network"] = byot["1"]["iteration_env_steps_per_s"] / res["rllib"]["catalog"]["env_steps_per_s"]
     if "1" in byot and res.get("limit"):
         out["rollout_vs_limit"] = byot["1"]["rollout_env_steps_per_s_per_game"] / res["limit"]["env_inference"]["env_steps_per_s"]
-    names = [k[len("atari_"):] for k in res.get("byot", {}) if k.startswith("atari_")]
-    for name in names:  # each variant against the recipe as CleanRL writes it (fp32, default
-        # Adam, eager), like for like (the recipe with the same change), and byot's defaults
-        if name in ("eval_on", "num_envs", "one_thread"):
-            continue
-        var = res["byot"][f"atari_{name}"].get("1")
-        if not var:
-            continue
-        it = var["iteration_env_steps_per_s"]
-        key = name
-        out[key] = {k: v for k, v in {
+    for name in measured_variants(res.get("byot", {})):  # each against the recipe as CleanRL
+        # writes it (fp32, default Adam, eager), like for like (the recipe with the same
+        # change), and byot's defaults
+        it = res["byot"][f"atari_{name}"]["1"]["iteration_env_steps_per_s"]
+        out[name] = {k: v for k, v in {
             "byot_vs_cleanrl": it / peer["ours"]["env_steps_per_s"] if peer.get("ours") else None,
             f"byot_vs_cleanrl_{name}": it / peer[f"ours_{name}"]["env_steps_per_s"] if peer.get(f"ours_{name}") else None,
             "byot_vs_rllib": it / res["rllib"]["ours"]["env_steps_per_s"] if res.get("rllib") else None,
             "byot_vs_byot_fp32": it / byot["1"]["iteration_env_steps_per_s"] if "1" in byot else None,
         }.items() if v is not None}
         mm, mv = res["byot"].get("minatar", {}), res["byot"].get(f"minatar_{name}", {})
-        out[key]["minatar_byot_vs_byot_fp32"] = {
+        out[name]["minatar_byot_vs_byot_fp32"] = {
             n: mv[n]["iteration_env_steps_per_s"] / mm[n]["iteration_env_steps_per_s"] for n in mv if n in mm}
     if "1" in byot:
         out["ray_layer_share"] = byot["1"]["ray_layer_share"]
@@ -681,8 +682,7 @@ def plot(res: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     byot = res.get("byot", {})
-    names = [k[len("atari_"):] for k in byot if k.startswith("atari_") and "1" in byot[k]
-             and k[len("atari_"):] not in ("eval_on", "num_envs", "one_thread")]
+    names = measured_variants(byot)
     fig, axes = plt.subplots(1, 4 if names else 3, figsize=(19 if names else 14, 4))
     for ax, suite in zip(axes[:2], ("atari", "minatar")):
         rows = sorted(byot.get(suite, {}).items(), key=lambda kv: int(kv[0]))
