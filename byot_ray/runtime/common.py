@@ -50,6 +50,12 @@ def make_model(cfg: Config, shape: ModelShape) -> ActorCritic:
                        num_games=shape.num_games, game_conditioning=cfg.model.game_conditioning)
 
 
+def learner_options(cfg: Config) -> dict:
+    """The ``model`` keys every learner (PPOFineTuner, PolicyDistiller, MultiTaskPPOLearner)
+    takes as keyword arguments: its arithmetic, not the network."""
+    return {"precision": cfg.model.precision, "fused_adam": cfg.model.fused_adam, "compile": cfg.model.compile}
+
+
 def actor_setup(cfg_dict: dict, torch_threads: int) -> Config:
     torch.set_num_threads(max(1, int(torch_threads)))
     return config_from_dict(cfg_dict)

@@ -19,7 +19,7 @@ import torch
 from byot_ray.dataset import decode_rows, is_dataset_table, layout_of
 from byot_ray.distill import GameData, PolicyDistiller
 from byot_ray.runtime.codec import decode_states, deserialize_table
-from byot_ray.runtime.common import (CentralActor, ModelShape, actor_setup, make_model, peak_rss_mb,
+from byot_ray.runtime.common import (CentralActor, ModelShape, actor_setup, learner_options, make_model, peak_rss_mb,
                                      state_dict_cpu, to_cpu)
 
 
@@ -68,9 +68,7 @@ class Distiller(CentralActor):
         self.device = torch.device(device)
         torch.manual_seed(seed)
         self.model = make_model(cfg, shape)
-        self.core = PolicyDistiller(self.model, cfg.distill, self.device, seed=seed,
-                                    precision=cfg.model.precision, fused_adam=cfg.model.fused_adam,
-                                    compile=cfg.model.compile)
+        self.core = PolicyDistiller(self.model, cfg.distill, self.device, seed=seed, **learner_options(cfg))
 
     # ----------------------------------------------------------------- weights and state
 

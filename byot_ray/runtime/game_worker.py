@@ -15,7 +15,7 @@ import torch
 
 from byot_ray.envs import make_vec_env
 from byot_ray.ppo import PPOFineTuner
-from byot_ray.runtime.common import ModelShape, actor_setup, make_model, settings_for, state_dict_cpu
+from byot_ray.runtime.common import ModelShape, actor_setup, learner_options, make_model, settings_for, state_dict_cpu
 
 
 class GameWorker:
@@ -34,8 +34,7 @@ class GameWorker:
         torch.manual_seed(seed)
         model = make_model(cfg, shape)
         self.finetuner = PPOFineTuner(model, self.env, cfg.ppo, cfg.finetune, game, game_id,
-                                      device=device, seed=seed, precision=cfg.model.precision,
-                                      fused_adam=cfg.model.fused_adam, compile=cfg.model.compile)
+                                      device=device, seed=seed, **learner_options(cfg))
 
     def weights(self) -> dict[str, torch.Tensor]:
         """The network's parameters now (after the last phase)."""

@@ -7,7 +7,7 @@ from __future__ import annotations
 import torch
 
 from byot_ray.multitask import GameRollout, MultiTaskPPOLearner
-from byot_ray.runtime.common import CentralActor, ModelShape, actor_setup, make_model, state_dict_cpu, to_cpu
+from byot_ray.runtime.common import CentralActor, ModelShape, actor_setup, learner_options, make_model, state_dict_cpu, to_cpu
 
 
 class MultiGameLearner(CentralActor):
@@ -19,8 +19,7 @@ class MultiGameLearner(CentralActor):
         torch.manual_seed(seed)
         self.model = make_model(cfg, shape)
         self.core = MultiTaskPPOLearner(self.model, cfg.ppo, cfg.finetune, method, device, seed,
-                                        precision=cfg.model.precision, fused_adam=cfg.model.fused_adam,
-                                        compile=cfg.model.compile)
+                                        **learner_options(cfg))
 
     def weights(self) -> dict[str, torch.Tensor]:
         return state_dict_cpu(self.model)
