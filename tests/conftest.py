@@ -32,3 +32,21 @@ def tiny_finetuner():
         return PPOFineTuner(model, env, PPOConfig(horizon=16, minibatches=4),
                             FinetuneConfig(updates=2, buffer_rollouts=1), "breakout", 0, seed=seed, **learner_kw)
     return make
+
+
+@pytest.fixture
+def free_ports():
+    """``free_ports(n)``: n distinct loopback ports nothing listens on. All n sockets are held
+    open together while the ports are read, so the OS cannot hand the same port out twice
+    (two ``bind(0)`` calls one after the other can, and did: Ray refused a head whose GCS
+    and dashboard were given the same port)."""
+    import contextlib
+    import socket
+
+    def take(n: int) -> list[int]:
+        with contextlib.ExitStack() as stack:
+            socks = [stack.enter_context(socket.socket()) for _ in range(n)]
+            for s in socks:
+                s.bind(("127.0.0.1", 0))
+            return [s.getsockname()[1] for s in socks]
+    return take

@@ -8,7 +8,6 @@ import os
 import secrets
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -22,19 +21,13 @@ ROOT = Path(__file__).resolve().parent.parent
 RAY = str(Path(sys.executable).parent / "ray")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _submit(env, dashboard, *entrypoint, timeout=300):
     return subprocess.run([RAY, "job", "submit", "--address", f"http://127.0.0.1:{dashboard}", "--working-dir", ".",
                            "--", *entrypoint], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.mark.parametrize("auth", ["default", "token"])
-def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth):
+def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth, free_ports):
     tmp = Path(tempfile.mkdtemp(prefix="byot-js-", dir="/tmp"))  # short: AF_UNIX socket paths
     home = tmp / "home"  # a fresh ~/.ray: no token from earlier runs on this machine
     home.mkdir()
@@ -46,7 +39,7 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth):
     else:  # Ray's default (2.61: token auth on), with the token in ~/.ray/auth_token as its docs say
         head_env = base
         subprocess.run([RAY, "get-auth-token", "--generate"], env=base, capture_output=True, check=True, timeout=60)
-    port, dashboard = _free_port(), _free_port()
+    port, dashboard = free_ports(2)
     head = subprocess.Popen([RAY, "start", "--head", "--block", "--num-cpus=2", f"--port={port}",
                              "--node-ip-address=127.0.0.1", "--dashboard-host=127.0.0.1",
                              f"--dashboard-port={dashboard}", "--include-dashboard=true", "--disable-usage-stats"],

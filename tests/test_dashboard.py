@@ -1,7 +1,6 @@
 """A run seen from Ray's side: its ``byot_*`` metrics in the node's Prometheus export, and
 the dashboard's address (and how to get its token) said once, the token never."""
 
-import socket
 import time
 import urllib.error
 import urllib.request
@@ -21,12 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 GAMES = ["breakout", "freeway"]  # two of smoke.yaml's five: the same code, a shorter run
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _scrape(port: int, headers: dict) -> dict[str, list]:
     """Prometheus family name -> its samples, from the node's metrics export."""
     req = urllib.request.Request(f"http://127.0.0.1:{port}/metrics", headers=headers)
@@ -38,14 +31,14 @@ def _by_tag(samples, tag: str) -> dict[str, float]:
     return {s.labels[tag]: s.value for s in samples if tag in s.labels}
 
 
-def test_a_run_exports_byot_metrics_and_says_where_the_dashboard_is(tmp_path, capsys):
+def test_a_run_exports_byot_metrics_and_says_where_the_dashboard_is(tmp_path, capsys, free_ports):
     from ray._raylet import AuthenticationTokenLoader
 
-    port = _free_port()
+    port, dashboard_port = free_ports(2)
     # The test starts Ray (the run joins it, connect_ray leaves it up), so the run's metrics
     # can be scraped after train() returns. Metrics are reported every 1 s instead of 10 s.
     ctx = ray.init(address="local", num_cpus=2, include_dashboard=True, dashboard_host="127.0.0.1",
-                   dashboard_port=_free_port(), _metrics_export_port=port, logging_level="WARNING",
+                   dashboard_port=dashboard_port, _metrics_export_port=port, logging_level="WARNING",
                    runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}},
                    _system_config={"metrics_report_interval_ms": 1000})
     try:
