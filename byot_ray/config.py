@@ -167,6 +167,9 @@ class OfflinePDConfig:
     # reader holds at a time: one Ray Data read, shuffled in memory (files in a new order
     # every pass)
     rows_per_read: int = 512
+    # read the next rows_per_read in the background while the current ones are served (two
+    # reads in memory instead of one); changes no row read, only when it is read
+    prefetch: bool = True
 
 
 @dataclass

@@ -32,6 +32,7 @@ stream) and never loads it whole.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import hashlib
 import json
@@ -41,6 +42,7 @@ import os
 import shutil
 import sys
 import tempfile
+import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -515,15 +517,20 @@ class DatasetStream:
     from ``(seed, game_id, e)``. That sequence is cut into reads of about ``rows_per_read``
     rows (whole files, at most ``MAX_FILES_PER_READ``); each read is one Ray Data pipeline
     (``read_parquet``, order preserved) drained into memory and shuffled there with a
-    permutation drawn from ``(seed, game_id, read)``. So at most one read is in memory (the
-    dataset never is), and no Ray Data executor stays alive between reads (an idle one
-    polls: five of them took most of two cores). ``take(position, rows)`` returns rows
-    ``[position, position + rows)`` of the sequence.
+    permutation drawn from ``(seed, game_id, read)``. No Ray Data executor stays alive
+    between reads (an idle one polls: five of them took most of two cores).
+    ``take(position, rows)`` returns rows ``[position, position + rows)`` of the sequence.
+
+    With ``prefetch``, loading read r starts read r + 1 in a background thread, so the
+    distiller's phase hides the next read (without it, the readers waited ~25 s every 8
+    iterations on MinAtar). A read's rows are a function of its index alone, so prefetching
+    changes no row; it holds two reads in memory instead of one (the dataset never is).
     """
 
     MAX_FILES_PER_READ = 256  # a pipeline costs ~3 s to start plus ~8 ms per file (2 cores)
 
-    def __init__(self, dataset: ExpertDataset, game: str, seed: int, rows_per_read: int):
+    def __init__(self, dataset: ExpertDataset, game: str, seed: int, rows_per_read: int,
+                 prefetch: bool = False):
         manifest = dataset.manifest(game)["files"]
         self.files = [str(p) for p in dataset.files(game)]
         self.file_rows = [int(f["rows"]) for f in manifest]
@@ -533,6 +540,9 @@ class DatasetStream:
         mean_rows = self.total / len(self.files)
         self.files_per_read = int(min(self.MAX_FILES_PER_READ, max(1, round(rows_per_read / mean_rows))))
         self._read_index, self._read_start, self._rows = -1, 0, None
+        self.prefetch = prefetch
+        self._pending: tuple[int, concurrent.futures.Future] | None = None  # (read, its rows)
+        self.reads_waited = self.reads_prefetched = 0  # loads read in the caller / found ready
 
     def _file_sequence(self, start: int, count: int) -> list[int]:
         """Files ``[start, start + count)`` of the endless sequence of passes."""
@@ -547,7 +557,8 @@ class DatasetStream:
     def _read_rows(self, read: int) -> int:
         return sum(self.file_rows[i] for i in self._file_sequence(read * self.files_per_read, self.files_per_read))
 
-    def _load(self, read: int) -> None:
+    def _read_table(self, read: int) -> pa.Table:
+        """Read ``read``'s files (one Ray Data pipeline, order preserved), shuffled."""
         import ray.data
 
         ctx = ray.data.DataContext.get_current()
@@ -559,7 +570,32 @@ class DatasetStream:
         ds = ray.data.read_parquet(files)  # its tasks take the CPU the plan leaves (0 CPU: unbounded workers)
         table = pa.concat_tables(list(ds.iter_batches(batch_size=None, batch_format="pyarrow"))).combine_chunks()
         order = np.random.default_rng([self.seed, self.layout.game_id, read, 1]).permutation(table.num_rows)
-        self._rows, self._read_index = table.take(order), read
+        return table.take(order)
+
+    def _start_read(self, read: int) -> None:
+        """Read ``read`` in a daemon thread (one that never blocks the process's exit)."""
+        future: concurrent.futures.Future = concurrent.futures.Future()
+
+        def work():
+            try:
+                future.set_result(self._read_table(read))
+            except BaseException as exc:  # noqa: BLE001 - raised where the read is taken
+                future.set_exception(exc)
+        threading.Thread(target=work, name=f"prefetch-read-{read}", daemon=True).start()
+        self._pending = (read, future)
+
+    def _load(self, read: int) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None and pending[0] == read:
+            ready = pending[1].done()
+            self.reads_prefetched, self.reads_waited = self.reads_prefetched + ready, self.reads_waited + (not ready)
+            self._rows = pending[1].result()  # a failed read raises here, as it would have unprefetched
+        else:  # the first read, a seek elsewhere: an unwanted prefetch is left to finish unread
+            self.reads_waited += 1
+            self._rows = self._read_table(read)
+        self._read_index = read
+        if self.prefetch:
+            self._start_read(read + 1)
 
     def _seek(self, position: int) -> tuple[int, int]:
         """(read, offset in it) of ``position``; reads before it are only counted."""
@@ -571,8 +607,8 @@ class DatasetStream:
         return read, start
 
     def close(self) -> None:
-        """Drop the read in memory."""
-        self._rows, self._read_index, self._read_start = None, -1, 0
+        """Drop the read in memory (and forget a prefetch in flight)."""
+        self._rows, self._read_index, self._read_start, self._pending = None, -1, 0, None
 
     def take(self, position: int, rows: int) -> pa.Table:
         out, have = [], 0

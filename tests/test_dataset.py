@@ -269,3 +269,29 @@ def test_stream_is_a_seeded_function_of_the_position(tmp_path, local_ray):
     for j, (chunk, env) in enumerate(key(rows)):
         ref = decode_rows(pq.read_table(ds.files("breakout")[chunk]).slice(env, 1), ds.layout("breakout"))
         assert d.obs[j * 16:(j + 1) * 16].tobytes() == ref.obs.tobytes()
+
+
+def test_prefetch_changes_no_row_and_has_the_next_read_ready(tmp_path, local_ray):
+    """Prefetching reads r + 1 while r is served: the same rows at every position as without
+    it; once the background read is done, crossing into it waits for nothing; a seek
+    elsewhere reads in the caller and rows are still right."""
+    root = _collect(tmp_path / "ds", transitions=8 * 16 * 5)  # 5 files of 8 rows; 2 files per read
+    ds = ExpertDataset(root)
+    key = lambda t: list(zip(t.column("chunk").to_pylist(), t.column("env").to_pylist()))  # noqa: E731
+    plain = DatasetStream(ds, "breakout", seed=0, rows_per_read=16)
+    ahead = DatasetStream(ds, "breakout", seed=0, rows_per_read=16, prefetch=True)
+    positions = [(7 * i, 7) for i in range(12)]  # 84 rows: reads 0-5, over two passes
+    for position, rows in positions:
+        want = key(plain.take(position, rows))
+        if ahead._pending is not None:
+            ahead._pending[1].result()  # the distiller's phase: the background read has time to finish
+        assert key(ahead.take(position, rows)) == want, position
+    reads = len({plain._seek(p)[0] for p, r in positions} | {plain._seek(p + r - 1)[0] for p, r in positions})
+    assert plain.reads_waited == reads and plain.reads_prefetched == 0
+    assert ahead.reads_waited == 1 and ahead.reads_prefetched == reads - 1  # only the first read waited
+    assert ahead._pending is not None and ahead._pending[0] == ahead._read_index + 1
+    assert key(ahead.take(3, 5)) == key(DatasetStream(ds, "breakout", seed=0, rows_per_read=16).take(3, 5))
+    assert ahead.reads_waited == 2  # back to read 0: read here, not the prefetched one
+    for s in (plain, ahead):
+        s.close()
+    assert ahead._pending is None

@@ -109,6 +109,28 @@ def test_live_teachers_rllib_and_a_users_function(tmp_path, monkeypatch):
     assert any(k.startswith("eval/recovery") for k in m)
 
 
+def test_live_experts_resume_bit_identically(tmp_path):
+    """A live run stopped after its iteration-2 checkpoint and resumed distils exactly what an
+    uninterrupted run does (its players replay their first 2 iterations, unshipped): the
+    same final student, bit for bit, and the same scores."""
+    cfg = _cfg(tmp_path)
+    teachers = "{" + ", ".join(f"{g}: {_expert(tmp_path, cfg, g, i)}" for i, g in enumerate(GAMES)) + "}"
+    common = ["algo=offline_pd", f"expert_checkpoints={teachers}"]
+    whole = train(_cfg(tmp_path / "whole", *common), progress=False)
+    cut = train(_cfg(tmp_path / "cut", *common, "max_iterations=2"), progress=False)
+    assert cut["iterations"] == 2
+    Path(cut["run_dir"], "DONE").unlink()  # as if the driver had died after its iteration-2 checkpoint
+    resumed = train(_cfg(tmp_path / "cut", *common), progress=False)
+    assert resumed["run_dir"] == cut["run_dir"] and resumed["iterations"] == whole["iterations"] == 4
+
+    def student(out):
+        return torch.load(Path(out["run_dir"]) / "latest.pt", weights_only=True)["student"]
+
+    a, b = student(whole), student(resumed)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert resumed["rows"] == whole["rows"]
+
+
 @pytest.mark.parametrize("overrides,message", [
     (["algo=offline_pd"], r"offline_pd\.dataset: algo=offline_pd needs a dataset"),
     (["algo=offline_pd", "offline_pd.dataset=x", "expert_checkpoints={breakout: x.pt}"],

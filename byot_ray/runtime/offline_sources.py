@@ -66,7 +66,8 @@ class DatasetReader(OfflineSource):
         cfg, game = self.cfg, self.game
         dataset = ExpertDataset(cfg.offline_pd.dataset)
         self.expert = dataset.manifest(game)["expert_eval"]
-        self.stream = DatasetStream(dataset, game, cfg.seed, cfg.offline_pd.rows_per_read)
+        self.stream = DatasetStream(dataset, game, cfg.seed, cfg.offline_pd.rows_per_read,
+                                    prefetch=cfg.offline_pd.prefetch)
         self.rows = rows_per_iteration(cfg, self.stream.layout.horizon)
 
     def expert_evaluation(self) -> dict:
@@ -87,18 +88,30 @@ class ExpertPlayer(OfflineSource):
     role = "expert"
 
     def __init__(self, *args, **kwargs):
-        from byot_ray.envs import make_vec_env
+        from byot_ray.envs import env_spec
         from byot_ray.runtime.common import settings_for
         from byot_ray.teachers import load_teacher
 
         super().__init__(*args, **kwargs)
-        cfg, game, game_id, seed = self.cfg, self.game, self.game_id, self.seed
-        self.env = make_vec_env(game, cfg.envs.num_envs, settings_for(cfg, game, train=True), seed=seed,
-                                num_threads=self.torch_threads)
-        self.teacher = load_teacher(cfg.expert_checkpoints[game], game, self.env.spec, cfg.model.kind)
-        self.layout = GameLayout.of(self.env.spec, game_id, cfg.ppo.horizon)
-        self.recorder = TrajectoryRecorder(self.teacher, self.env, self.layout, seed=seed)
-        self.chunks = 0
+        cfg, game = self.cfg, self.game
+        spec = env_spec(game, settings_for(cfg, game, train=True))
+        self.teacher = load_teacher(cfg.expert_checkpoints[game], game, spec, cfg.model.kind)
+        self.layout = GameLayout.of(spec, self.game_id, cfg.ppo.horizon)
+        self.env = None
+        self._start_play()
+
+    def _start_play(self) -> None:
+        """The expert's one endless play, from its start: envs made and reset with the
+        actor's seed, the action sampler seeded alike."""
+        from byot_ray.envs import make_vec_env
+        from byot_ray.runtime.common import settings_for
+
+        if self.env is not None:
+            self.env.close()
+        self.env = make_vec_env(self.game, self.cfg.envs.num_envs, settings_for(self.cfg, self.game, train=True),
+                                seed=self.seed, num_threads=self.torch_threads)
+        self.recorder = TrajectoryRecorder(self.teacher, self.env, self.layout, seed=self.seed)
+        self.chunks = 0  # rollouts played so far
 
     def expert_evaluation(self) -> dict:
         """The expert's score by the evaluation protocol, with the student's settings and seeds."""
@@ -108,16 +121,27 @@ class ExpertPlayer(OfflineSource):
                                  self.cfg.eval.episodes, self.cfg.eval.greedy)
 
     def next_batch(self, iteration: int):
-        """``finetune.buffer_rollouts`` fresh rollouts of the expert (the env continues its
-        episodes across iterations); returns ``(metrics, table)`` (num_returns=2)."""
+        """Rollouts ``[iteration x R, (iteration + 1) x R)`` (R = ``finetune.buffer_rollouts``)
+        of the expert's one endless seeded play, the envs continuing their episodes across
+        iterations; returns ``(metrics, table)`` (num_returns=2). A restarted player or a
+        resumed run first replays the rollouts before it, unshipped (costing their env
+        steps and inference, no learning), so it hands over exactly what an uninterrupted
+        player would: live mode resumes bit-identically, as a dataset does."""
+        first = iteration * self.cfg.finetune.buffer_rollouts
+        if self.chunks > first:  # asked for an earlier iteration again (a retried one): from the start
+            self._start_play()
         t = time.perf_counter()
-        inference = self.recorder.inference_s
+        while self.chunks < first:
+            self.recorder.record(self.chunks)
+            self.chunks += 1
+        replay_s = time.perf_counter() - t
+        t, inference = time.perf_counter(), self.recorder.inference_s
         tables = [self.recorder.record(self.chunks + k) for k in range(self.cfg.finetune.buffer_rollouts)]
         self.chunks += len(tables)
         table = pa.concat_tables(tables).combine_chunks()
         returns = self.recorder.returns[-self.env.num_envs:]
         extra = {"inference_s": self.recorder.inference_s - inference,
-                 "env_steps": float(table.num_rows * self.layout.horizon)}
+                 "env_steps": float(table.num_rows * self.layout.horizon), "replay_s": replay_s}
         if returns:
             extra["train_return"] = float(sum(returns) / len(returns))
         return _metrics(self.game, self.instance, table, self.layout.horizon, time.perf_counter() - t,

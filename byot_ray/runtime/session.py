@@ -81,7 +81,7 @@ def open_run_dir(cfg: Config, base: str) -> tuple[Path, bool]:
 
 # keys a resumed run may change: where and how it runs, how long, not what it learns
 RESUMABLE_CHANGES = ("checkpoint.", "runtime.", "env_steps_per_game", "max_iterations", "eval.overlap",
-                     "mlflow.tracking_uri")  # a moved store is checked to hold the run (require_run)
+                     "offline_pd.prefetch", "mlflow.tracking_uri")  # a moved store is checked to hold the run (require_run)
 
 
 def check_resumed_config(run_dir: Path, config: dict, force: bool) -> None:
