@@ -8,6 +8,14 @@ distill:
   # 327,680 steps/game (benchmarks/results/learning_minatar.json): IQM ENS 88.0% with 300
   # vs 55.5% with 100; KL left after distillation 0.0014 vs 0.0075.
   steps: 300
+finetune:
+  # Each teacher keeps its Adam state across spawns, not the paper's fresh Adam (minatar5
+  # keeps the paper's). With a fresh Adam the teachers trained behind the single-game
+  # experts on asterix and space_invaders (64% and 71% of the experts' training return),
+  # while the student was within KL 0.001 of them. Measured, 3 seeds at 983,040 steps/game
+  # (benchmarks/results/learning_minatar.json): IQM ENS 91.9% kept vs 84.7% fresh, mean
+  # 99.6% vs 84.7%; teachers at 93% / 89% of the experts there.
+  keep_optimizer_state: true
 eval:
   every_iterations: 3
   episodes: 32

@@ -107,11 +107,16 @@ def test_a_model_that_cannot_take_the_observations_is_refused_before_ray_starts(
     assert not ray.is_initialized()
 
 
-def test_default_run_distils_longer_than_the_papers_n_d():
-    """default.yaml is minatar5 with N_D = 300 (measured better there); minatar5 keeps 100."""
+def test_default_run_distils_longer_than_the_papers_n_d_and_keeps_the_teachers_adam():
+    """default.yaml is minatar5 with N_D = 300 and each teacher's Adam kept across spawns
+    (both measured better there); minatar5 keeps the paper's 100 and fresh Adam."""
+    import dataclasses
+
     d, m = load_config(ROOT / "configs/default.yaml"), load_config(ROOT / "configs/minatar5.yaml")
     assert (d.distill.steps, m.distill.steps) == (300, 100)
-    assert d.finetune == m.finetune and d.ppo == m.ppo and d.model == m.model
+    assert (d.finetune.keep_optimizer_state, m.finetune.keep_optimizer_state) == (True, False)
+    assert d.finetune == dataclasses.replace(m.finetune, keep_optimizer_state=True)
+    assert d.ppo == m.ppo and d.model == m.model
 
 
 @pytest.mark.parametrize("overrides, message", [
