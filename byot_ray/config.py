@@ -168,8 +168,10 @@ class OfflinePDConfig:
     # every pass)
     rows_per_read: int = 512
     # read the next rows_per_read in the background while the current ones are served (two
-    # reads in memory instead of one); changes no row read, only when it is read
-    prefetch: bool = True
+    # reads in memory instead of one); changes no row read, only when it is read. Off by
+    # default: on 2 cores it hid the reads' wait but the background reads slowed the
+    # distiller as much (README, offline section); for machines with cores to spare
+    prefetch: bool = False
 
 
 @dataclass

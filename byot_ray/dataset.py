@@ -521,8 +521,8 @@ class DatasetStream:
     between reads (an idle one polls: five of them took most of two cores).
     ``take(position, rows)`` returns rows ``[position, position + rows)`` of the sequence.
 
-    With ``prefetch``, loading read r starts read r + 1 in a background thread, so the
-    distiller's phase hides the next read (without it, the readers waited ~25 s every 8
+    With ``prefetch``, a take served from read r starts read r + 1 in a background thread
+    (not the take that had to wait for r), so the distiller's phase hides the next read (without it, the readers waited ~25 s every 8
     iterations on MinAtar). A read's rows are a function of its index alone, so prefetching
     changes no row; it holds two reads in memory instead of one (the dataset never is).
     """
@@ -594,8 +594,6 @@ class DatasetStream:
             self.reads_waited += 1
             self._rows = self._read_table(read)
         self._read_index = read
-        if self.prefetch:
-            self._start_read(read + 1)
 
     def _seek(self, position: int) -> tuple[int, int]:
         """(read, offset in it) of ``position``; reads before it are only counted."""
@@ -611,7 +609,7 @@ class DatasetStream:
         self._rows, self._read_index, self._read_start, self._pending = None, -1, 0, None
 
     def take(self, position: int, rows: int) -> pa.Table:
-        out, have = [], 0
+        out, have, waited = [], 0, self.reads_waited
         while have < rows:
             read, start = self._seek(position + have)
             if read != self._read_index:
@@ -621,6 +619,10 @@ class DatasetStream:
             part = self._rows.slice(offset, rows - have)
             out.append(part)
             have += part.num_rows
+        if self.prefetch and self._pending is None and self.reads_waited == waited:
+            # not in a call that read in the caller: at the start every reader reads its
+            # first rows at once, and prefetches then only slow those reads down
+            self._start_read(self._read_index + 1)
         return pa.concat_tables(out).combine_chunks()
 
 
