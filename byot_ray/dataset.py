@@ -522,9 +522,10 @@ class DatasetStream:
     ``take(position, rows)`` returns rows ``[position, position + rows)`` of the sequence.
 
     With ``prefetch``, a take served from read r starts read r + 1 in a background thread
-    (not the take that had to wait for r), so the distiller's phase hides the next read (without it, the readers waited ~25 s every 8
-    iterations on MinAtar). A read's rows are a function of its index alone, so prefetching
-    changes no row; it holds two reads in memory instead of one (the dataset never is).
+    (not the take that had to wait for r), so the distiller's phase can hide the next read
+    where a CPU is free for it (on 2 cores it saved no time: README). A read's rows are a
+    function of its index alone, so prefetching changes no row; it holds two reads in
+    memory instead of one (the dataset never is).
     """
 
     MAX_FILES_PER_READ = 256  # a pipeline costs ~3 s to start plus ~8 ms per file (2 cores)
