@@ -94,7 +94,8 @@ class ExpertPlayer(OfflineSource):
 
         super().__init__(*args, **kwargs)
         cfg, game = self.cfg, self.game
-        spec = env_spec(game, settings_for(cfg, game, train=True))
+        self.settings = settings_for(cfg, game, train=True)
+        spec = env_spec(game, self.settings)
         self.teacher = load_teacher(cfg.expert_checkpoints[game], game, spec, cfg.model.kind)
         self.layout = GameLayout.of(spec, self.game_id, cfg.ppo.horizon)
         self.env = None
@@ -104,12 +105,11 @@ class ExpertPlayer(OfflineSource):
         """The expert's one endless play, from its start: envs made and reset with the
         actor's seed, the action sampler seeded alike."""
         from byot_ray.envs import make_vec_env
-        from byot_ray.runtime.common import settings_for
 
         if self.env is not None:
             self.env.close()
-        self.env = make_vec_env(self.game, self.cfg.envs.num_envs, settings_for(self.cfg, self.game, train=True),
-                                seed=self.seed, num_threads=self.torch_threads)
+        self.env = make_vec_env(self.game, self.cfg.envs.num_envs, self.settings, seed=self.seed,
+                                num_threads=self.torch_threads)
         self.recorder = TrajectoryRecorder(self.teacher, self.env, self.layout, seed=self.seed)
         self.chunks = 0  # rollouts played so far
 
@@ -130,18 +130,16 @@ class ExpertPlayer(OfflineSource):
         first = iteration * self.cfg.finetune.buffer_rollouts
         if self.chunks > first:  # asked for an earlier iteration again (a retried one): from the start
             self._start_play()
-        t = time.perf_counter()
+        t, inference = time.perf_counter(), self.recorder.inference_s  # a replay counts in both
         while self.chunks < first:
             self.recorder.record(self.chunks)
             self.chunks += 1
-        replay_s = time.perf_counter() - t
-        t, inference = time.perf_counter(), self.recorder.inference_s
         tables = [self.recorder.record(self.chunks + k) for k in range(self.cfg.finetune.buffer_rollouts)]
         self.chunks += len(tables)
         table = pa.concat_tables(tables).combine_chunks()
         returns = self.recorder.returns[-self.env.num_envs:]
         extra = {"inference_s": self.recorder.inference_s - inference,
-                 "env_steps": float(table.num_rows * self.layout.horizon), "replay_s": replay_s}
+                 "env_steps": float(table.num_rows * self.layout.horizon)}
         if returns:
             extra["train_return"] = float(sum(returns) / len(returns))
         return _metrics(self.game, self.instance, table, self.layout.horizon, time.perf_counter() - t,
