@@ -6,11 +6,16 @@ configs/minatar5.yaml), one after the other. Scores are expert-normalised (ENS) 
 the single-game experts *of the same benchmark* (mean over seeds of ``ppo_experts``'
 final per-game evaluation score; 0 = the stored uniform-random reference), aggregated
 over games and seeds as IQM / median / mean / capped mean with stratified-bootstrap 95%
-confidence intervals (rliable conventions, ``byot_ray.metrics``).
+confidence intervals (rliable conventions, ``byot_ray.metrics``). The scores are each
+unit's final policy played for ``--final-episodes`` (the paper's 256) whole games per game
+after training, by the runs' own evaluation protocol and seeds (their 64-game evaluations
+during training are the first games of it; a 64-game final score is too noisy to compare
+methods by: the same students scored 91.9% and 99.0% IQM ENS at 64 and 256 games).
 
     python benchmarks/learning_minatar.py --methods byot_nd300 byot multitask_ppo pcgrad ppo_experts
     python benchmarks/learning_minatar.py --budget 327680 --out benchmarks/results/learning_minatar_327k.json
-    python benchmarks/learning_minatar.py --from-cache          # re-render JSON + PNG only
+    python benchmarks/learning_minatar.py --from-cache          # re-render JSON + PNG (and play
+                                                                # finals not yet at --final-episodes)
 
 The default budget is 983,040 steps/game (12 minatar5 iterations, ~1M: where single-game
 experts are meaningful); one (method, seed) takes ~10 min on 2 cores, so 3 seeds of
@@ -105,6 +110,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--config", default="configs/minatar5.yaml")
     p.add_argument("--eval-every", type=int, default=2, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per game")
+    p.add_argument("--final-episodes", type=int, default=256,
+                   help="play every finished unit's final policy for this many whole games per game, by "
+                        "the same protocol and on the same seeds as the run's own evaluations (whose "
+                        "--eval-episodes games are the first of them); the results use these scores. "
+                        "256: the paper's (Appendix B); 0: the run's last evaluation")
     p.add_argument("--out", default="benchmarks/results/learning_minatar.json")
     p.add_argument("--work", default=str(Path.home() / ".cache" / "byot_ray" / "learning_minatar"),
                    help="run folders, MLflow store and partial.json (outside the work tree)")
@@ -114,7 +124,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="write --snapshot after every finished unit")
     p.add_argument("--plot", default="benchmarks/results/learning_minatar.png")
     p.add_argument("--from-cache", action="store_true",
-                   help="only re-render the JSON and PNG from <work>/partial.json")
+                   help="train nothing: re-render the JSON and PNG from <work>/partial.json (after "
+                        "playing the finals that lack their --final-episodes evaluation)")
     p.add_argument("--set", nargs="*", default=[], metavar="key=value", dest="extra",
                    help="extra config overrides for every run (e.g. runtime.num_cpus=2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -128,6 +139,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if a.budget <= 0 or a.seeds <= 0 or a.eval_every <= 0 or a.eval_episodes <= 0:
         p.error("--budget, --seeds, --eval-every and --eval-episodes must be > 0")
+    if a.final_episodes < 0:
+        p.error("--final-episodes must be >= 0 (0: the run's last evaluation)")
     a.methods = list(dict.fromkeys(a.methods))  # unique, in the given order
     return a
 
@@ -424,6 +437,7 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
 
     want = settings(args)
     entries = {k: e for k, e in cache["entries"].items() if e.get("settings") == want}
+    entries, final_missing = _scored(entries, args.final_episodes)
     methods_seeds = {m: [s for s in range(args.seeds) if _key(m, s) in entries] for m in args.methods}
     done = {m: s for m, s in methods_seeds.items() if s}
     if not done:
@@ -475,6 +489,11 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
         "env_steps_per_game": first["env_steps_per_game"], "iterations": first["iterations"],
         "steps_per_iteration": first["steps_per_iteration"], "config": want["config"],
         "eval_every": args.eval_every, "eval_episodes": args.eval_episodes, "extra_overrides": args.extra,
+        "final_eval_episodes": args.final_episodes or args.eval_episodes,
+        "final_eval": ("every unit's final policy played again for final_eval_episodes whole games per game "
+                       "(the run's evaluation protocol and seeds); per_game and every ENS use those scores"
+                       if args.final_episodes else "the run's last evaluation (eval_episodes games per game)"),
+        "final_eval_missing": final_missing,
         "games": games, "random_scores": {g: random[g] for g in games}, "expert_scores": expert,
         "same_run_expert_scores": same_run, "expert_reference_fallback_games": fallback,
         "complete": all(len(done.get(m, [])) == args.seeds for m in args.methods),
@@ -505,6 +524,63 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
             "methods": {m: training_vs_experts([entries[_key(m, s)] for s in seeds], experts, games, random)
                         for m, seeds in done.items() if m != "ppo_experts"}}
     return out
+
+
+def final_evaluation(entry: dict, episodes: int) -> dict:
+    """The unit's final policy (student, or each game's expert) played for ``episodes``
+    whole games per game by the run's evaluation protocol and seeds."""
+    import torch
+
+    from byot_ray.evaluation import evaluate_games, run_policies
+
+    run_dir = Path(entry["run_dir"])
+    if not (run_dir / "DONE").exists():
+        raise SystemExit(f"--final-episodes {episodes}: {_key(entry['method'], entry['seed'])} has no finished "
+                         f"run folder here ({run_dir}); re-run it, or pass --final-episodes 0")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the run's evaluator: the same floating-point sums
+    try:
+        cfg, games, policies = run_policies(run_dir)
+        played = evaluate_games(cfg, games, policies, cfg.seed, episodes)
+    finally:
+        torch.set_num_threads(threads)
+    return {"episodes": episodes, "per_game": played}
+
+
+def reevaluate_finals(cache: dict, args: argparse.Namespace, cache_path: Path, snapshot: Path | None) -> None:
+    """Give every finished unit of ``args.methods`` its ``--final-episodes`` evaluation
+    (kept in the cache: done once per unit)."""
+    want = settings(args)
+    for key, e in cache["entries"].items():
+        if e.get("settings") != want or e["method"] not in args.methods \
+                or e.get("final_eval", {}).get("episodes") == args.final_episodes:
+            continue
+        t = time.perf_counter()
+        e["final_eval"] = final_evaluation(e, args.final_episodes)
+        save_cache(cache_path, cache)
+        if snapshot is not None:
+            save_cache(snapshot, {"version": CACHE_VERSION, "entries": {
+                k: x for k, x in cache["entries"].items() if x.get("settings") == want}})
+        print(f"[learning_minatar] {key}: final policy played {args.final_episodes} games per game "
+              f"({time.perf_counter() - t:.0f} s): " + ", ".join(
+                  f"{g} {v['score']:.2f}" for g, v in e["final_eval"]["per_game"].items()), flush=True)
+
+
+def _scored(entries: dict, final_episodes: int) -> tuple[dict, list[str]]:
+    """The entries with ``final`` = the scores the results use: the ``final_episodes``
+    re-evaluation where the unit has it (the run's own last evaluation is kept as
+    ``final_logged``), and the keys of the units that lack it."""
+    if not final_episodes:
+        return entries, []
+    out, missing = {}, []
+    for k, e in entries.items():
+        fe = e.get("final_eval")
+        if fe and fe.get("episodes") == final_episodes:
+            out[k] = {**e, "final_logged": e["final"], "final": {g: v["score"] for g, v in fe["per_game"].items()}}
+        else:
+            out[k] = e
+            missing.append(k)
+    return out, missing
 
 
 # --------------------------------------------------------------------------- plot
@@ -709,6 +785,8 @@ def main(argv: list[str] | None = None) -> dict:
                     print(f"[learning_minatar] could not render partial results yet: {exc!r}", flush=True)
     elif not cache_path.exists():
         raise SystemExit(f"--from-cache: {cache_path} does not exist")
+    if args.final_episodes:
+        reevaluate_finals(cache, args, cache_path, snapshot if args.write_snapshot else None)
 
     summary = render(cache, args, command)
     print_summary(summary)

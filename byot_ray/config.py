@@ -143,6 +143,9 @@ class DistillConfig:
     epochs: int | None = None  # N_D as passes over the minibatches of B
     minibatches: int = 64  # B split into this many game-balanced minibatches
     stop_kl: float | None = None  # stop once max over games of KL(teacher || student) < this
+    # tau of the policy target softmax(teacher logits / tau); 1: the paper's KL. < 1 sharpens
+    # it (Rusu et al. 2016) so the student keeps the teacher's greedy action with a margin
+    temperature: float = 1.0
     lr: float = 5e-4
     adam_eps: float = 1e-5
     max_grad_norm: float | None = None
@@ -280,6 +283,8 @@ def _check_distill_budget(d: DistillConfig) -> None:
         v = getattr(d, key)
         if v is not None and v <= 0:
             raise ConfigError(f"distill.{key}: expected a value > 0 or null, got {v!r}")
+    if not (isinstance(d.temperature, (int, float)) and 0 < d.temperature <= 100):
+        raise ConfigError(f"distill.temperature: expected a number in (0, 100] (1: the paper's KL), got {d.temperature!r}")
     if d.stop_kl is not None and not d.stop_kl > 0:
         raise ConfigError(f"distill.stop_kl: expected null (no early stop) or a value > 0, got {d.stop_kl!r}")
 

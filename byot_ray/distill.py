@@ -23,25 +23,31 @@ from byot_ray.models import learner_autocast, learner_module, make_adam
 # --------------------------------------------------------------------------- pure functions
 
 
-def kl_teacher_student(teacher_logits: torch.Tensor, student_logits: torch.Tensor) -> torch.Tensor:
-    """Per-sample KL(pi_teacher || pi_student) from logits; the teacher side is detached."""
-    t_logp = F.log_softmax(teacher_logits.detach().float(), dim=-1)
+def kl_teacher_student(teacher_logits: torch.Tensor, student_logits: torch.Tensor,
+                       temperature: float = 1.0) -> torch.Tensor:
+    """Per-sample KL(pi_teacher || pi_student) from logits; the teacher side is detached.
+    ``temperature`` tau < 1 sharpens the target to softmax(teacher_logits / tau) (Rusu et
+    al. 2016): the student then learns the teacher's ranking of actions with a margin, which
+    is what greedy evaluation plays. tau = 1 is the paper's loss, computed unchanged."""
+    t = teacher_logits.detach().float()
+    t_logp = F.log_softmax(t if temperature == 1.0 else t / temperature, dim=-1)
     s_logp = F.log_softmax(student_logits.float(), dim=-1)
     return (t_logp.exp() * (t_logp - s_logp)).sum(-1)
 
 
 def distill_loss(student_logits: torch.Tensor, student_values: torch.Tensor,
                  teacher_logits: torch.Tensor, teacher_values: torch.Tensor,
-                 game_index: torch.Tensor, num_games: int, value_coef: float = 1.0
-                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                 game_index: torch.Tensor, num_games: int, value_coef: float = 1.0,
+                 temperature: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Game-balanced distillation loss.
 
     Each term is averaged within a game first, then over the games present in the
     minibatch, so a game's weight does not depend on how many of its samples there are.
-    ``game_index`` holds each sample's position in ``range(num_games)``. Returns
+    ``game_index`` holds each sample's position in ``range(num_games)``; ``temperature``:
+    of the policy target (:func:`kl_teacher_student`). Returns
     ``(loss, kl_per_game [G], value_loss_per_game [G])`` (NaN for absent games).
     """
-    kl = kl_teacher_student(teacher_logits, student_logits)
+    kl = kl_teacher_student(teacher_logits, student_logits, temperature)
     v_err = (student_values.float() - teacher_values.detach().float()) ** 2
     counts = torch.bincount(game_index, minlength=num_games).float()
     kl_g = torch.zeros(num_games, device=kl.device).index_add(0, game_index, kl)
@@ -131,17 +137,22 @@ class PolicyDistiller:
 
     @torch.no_grad()
     def measure(self, data: list[GameData], samples_per_game: int = 2048
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """KL and value error per game on (up to) ``samples_per_game`` states of each game."""
-        kls, vls = [], []
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per game, on (up to) ``samples_per_game`` states of each: the KL to the
+        distillation target (the teacher's policy at ``distill.temperature``), the value
+        error, and how often the student's most likely action is the teacher's (what
+        greedy evaluation plays; a small KL can still flip near-ties)."""
+        kls, vls, agree = [], [], []
         for d in data:
             n = min(len(d), samples_per_game)
             idx = torch.linspace(0, len(d) - 1, n).long()
             lg, v = self.model(d.obs[idx].to(self.device),
                                torch.full((n,), d.game_id, dtype=torch.long, device=self.device))
-            kls.append(kl_teacher_student(d.logits[idx].to(self.device), lg).mean().item())
+            t_logits = d.logits[idx].to(self.device)
+            kls.append(kl_teacher_student(t_logits, lg, self.cfg.temperature).mean().item())
             vls.append(((v.float() - d.values[idx].to(self.device)) ** 2).mean().item())
-        return np.array(kls), np.array(vls)
+            agree.append((lg.argmax(-1) == t_logits.argmax(-1)).float().mean().item())
+        return np.array(kls), np.array(vls), np.array(agree)
 
     def step_budget(self) -> int:
         """N_D in gradient steps: ``distill.steps``, or ``distill.epochs`` passes over the
@@ -151,14 +162,15 @@ class PolicyDistiller:
     def distill(self, data: list[GameData], steps: int | None = None) -> dict[str, object]:
         """Up to N_D gradient steps (``steps`` overrides the config's budget); with
         ``distill.stop_kl``, stops at the end of the first pass over B after which the KL
-        to every teacher is below it. Returns per-game KL / value loss before and after."""
+        to every teacher is below it. Returns per-game KL, value loss and greedy agreement
+        (:meth:`measure`) before and after."""
         steps = self.step_budget() if steps is None else steps
         t0 = time.perf_counter()
-        kl_before, _ = self.measure(data)
+        kl_before, _, agree_before = self.measure(data)
         t_steps = time.perf_counter()
         batches = BalancedMinibatches(data, self.cfg.minibatches, self.generator)
         samples, done, check_s = 0, 0, 0.0
-        kl_after = v_after = None
+        kl_after = v_after = agree = None
         self.model.train()  # measure() below does not change the mode
         while done < steps:
             idx, j = next(batches)
@@ -167,7 +179,7 @@ class PolicyDistiller:
                 s_logits, s_values = self.learner(obs, game_ids)
             s_logits, s_values = s_logits.float(), s_values.float()
             loss, _, _ = distill_loss(s_logits, s_values, t_logits, t_values, game_index,
-                                      len(data), self.cfg.value_coef)
+                                      len(data), self.cfg.value_coef, self.cfg.temperature)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if self.cfg.max_grad_norm is not None:
@@ -177,18 +189,19 @@ class PolicyDistiller:
             done += 1
             if self.cfg.stop_kl is not None and j == self.cfg.minibatches - 1 and done < steps:
                 t_check = time.perf_counter()  # end of a pass over B: close enough to every teacher?
-                kl_after, v_after = self.measure(data)
+                kl_after, v_after, agree = self.measure(data)
                 check_s += time.perf_counter() - t_check
                 if float(kl_after.max()) < self.cfg.stop_kl:
                     break
                 kl_after = None
         step_s = time.perf_counter() - t_steps - check_s
         if kl_after is None:
-            kl_after, v_after = self.measure(data)
+            kl_after, v_after, agree = self.measure(data)
         total_s = time.perf_counter() - t0
         return {
             "games": [d.game for d in data],
             "kl_before": kl_before, "kl": kl_after, "value_loss": v_after,
+            "agree_before": agree_before, "agree": agree,
             "steps": done, "stopped_early": done < steps,
             "samples": samples, "distill_s": total_s, "step_s": step_s,
             "measure_s": total_s - step_s, "samples_per_s": samples / max(step_s, 1e-9),

@@ -80,6 +80,7 @@ distill:
   epochs: null                      # the other reading: passes over the 64 minibatches
   minibatches: 64
   stop_kl: null                     # no early stop
+  temperature: 1.0                  # the paper's KL; < 1 sharpens the target (docs/reading.md)
   lr: 5.0e-4
   loader: arrow
 eval:

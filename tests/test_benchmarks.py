@@ -111,6 +111,16 @@ def test_offline_benchmark_distils_the_experts_caches_units_and_reevaluates(tiny
     for g in ("space_invaders",):
         assert done[g]["student"]["episodes"] == done[g]["expert"]["episodes"] == 6
         assert done[g]["recovery"] == pytest.approx(done[g]["student"]["score"] / done[g]["expert"]["score"])
+    # benchmarks/greedy_gap.py on that work folder: its greedy games are the re-evaluation's
+    # (the same protocol and seeds), and it plays as many sampling
+    gap = _script("greedy_gap").main(["--methods", "--offline", str(tmp_path / "w"), "--sizes", "256",
+                                      "--episodes", "6", "--out", str(tmp_path / "gap.json")])
+    unit = gap["offline"]["w/n256-seed0"]
+    assert unit["distill_temperature"] == 1.0 and json.loads((tmp_path / "gap.json").read_text()) == gap
+    for g in ("breakout", "space_invaders"):
+        assert unit["student"][g]["greedy"]["score"] == done[g]["student"]["score"]
+        assert unit["expert"][g]["greedy"]["score"] == done[g]["expert"]["score"]
+        assert unit["student"][g]["sampled"]["episodes"] == unit["expert"][g]["sampled"]["episodes"] == 6
 
 
 def test_runtime_benchmark_runs_tiny(tmp_path):

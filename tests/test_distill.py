@@ -20,6 +20,55 @@ def test_kl_matches_hand_computation():
     assert kl_teacher_student(teacher, student).item() == pytest.approx(expected, rel=1e-6)
 
 
+def test_temperature_sharpens_the_target_and_one_is_the_paper_loss_bit_for_bit():
+    teacher = torch.tensor([[math.log(3.0), 0.0]])  # [0.75, 0.25]
+    student = torch.log(torch.tensor([[0.5, 0.5]]))
+    # tau = 0.5: softmax(2 z) = [9, 1] / 10
+    expected = 0.9 * math.log(0.9 / 0.5) + 0.1 * math.log(0.1 / 0.5)
+    assert kl_teacher_student(teacher, student, 0.5).item() == pytest.approx(expected, rel=1e-6)
+    t, s = torch.randn(32, 6), torch.randn(32, 6)
+    assert torch.equal(kl_teacher_student(t, s, 1.0), kl_teacher_student(t, s))
+    sharp = kl_teacher_student(t, t, 0.25)  # the student at tau = 1 is no longer the target
+    assert torch.all(sharp >= 0) and sharp.mean() > 0.05
+
+
+def test_measure_reports_how_often_the_greedy_actions_agree():
+    obs = _real_states("breakout", 64, 0)
+    student = build_model("minatar_cnn", (10, 10, 10), 6)
+    with torch.no_grad():
+        logits, values = student(obs)
+    target = logits.clone()
+    top = logits.argmax(-1)
+    flipped = torch.arange(64) < 16  # a quarter of the states: the teacher's greedy action moved
+    target[flipped, top[flipped]] -= 100.0
+    d = PolicyDistiller(student, DistillConfig(steps=1, minibatches=1), seed=0)
+    kl, _, agree = d.measure([GameData("breakout", 0, obs, target, values)])
+    assert agree.tolist() == [0.75]
+    _, _, agree = d.measure([GameData("breakout", 0, obs, logits, values)])
+    assert agree.tolist() == [1.0]
+
+
+def test_a_sharper_target_keeps_more_of_the_teachers_greedy_actions():
+    """Near-tie teacher policies: at the same budget, tau < 1 leaves the student's argmax on
+    the teacher's more often than tau = 1 (the greedy-evaluation gap of docs/reading.md)."""
+    torch.manual_seed(0)
+    obs = _real_states("breakout", 512, 0)
+    teacher = build_model("minatar_cnn", (10, 10, 10), 6)
+    with torch.no_grad():
+        logits, values = teacher(obs)
+    logits = logits * 0.2  # close to uniform: the top two actions are near-ties
+    data = [GameData("breakout", 0, obs, logits, values)]
+    agree = {}
+    for tau in (1.0, 0.1):
+        torch.manual_seed(1)
+        d = PolicyDistiller(build_model("minatar_cnn", (10, 10, 10), 6),
+                            DistillConfig(steps=60, minibatches=4, lr=1e-3, temperature=tau), seed=0)
+        out = d.distill(data)
+        agree[tau] = float(out["agree"][0])
+        assert out["agree_before"][0] < 0.5
+    assert agree[0.1] > agree[1.0] + 0.1, agree
+
+
 def test_loss_is_zero_when_student_equals_teacher():
     logits = torch.randn(6, 18)
     values = torch.randn(6)

@@ -23,7 +23,7 @@ def _load_script():
 
 def _argv(tmp_path, *extra):
     return ["--config", "configs/smoke.yaml", "--methods", "byot", "ppo_experts", "--seeds", "1",
-            "--budget", "512", "--eval-every", "1", "--eval-episodes", "4", "--no-progress",
+            "--budget", "512", "--eval-every", "1", "--eval-episodes", "4", "--final-episodes", "8", "--no-progress",
             "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out.json"),
             "--plot", str(tmp_path / "out.png"), "--snapshot", str(tmp_path / "snapshot.json"),
             "--set", "runtime.num_cpus=2", GAMES, *extra]
@@ -67,6 +67,15 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     assert png[:8] == PNG_MAGIC and len(png) > 10_000
     cache = json.loads((tmp_path / "work" / "partial.json").read_text())
     assert set(cache["entries"]) == {"byot/seed0", "ppo_experts/seed0"}
+    # the results use each final policy played again for 8 games per game; known answer: played
+    # for the run's own 4, the same seeds give exactly the run's logged final scores
+    assert data["final_eval_episodes"] == 8 and data["final_eval_missing"] == []
+    for key, e in cache["entries"].items():
+        method = key.split("/")[0]
+        assert {g: v["episodes"] for g, v in e["final_eval"]["per_game"].items()} == {g: 8 for g in games}
+        assert data["methods"][method]["per_game"] == {g: e["final_eval"]["per_game"][g]["score"] for g in games}
+        again = bench.final_evaluation(e, 4)["per_game"]
+        assert {g: v["score"] for g, v in again.items()} == e["final"], key
     assert (tmp_path / "work" / "mlflow.db").exists()
 
     # a second invocation trains nothing: every pair is a cache hit

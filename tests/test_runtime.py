@@ -38,10 +38,11 @@ def test_smoke_run_logs_every_key_for_every_game(tmp_path):
     client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])
     for g in MINATAR:
         for key in (f"eval/score/{g}", f"eval/score_ci_low/{g}", f"eval/score_ci_high/{g}", f"eval/ens/{g}",
-                    f"train/return/{g}", f"distill/kl/{g}", f"distill/value_loss/{g}"):
+                    f"train/return/{g}", f"distill/kl/{g}", f"distill/value_loss/{g}", f"distill/agree/{g}"):
             assert key in keys, key
         m = run_metrics = client.get_run(out["mlflow_run_id"]).data.metrics
         assert m[f"eval/score_ci_low/{g}"] <= m[f"eval/score/{g}"] <= m[f"eval/score_ci_high/{g}"]
+        assert 0.0 <= m[f"distill/agree/{g}"] <= 1.0
     assert run_metrics["distill/steps"] == 4  # smoke: N_D = 4
     evaluation = json.loads((Path(out["run_dir"]) / "evaluation.json").read_text())
     for g in MINATAR:  # 4 whole games per game: every one ended by game over or the 24-step limit

@@ -76,7 +76,7 @@ def phase_metrics(teacher_metrics: list[dict], distill_metrics: dict, finetune_s
     for m in teacher_metrics:
         out.update({f"train/{k}/{m['game']}": v for k, v in m.items() if k.startswith("ppo/")})
     out.update({f"distill/{k}": v for k, v in distill_metrics.items()
-                if k.startswith(("kl/", "kl_before/", "value_loss/"))})
+                if k.startswith(("kl/", "kl_before/", "value_loss/", "agree/", "agree_before/"))})
     if "peak_rss_mb" in distill_metrics:
         out["perf/peak_rss_mb/distiller"] = distill_metrics["peak_rss_mb"]
     if "steps" in distill_metrics:  # N_D actually run (less than the budget with distill.stop_kl)

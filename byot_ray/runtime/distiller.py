@@ -112,6 +112,8 @@ class Distiller(CentralActor):
             metrics[f"kl/{game}"] = float(out["kl"][g])
             metrics[f"kl_before/{game}"] = float(out["kl_before"][g])
             metrics[f"value_loss/{game}"] = float(out["value_loss"][g])
+            metrics[f"agree/{game}"] = float(out["agree"][g])
+            metrics[f"agree_before/{game}"] = float(out["agree_before"][g])
         return self.weights(), metrics
 
     def centroid(self, *teacher_weights: dict[str, torch.Tensor]):

@@ -1,0 +1,172 @@
+"""Greedy against sampled evaluation of finished MinAtar students and their experts.
+
+    python benchmarks/greedy_gap.py                                   # learning benchmark, 1M
+    python benchmarks/greedy_gap.py --offline ~/.cache/byot_ray/offline_minatar --sizes 100000
+
+The paper evaluates with greedy actions (Appendix B), and so do we. A distilled student
+matches its teachers' action *distribution* (KL ~0.0015 on MinAtar), but greedy play takes
+the argmax, and where the teacher's top two actions are near-ties a tiny KL can flip it.
+This script plays every finished unit twice by the same protocol (``byot_ray.evaluation``,
+the run's own evaluation seeds, ``--episodes`` whole games per game): greedy, and sampling
+from the policy. If the student trails its experts greedily but not when both sample, the
+gap is the greedy argmax, not what the student learned. Reads:
+
+* ``--learning-work`` (``benchmarks/learning_minatar.py``'s folder): the final student of
+  each ``--methods`` unit and the ``ppo_experts`` of the same seeds; ENS against the
+  experts' mean over seeds *in the same mode*, and its IQM over games and seeds;
+* ``--offline`` (``benchmarks/offline_minatar.py`` work folders): each finished
+  ``offline_pd`` student of ``--sizes`` and its dataset's experts: recovery per mode.
+
+Writes ``--out`` (JSON) with the command and the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+MODES = ("greedy", "sampled")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--learning-work", default=str(Path.home() / ".cache/byot_ray/learning_minatar"))
+    p.add_argument("--methods", nargs="*", default=["byot_nd300_keep_adam", "byot_nd300", "pcgrad", "multitask_ppo"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--offline", nargs="*", default=[], help="offline_minatar.py work folders")
+    p.add_argument("--sizes", type=int, nargs="+", default=[100_000])
+    p.add_argument("--episodes", type=int, default=256, help="whole games per game and mode")
+    p.add_argument("--out", default=str(ROOT / "benchmarks/results/greedy_gap.json"))
+    return p.parse_args(argv)
+
+
+def _done_run(pattern: str) -> Path:
+    done = sorted(glob.glob(pattern))
+    if not done:
+        raise SystemExit(f"no finished run matches {pattern}")
+    return Path(done[-1]).parent
+
+
+def _experts(cfg, games, experts_dir: Path):
+    from byot_ray.envs import env_spec
+    from byot_ray.runtime.common import settings_for
+    from byot_ray.teachers import load_teacher
+
+    return {g: load_teacher(str(experts_dir / g / "latest.pt"), g, env_spec(g, settings_for(cfg, g, train=True)),
+                            cfg.model.kind) for g in games}
+
+
+def play(cfg, games, policies, seed: int, episodes: int) -> dict:
+    """{game: {mode: score summary}}: each game played greedily and sampling, on the
+    evaluation seeds of run seed ``seed``."""
+    from byot_ray.evaluation import evaluate_games
+
+    by_mode = {m: evaluate_games(cfg, games, policies, seed, episodes, greedy=(m == "greedy")) for m in MODES}
+    return {g: {m: by_mode[m][g] for m in MODES} for g in games}
+
+
+def _mean(xs) -> float:
+    xs = list(xs)
+    return sum(xs) / len(xs)
+
+
+def learning_part(args) -> dict:
+    from byot_ray.evaluation import run_policies
+    from byot_ray.metrics import aggregate_with_ci
+    from byot_ray.references import minatar_reference_scores
+
+    runs = Path(args.learning_work) / "runs"
+    played: dict[str, dict[int, dict]] = {}
+    for method in ["ppo_experts", *args.methods]:
+        for seed in args.seeds:
+            t = time.perf_counter()
+            cfg, games, policies = run_policies(_done_run(str(runs / f"{method}-seed{seed}" / "*" / "DONE")))
+            played.setdefault(method, {})[seed] = play(cfg, games, policies, seed, args.episodes)
+            print(f"[greedy_gap] {method} seed {seed}: " + ", ".join(
+                f"{g} {v['greedy']['score']:.2f}/{v['sampled']['score']:.2f}" for g, v in played[method][seed].items())
+                + f" (greedy/sampled, {time.perf_counter() - t:.0f} s)", flush=True)
+    games = list(played["ppo_experts"][args.seeds[0]])
+    random = minatar_reference_scores("random")
+    summary = {}
+    for mode in MODES:
+        expert = {g: _mean(played["ppo_experts"][s][g][mode]["score"] for s in args.seeds) for g in games}
+        per_method = {}
+        for method, by_seed in played.items():
+            ens = {g: [(by_seed[s][g][mode]["score"] - random[g]) / (expert[g] - random[g]) for s in args.seeds]
+                   for g in games}
+            agg = aggregate_with_ci(ens)
+            per_method[method] = {
+                "per_game": {g: _mean(by_seed[s][g][mode]["score"] for s in args.seeds) for g in games},
+                "per_game_ens": {g: _mean(v) for g, v in ens.items()},
+                "iqm_ens": agg["iqm"]["point"], "iqm_ens_ci": agg["iqm"]["ci"], "mean_ens": agg["mean"]["point"]}
+        summary[mode] = {"expert_reference": expert, "methods": per_method}
+    return {"played": {m: {str(s): v for s, v in d.items()} for m, d in played.items()}, "summary": summary,
+            "random_reference": {g: random[g] for g in games}}
+
+
+def offline_part(args) -> dict:
+    from byot_ray.dataset import ExpertDataset
+    from byot_ray.evaluation import run_policies
+
+    out = {}
+    for work in args.offline:
+        work = Path(work).expanduser()
+        units = json.loads((work / "units.json").read_text())
+        for key, unit in sorted(units.items()):
+            r = unit["result"]
+            if r["size"] not in args.sizes:
+                continue
+            run_dir = _done_run(str(work / "runs" / f"offline_pd-n{r['size']}-seed{r['seed']}" / "*" / "DONE"))
+            cfg, games, student = run_policies(run_dir)
+            experts_dir = Path(json.loads(unit["setting"])["experts"])
+            ds = ExpertDataset(cfg.offline_pd.dataset)
+            t = time.perf_counter()
+            s = play(cfg, games, student, r["seed"], args.episodes)
+            e = play(cfg, games, _experts(cfg, games, experts_dir), 0, args.episodes)  # as the dataset's manifest
+            rec = {m: {g: s[g][m]["score"] / e[g][m]["score"] if e[g][m]["score"] > 0 else None for g in games}
+                   for m in MODES}
+            name = f"{work.name}/{key}"
+            out[name] = {"run_dir": str(run_dir), "overrides": json.loads(unit["setting"])["overrides"],
+                         "distill_temperature": cfg.distill.temperature, "dataset": str(ds.root),
+                         "student": s, "expert": e, "recovery": rec,
+                         "mean_recovery": {m: _mean(v for v in rec[m].values() if v is not None) for m in MODES}}
+            print(f"[greedy_gap] {name}: mean recovery greedy {out[name]['mean_recovery']['greedy']:.1%}, "
+                  f"sampled {out[name]['mean_recovery']['sampled']:.1%} ({time.perf_counter() - t:.0f} s)", flush=True)
+    return out
+
+
+def main(argv=None) -> dict:
+    import torch
+
+    from benchmarks.offline_minatar import machine
+
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    t = time.perf_counter()
+    result = {"episodes": args.episodes, "seeds": args.seeds}
+    if args.methods:
+        result["learning"] = learning_part(args)
+    if args.offline:
+        result["offline"] = offline_part(args)
+    result.update({"command": "python benchmarks/greedy_gap.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+                   "machine": machine(), "wall_s": round(time.perf_counter() - t, 1)})
+    tmp = Path(args.out).with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    os.replace(tmp, args.out)
+    for mode, s in result.get("learning", {}).get("summary", {}).items():
+        for m, r in s["methods"].items():
+            print(f"[greedy_gap] {mode:7s} {m:22s} IQM ENS {r['iqm_ens']:.1%} "
+                  f"[{r['iqm_ens_ci'][0]:.1%}, {r['iqm_ens_ci'][1]:.1%}]", flush=True)
+    return result
+
+
+if __name__ == "__main__":
+    main()
