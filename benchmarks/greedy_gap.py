@@ -44,6 +44,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--offline", nargs="*", default=[], help="offline_minatar.py work folders")
     p.add_argument("--sizes", type=int, nargs="+", default=[100_000])
     p.add_argument("--episodes", type=int, default=256, help="whole games per game and mode")
+    p.add_argument("--agreement-steps", type=int, default=200,
+                   help="offline students: vector steps of play whose states measure how often the student's "
+                        "greedy action is the expert's (0: off)")
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/greedy_gap.json"))
     return p.parse_args(argv)
 
@@ -78,18 +81,35 @@ def _mean(xs) -> float:
     return sum(xs) / len(xs)
 
 
-def learning_part(args) -> dict:
+def _previous(args) -> dict:
+    """The units a previous run of this command already played (same --out, same
+    --episodes), so a re-run with more units plays only the new ones."""
+    try:
+        old = json.loads(Path(args.out).read_text())
+    except (OSError, ValueError):
+        return {}
+    return old if old.get("episodes") == args.episodes else {}
+
+
+def learning_part(args, previous: dict) -> dict:
     from byot_ray.evaluation import run_policies
     from byot_ray.metrics import aggregate_with_ci
     from byot_ray.references import minatar_reference_scores
 
     runs = Path(args.learning_work) / "runs"
     played: dict[str, dict[int, dict]] = {}
+    run_dirs: dict[str, dict[str, str]] = {m: dict(d) for m, d in previous.get("learning", {}).get("run_dirs", {}).items()}
     for method in ["ppo_experts", *args.methods]:
         for seed in args.seeds:
             t = time.perf_counter()
-            cfg, games, policies = run_policies(_done_run(str(runs / f"{method}-seed{seed}" / "*" / "DONE")))
+            run_dir = _done_run(str(runs / f"{method}-seed{seed}" / "*" / "DONE"))
+            old = previous.get("learning", {})
+            if str(run_dir) == old.get("run_dirs", {}).get(method, {}).get(str(seed)):
+                played.setdefault(method, {})[seed] = old["played"][method][str(seed)]
+                continue
+            cfg, games, policies = run_policies(run_dir)
             played.setdefault(method, {})[seed] = play(cfg, games, policies, seed, args.episodes)
+            run_dirs.setdefault(method, {})[str(seed)] = str(run_dir)
             print(f"[greedy_gap] {method} seed {seed}: " + ", ".join(
                 f"{g} {v['greedy']['score']:.2f}/{v['sampled']['score']:.2f}" for g, v in played[method][seed].items())
                 + f" (greedy/sampled, {time.perf_counter() - t:.0f} s)", flush=True)
@@ -98,21 +118,51 @@ def learning_part(args) -> dict:
     summary = {}
     for mode in MODES:
         expert = {g: _mean(played["ppo_experts"][s][g][mode]["score"] for s in args.seeds) for g in games}
+        normal = [g for g in games if expert[g] > random[g]]  # ENS is undefined where experts are not above random
         per_method = {}
         for method, by_seed in played.items():
             ens = {g: [(by_seed[s][g][mode]["score"] - random[g]) / (expert[g] - random[g]) for s in args.seeds]
-                   for g in games}
-            agg = aggregate_with_ci(ens)
+                   for g in normal}
             per_method[method] = {
                 "per_game": {g: _mean(by_seed[s][g][mode]["score"] for s in args.seeds) for g in games},
-                "per_game_ens": {g: _mean(v) for g, v in ens.items()},
-                "iqm_ens": agg["iqm"]["point"], "iqm_ens_ci": agg["iqm"]["ci"], "mean_ens": agg["mean"]["point"]}
-        summary[mode] = {"expert_reference": expert, "methods": per_method}
-    return {"played": {m: {str(s): v for s, v in d.items()} for m, d in played.items()}, "summary": summary,
+                "per_game_ens": {g: _mean(v) for g, v in ens.items()}}
+            if ens:
+                agg = aggregate_with_ci(ens)
+                per_method[method].update({"iqm_ens": agg["iqm"]["point"], "iqm_ens_ci": agg["iqm"]["ci"],
+                                           "mean_ens": agg["mean"]["point"]})
+        summary[mode] = {"expert_reference": expert, "methods": per_method,
+                         "games_without_ens": [g for g in games if g not in normal]}
+    return {"played": {m: {str(s): v for s, v in d.items()} for m, d in played.items()}, "run_dirs": run_dirs,
+            "summary": summary,
             "random_reference": {g: random[g] for g in games}}
 
 
-def offline_part(args) -> dict:
+def agreement(cfg, games, student: dict, experts: dict, steps: int) -> dict:
+    """{states: {game: share}}: how often the student's most likely action is the expert's,
+    on the states of the expert's greedy play, its sampled play (what the dataset holds) and
+    the student's own greedy play (evaluation settings, the experts' evaluation seeds)."""
+    import torch
+
+    from byot_ray.envs import make_vec_env
+    from byot_ray.evaluation import visited_states
+    from byot_ray.runtime.common import settings_for
+    from byot_ray.seeding import eval_seed
+
+    plays = {"expert_greedy": (experts, True), "expert_sampled": (experts, False), "student_greedy": (student, True)}
+    out = {k: {} for k in plays}
+    for gid, g in enumerate(games):
+        for name, (who, greedy) in plays.items():
+            with make_vec_env(g, cfg.envs.eval_num_envs, settings_for(cfg, g, train=False),
+                              seed=eval_seed(0, gid)) as env:
+                states = visited_states(who[g], env, steps, game_id=gid, greedy=greedy)
+            ids = torch.full((len(states),), gid, dtype=torch.long)
+            with torch.no_grad():
+                same = student[g](states, ids)[0].argmax(-1) == experts[g](states, ids)[0].argmax(-1)
+            out[name][g] = float(same.float().mean())
+    return out
+
+
+def offline_part(args, previous: dict) -> dict:
     from byot_ray.dataset import ExpertDataset
     from byot_ray.evaluation import run_policies
 
@@ -125,19 +175,32 @@ def offline_part(args) -> dict:
             if r["size"] not in args.sizes:
                 continue
             run_dir = _done_run(str(work / "runs" / f"offline_pd-n{r['size']}-seed{r['seed']}" / "*" / "DONE"))
+            name = f"{work.name}/{key}"
+            done = previous.get("offline", {}).get(name, {})
+            if done.get("run_dir") == str(run_dir):
+                out[name] = done
+                if args.agreement_steps and done.get("agreement_steps") != args.agreement_steps:
+                    cfg, games, student = run_policies(run_dir)
+                    experts = _experts(cfg, games, Path(json.loads(unit["setting"])["experts"]))
+                    done["greedy_agreement"] = agreement(cfg, games, student, experts, args.agreement_steps)
+                    done["agreement_steps"] = args.agreement_steps
+                continue
             cfg, games, student = run_policies(run_dir)
             experts_dir = Path(json.loads(unit["setting"])["experts"])
             ds = ExpertDataset(cfg.offline_pd.dataset)
             t = time.perf_counter()
             s = play(cfg, games, student, r["seed"], args.episodes)
-            e = play(cfg, games, _experts(cfg, games, experts_dir), 0, args.episodes)  # as the dataset's manifest
+            experts = _experts(cfg, games, experts_dir)
+            e = play(cfg, games, experts, 0, args.episodes)  # as the dataset's manifest
             rec = {m: {g: s[g][m]["score"] / e[g][m]["score"] if e[g][m]["score"] > 0 else None for g in games}
                    for m in MODES}
-            name = f"{work.name}/{key}"
             out[name] = {"run_dir": str(run_dir), "overrides": json.loads(unit["setting"])["overrides"],
                          "distill_temperature": cfg.distill.temperature, "dataset": str(ds.root),
                          "student": s, "expert": e, "recovery": rec,
                          "mean_recovery": {m: _mean(v for v in rec[m].values() if v is not None) for m in MODES}}
+            if args.agreement_steps:
+                out[name]["greedy_agreement"] = agreement(cfg, games, student, experts, args.agreement_steps)
+                out[name]["agreement_steps"] = args.agreement_steps
             print(f"[greedy_gap] {name}: mean recovery greedy {out[name]['mean_recovery']['greedy']:.1%}, "
                   f"sampled {out[name]['mean_recovery']['sampled']:.1%} ({time.perf_counter() - t:.0f} s)", flush=True)
     return out
@@ -152,10 +215,11 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     t = time.perf_counter()
     result = {"episodes": args.episodes, "seeds": args.seeds}
+    previous = _previous(args)
     if args.methods:
-        result["learning"] = learning_part(args)
+        result["learning"] = learning_part(args, previous)
     if args.offline:
-        result["offline"] = offline_part(args)
+        result["offline"] = offline_part(args, previous)
     result.update({"command": "python benchmarks/greedy_gap.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
                    "machine": machine(), "wall_s": round(time.perf_counter() - t, 1)})
     tmp = Path(args.out).with_suffix(".tmp")
@@ -163,8 +227,9 @@ def main(argv=None) -> dict:
     os.replace(tmp, args.out)
     for mode, s in result.get("learning", {}).get("summary", {}).items():
         for m, r in s["methods"].items():
-            print(f"[greedy_gap] {mode:7s} {m:22s} IQM ENS {r['iqm_ens']:.1%} "
-                  f"[{r['iqm_ens_ci'][0]:.1%}, {r['iqm_ens_ci'][1]:.1%}]", flush=True)
+            if "iqm_ens" in r:
+                print(f"[greedy_gap] {mode:7s} {m:22s} IQM ENS {r['iqm_ens']:.1%} "
+                      f"[{r['iqm_ens_ci'][0]:.1%}, {r['iqm_ens_ci'][1]:.1%}]", flush=True)
     return result
 
 

@@ -437,7 +437,8 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
 
     want = settings(args)
     entries = {k: e for k, e in cache["entries"].items() if e.get("settings") == want}
-    entries, final_missing = _scored(entries, args.final_episodes)
+    entries, final_missing = _scored({k: e for k, e in entries.items() if e["method"] in args.methods},
+                                     args.final_episodes)
     methods_seeds = {m: [s for s in range(args.seeds) if _key(m, s) in entries] for m in args.methods}
     done = {m: s for m, s in methods_seeds.items() if s}
     if not done:
@@ -464,6 +465,7 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
             "per_game": {g: _mean(e["final"][g] for e in es) for g in games},
             "per_game_ens": {g: _mean(v) for g, v in per_seed_ens.items()},
             "per_seed": {str(s): {"per_game": e["final"], "per_game_ens": {g: ens(g, e["final"][g]) for g in games},
+                                  **({"per_game_run_eval": e["final_logged"]} if "final_logged" in e else {}),
                                   **aggregate({g: ens(g, e["final"][g]) for g in games}),
                                   "wall_s": e["wall_s"], "resumed": e["resumed"],
                                   "sum_iteration_s": e["sum_iteration_s"], "iterations": e["iterations"],
@@ -610,7 +612,9 @@ def plot(summary: dict, path: Path) -> None:
     ax.set_ylabel("IQM expert-normalised score (95% CI)")
     ref = "same-run experts" if summary["expert_reference"] == "same_run" else "stored experts"
     ax.set_title(f"MinAtar-{len(games)}, {summary['env_steps_per_game']:,} steps/game\n"
-                 f"{summary['seeds']} seed(s), ENS vs {ref}", fontsize=10)
+                 f"{summary['seeds']} seed(s), ENS vs {ref}\n"
+                 f"final policies over {summary.get('final_eval_episodes', summary['eval_episodes'])} games per game",
+                 fontsize=10)
 
     for i, g in enumerate(games):
         a = fig.add_subplot(gs[i // ncols, 1 + i % ncols])

@@ -111,6 +111,26 @@ def evaluate_policy(model: nn.Module, env: VecEnv, episodes: int, game_id: int =
                         truncated=np.array([g[2] for g in order], dtype=np.bool_))
 
 
+@torch.no_grad()
+def visited_states(model: nn.Module, env: VecEnv, steps: int, game_id: int = 0, greedy: bool = True,
+                   seed: int = 0) -> torch.Tensor:
+    """The observations ``model`` meets in ``steps`` vector steps of ``env`` (every env's,
+    from reset, games continuing through autoresets), acting greedily or sampling: which
+    states a policy's own play reaches, e.g. to compare two policies where it matters."""
+    generator = torch.Generator().manual_seed(seed)
+    ids = torch.full((env.num_envs,), game_id, dtype=torch.long)
+    obs, seen = env.reset(), []
+    model.eval()
+    for _ in range(steps):
+        x = torch.from_numpy(obs)
+        seen.append(x.clone())
+        logits, _ = model(x, ids)
+        actions = logits.argmax(-1) if greedy else torch.multinomial(
+            torch.softmax(logits.float(), -1), 1, generator=generator).squeeze(1)
+        obs, *_ = env.step(actions.numpy())
+    return torch.cat(seen)
+
+
 def score_summary(scores: np.ndarray, confidence: float = 0.95) -> dict[str, float]:
     """Mean, std and the Student-t confidence interval of the mean over episodes.
 

@@ -13,8 +13,8 @@ finetune:
   # keeps the paper's). With a fresh Adam the teachers trained behind the single-game
   # experts on asterix and space_invaders (64% and 71% of the experts' training return),
   # while the student was within KL 0.001 of them. Measured, 3 seeds at 983,040 steps/game
-  # (benchmarks/results/learning_minatar.json): IQM ENS 91.9% kept vs 84.7% fresh, mean
-  # 99.6% vs 84.7%; teachers at 93% / 89% of the experts there.
+  # (benchmarks/results/learning_minatar.json, 256 games per game): IQM ENS 99.0% kept vs
+  # 89.2% fresh, mean 106.8% vs 90.6%; teachers at 93% / 89% of the experts there.
   keep_optimizer_state: true
 eval:
   every_iterations: 3

@@ -168,3 +168,37 @@ def test_results_table_normalises_by_random_and_expert_and_shows_the_interval():
     assert agg["ens_mean"] == 0.5
     table = format_table(rows, agg)
     assert "ENS_IQM" in table and "[1.25, 2.50]" in table
+
+
+def test_visited_states_are_every_envs_observation_at_every_step_in_order():
+    """A counting env: env i at vector step t shows t * 10 + i, so the states a policy
+    visits are known exactly; the actions it took are what the env saw."""
+    from byot_ray.evaluation import visited_states
+
+    class Counting(FixedGames):
+        def reset(self):
+            self.calls, self.actions = 0, []
+            return self._obs()
+
+        def _obs(self):
+            o = np.zeros((self.num_envs, 1, 2, 2), np.uint8)
+            o[:, 0, 0, 0] = self.calls * 10 + np.arange(self.num_envs)
+            return o
+
+        def step(self, actions):
+            self.calls += 1
+            self.actions.append(np.asarray(actions).copy())
+            z = np.zeros(self.num_envs)
+            return self._obs(), z.astype(np.float32), z.astype(bool), z.astype(bool)
+
+    class Prefers2(nn.Module):
+        def forward(self, obs, game_ids):
+            return torch.tensor([[0.0, 1.0, 2.0]]).repeat(obs.shape[0], 1), torch.zeros(obs.shape[0])
+
+    env = Counting([1, 1, 1])
+    states = visited_states(Prefers2(), env, steps=4)
+    assert states.shape == (12, 1, 2, 2)
+    assert states[:, 0, 0, 0].tolist() == [t * 10 + i for t in range(4) for i in range(3)]
+    assert [a.tolist() for a in env.actions] == [[2, 2, 2]] * 4  # greedy: the argmax
+    sampled = visited_states(Prefers2(), env, steps=50, greedy=False, seed=0)
+    assert len(sampled) == 150 and len({int(a) for a in np.concatenate(env.actions)}) == 3

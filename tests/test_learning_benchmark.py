@@ -76,6 +76,23 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
         assert data["methods"][method]["per_game"] == {g: e["final_eval"]["per_game"][g]["score"] for g in games}
         again = bench.final_evaluation(e, 4)["per_game"]
         assert {g: v["score"] for g, v in again.items()} == e["final"], key
+    # benchmarks/greedy_gap.py on the same runs: its greedy games at 4 are the runs' logged
+    # finals, its sampled ones as many, and its ENS is the definition's
+    spec = importlib.util.spec_from_file_location("greedy_gap", ROOT / "benchmarks" / "greedy_gap.py")
+    gap_mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gap_mod)
+    gap = gap_mod.main(["--learning-work", str(tmp_path / "work"), "--methods", "byot", "--seeds", "0",
+                        "--episodes", "4", "--out", str(tmp_path / "gap.json")])["learning"]
+    for method in ("byot", "ppo_experts"):
+        played = gap["played"][method]["0"]
+        assert {g: played[g]["greedy"]["score"] for g in games} == cache["entries"][f"{method}/seed0"]["final"]
+        assert all(played[g]["sampled"]["episodes"] == 4 for g in games)
+    for mode, summary in gap["summary"].items():
+        expert = summary["expert_reference"]
+        for g in set(games) - set(summary["games_without_ens"]):
+            r = data["random_scores"][g]
+            want = (gap["played"]["byot"]["0"][g][mode]["score"] - r) / (expert[g] - r)
+            assert summary["methods"]["byot"]["per_game_ens"][g] == pytest.approx(want)
     assert (tmp_path / "work" / "mlflow.db").exists()
 
     # a second invocation trains nothing: every pair is a cache hit
