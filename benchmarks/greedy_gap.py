@@ -58,15 +58,6 @@ def _done_run(pattern: str) -> Path:
     return Path(done[-1]).parent
 
 
-def _experts(cfg, games, experts_dir: Path):
-    from byot_ray.envs import env_spec
-    from byot_ray.runtime.common import settings_for
-    from byot_ray.teachers import load_teacher
-
-    return {g: load_teacher(str(experts_dir / g / "latest.pt"), g, env_spec(g, settings_for(cfg, g, train=True)),
-                            cfg.model.kind) for g in games}
-
-
 def play(cfg, games, policies, seed: int, episodes: int) -> dict:
     """{game: {mode: score summary}}: each game played greedily and sampling, on the
     evaluation seeds of run seed ``seed``."""
@@ -164,7 +155,7 @@ def agreement(cfg, games, student: dict, experts: dict, steps: int) -> dict:
 
 def offline_part(args, previous: dict) -> dict:
     from byot_ray.dataset import ExpertDataset
-    from byot_ray.evaluation import run_policies
+    from byot_ray.evaluation import expert_policies, run_policies
 
     out = {}
     for work in args.offline:
@@ -176,29 +167,23 @@ def offline_part(args, previous: dict) -> dict:
                 continue
             run_dir = _done_run(str(work / "runs" / f"offline_pd-n{r['size']}-seed{r['seed']}" / "*" / "DONE"))
             name = f"{work.name}/{key}"
+            cfg, games, student = run_policies(run_dir)
+            experts = expert_policies(cfg, games, Path(json.loads(unit["setting"])["experts"]))
+            t = time.perf_counter()
             done = previous.get("offline", {}).get(name, {})
             if done.get("run_dir") == str(run_dir):
                 out[name] = done
-                if args.agreement_steps and done.get("agreement_steps") != args.agreement_steps:
-                    cfg, games, student = run_policies(run_dir)
-                    experts = _experts(cfg, games, Path(json.loads(unit["setting"])["experts"]))
-                    done["greedy_agreement"] = agreement(cfg, games, student, experts, args.agreement_steps)
-                    done["agreement_steps"] = args.agreement_steps
-                continue
-            cfg, games, student = run_policies(run_dir)
-            experts_dir = Path(json.loads(unit["setting"])["experts"])
-            ds = ExpertDataset(cfg.offline_pd.dataset)
-            t = time.perf_counter()
-            s = play(cfg, games, student, r["seed"], args.episodes)
-            experts = _experts(cfg, games, experts_dir)
-            e = play(cfg, games, experts, 0, args.episodes)  # as the dataset's manifest
-            rec = {m: {g: s[g][m]["score"] / e[g][m]["score"] if e[g][m]["score"] > 0 else None for g in games}
-                   for m in MODES}
-            out[name] = {"run_dir": str(run_dir), "overrides": json.loads(unit["setting"])["overrides"],
-                         "distill_temperature": cfg.distill.temperature, "dataset": str(ds.root),
-                         "student": s, "expert": e, "recovery": rec,
-                         "mean_recovery": {m: _mean(v for v in rec[m].values() if v is not None) for m in MODES}}
-            if args.agreement_steps:
+            else:
+                s = play(cfg, games, student, r["seed"], args.episodes)
+                e = play(cfg, games, experts, 0, args.episodes)  # as the dataset's manifest
+                rec = {m: {g: s[g][m]["score"] / e[g][m]["score"] if e[g][m]["score"] > 0 else None for g in games}
+                       for m in MODES}
+                out[name] = {"run_dir": str(run_dir), "overrides": json.loads(unit["setting"])["overrides"],
+                             "distill_temperature": cfg.distill.temperature,
+                             "dataset": str(ExpertDataset(cfg.offline_pd.dataset).root),
+                             "student": s, "expert": e, "recovery": rec,
+                             "mean_recovery": {m: _mean(v for v in rec[m].values() if v is not None) for m in MODES}}
+            if args.agreement_steps and out[name].get("agreement_steps") != args.agreement_steps:
                 out[name]["greedy_agreement"] = agreement(cfg, games, student, experts, args.agreement_steps)
                 out[name]["agreement_steps"] = args.agreement_steps
             print(f"[greedy_gap] {name}: mean recovery greedy {out[name]['mean_recovery']['greedy']:.1%}, "

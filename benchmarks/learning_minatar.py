@@ -197,6 +197,12 @@ def save_cache(path: Path, cache: dict) -> None:
     os.replace(tmp, path)  # atomic: an interrupt never leaves a half-written cache
 
 
+def save_snapshot(path: Path, cache: dict, want: dict) -> None:
+    """The committed copy: the finished units of these settings only."""
+    save_cache(path, {"version": CACHE_VERSION,
+                      "entries": {k: e for k, e in cache["entries"].items() if e.get("settings") == want}})
+
+
 def settings(args: argparse.Namespace) -> dict:
     """What makes a cached result reusable: same budget, config, evaluation and overrides."""
     return {"budget": args.budget, "config": _config_id(_config_path(args.config)),
@@ -561,8 +567,7 @@ def reevaluate_finals(cache: dict, args: argparse.Namespace, cache_path: Path, s
         e["final_eval"] = final_evaluation(e, args.final_episodes)
         save_cache(cache_path, cache)
         if snapshot is not None:
-            save_cache(snapshot, {"version": CACHE_VERSION, "entries": {
-                k: x for k, x in cache["entries"].items() if x.get("settings") == want}})
+            save_snapshot(snapshot, cache, want)
         print(f"[learning_minatar] {key}: final policy played {args.final_episodes} games per game "
               f"({time.perf_counter() - t:.0f} s): " + ", ".join(
                   f"{g} {v['score']:.2f}" for g, v in e["final_eval"]["per_game"].items()), flush=True)
@@ -780,8 +785,7 @@ def main(argv: list[str] | None = None) -> dict:
                 cache["entries"][key] = run_one(args, method, seed, work)
                 save_cache(cache_path, cache)
                 if args.write_snapshot:
-                    save_cache(snapshot, {"version": CACHE_VERSION, "entries": {
-                        k: e for k, e in cache["entries"].items() if e.get("settings") == want}})
+                    save_snapshot(snapshot, cache, want)
                 print(f"[learning_minatar] {key}: done in {cache['entries'][key]['wall_s']:.0f} s", flush=True)
                 try:  # the partial results so far, so a long run can be looked at
                     render(cache, args, command)

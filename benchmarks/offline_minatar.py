@@ -169,25 +169,16 @@ def reevaluate(unit: dict, episodes: int, work: Path, experts_dir: Path) -> dict
 
     import torch
 
-    from byot_ray.config import load_config
-    from byot_ray.dataset import expert_evaluation
-    from byot_ray.envs import env_spec, resolve_games
-    from byot_ray.runtime.checkpoint import load_checkpoint
-    from byot_ray.runtime.common import ModelShape, make_model, settings_for
-    from byot_ray.teachers import load_teacher
+    from byot_ray.evaluation import evaluate_games, expert_policies, run_policies
 
     torch.set_num_threads(1)
     run_dir = Path(sorted(glob.glob(str(work / "runs" / f"offline_pd-n{unit['size']}-seed{unit['seed']}" / "*" / "DONE")))[-1]).parent
-    cfg = load_config(run_dir / "config.yaml")
-    games = resolve_games(cfg.suite, cfg.games)
-    model = make_model(cfg, ModelShape.for_games(cfg, games))
-    model.load_state_dict(load_checkpoint(run_dir / "latest.pt")["student"])
+    cfg, games, student_policies = run_policies(run_dir)
+    students = evaluate_games(cfg, games, student_policies, unit["seed"], episodes)
+    experts = evaluate_games(cfg, games, expert_policies(cfg, games, experts_dir), 0, episodes)
     out = {}
-    for gid, g in enumerate(games):
-        student = expert_evaluation(cfg, g, gid, model, unit["seed"], episodes, cfg.eval.greedy)
-        teacher = load_teacher(str(experts_dir / g / "latest.pt"), g, env_spec(g, settings_for(cfg, g, train=True)),
-                               cfg.model.kind)
-        expert = expert_evaluation(cfg, g, gid, teacher, 0, episodes, cfg.eval.greedy)
+    for g in games:
+        student, expert = students[g], experts[g]
         recovery = student["score"] / expert["score"] if expert["score"] > 0 else None  # undefined at 0
         out[g] = {"student": student, "expert": expert, "recovery": recovery}
     out["recovery_mean"] = _mean([out[g]["recovery"] for g in games])

@@ -353,14 +353,9 @@ class TrajectoryRecorder:
 def expert_evaluation(cfg, game: str, game_id: int, teacher, seed: int, episodes: int, greedy: bool) -> dict:
     """The expert's score by the evaluation protocol (``byot_ray.evaluation``), on the
     evaluation settings and seeds the student is evaluated with: the recovery's denominator."""
-    from byot_ray.envs import make_vec_env
-    from byot_ray.evaluation import evaluate_policy, score_summary
-    from byot_ray.runtime.common import settings_for
-    from byot_ray.seeding import eval_seed
+    from byot_ray.evaluation import evaluate_game, score_summary
 
-    with make_vec_env(game, cfg.envs.eval_num_envs, settings_for(cfg, game, train=False),
-                      seed=eval_seed(seed, game_id)) as env:
-        played = evaluate_policy(teacher, env, episodes, game_id=game_id, greedy=greedy, seed=seed)
+    played = evaluate_game(cfg, game, game_id, teacher, seed, episodes, greedy)
     return {**score_summary(played.scores), "episodes": len(played)}
 
 

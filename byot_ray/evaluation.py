@@ -149,7 +149,47 @@ def score_summary(scores: np.ndarray, confidence: float = 0.95) -> dict[str, flo
     return {"score": mean, "std": float(x.std()), "ci_low": mean - half, "ci_high": mean + half}
 
 
-# --------------------------------------------------------------------------- finished runs
+# --------------------------------------------------------------------------- a run's policies
+
+
+def evaluate_game(cfg, game: str, game_id: int, policy: nn.Module, seed: int, episodes: int,
+                  greedy: bool | None = None) -> EvalEpisodes:
+    """``episodes`` whole games of ``game`` by the protocol, on the run's evaluation settings
+    and the evaluation seeds of run seed ``seed``: what the run's evaluator plays. The first
+    games of each env are those of an evaluation with fewer episodes, so more episodes extend
+    it. ``greedy`` None: ``cfg.eval.greedy``."""
+    from byot_ray.envs import make_vec_env
+    from byot_ray.runtime.common import settings_for
+    from byot_ray.seeding import eval_seed
+
+    with make_vec_env(game, cfg.envs.eval_num_envs, settings_for(cfg, game, train=False),
+                      seed=eval_seed(seed, game_id)) as env:
+        return evaluate_policy(policy, env, episodes, game_id=game_id,
+                               greedy=cfg.eval.greedy if greedy is None else greedy, seed=seed)
+
+
+def evaluate_games(cfg, games: list[str], policies: dict, seed: int, episodes: int,
+                   greedy: bool | None = None) -> dict[str, dict]:
+    """:func:`evaluate_game` for every game (``policies``: game -> policy): {game: score
+    summary + episodes}."""
+    out = {}
+    for gid, g in enumerate(games):
+        played = evaluate_game(cfg, g, gid, policies[g], seed, episodes, greedy)
+        out[g] = {**score_summary(played.scores), "episodes": len(played)}
+    return out
+
+
+def expert_policies(cfg, games: list[str], experts_dir) -> dict:
+    """{game: expert} from a folder of ``<game>/latest.pt`` (``algo=ppo_experts``' export),
+    each checked against its game's training settings."""
+    from pathlib import Path
+
+    from byot_ray.envs import env_spec
+    from byot_ray.runtime.common import settings_for
+    from byot_ray.teachers import load_teacher
+
+    return {g: load_teacher(str(Path(experts_dir) / g / "latest.pt"), g, env_spec(g, settings_for(cfg, g, train=True)),
+                            cfg.model.kind) for g in games}
 
 
 def run_policies(run_dir) -> tuple:
@@ -158,38 +198,15 @@ def run_policies(run_dir) -> tuple:
     from pathlib import Path
 
     from byot_ray.config import load_config
-    from byot_ray.envs import env_spec, resolve_games
+    from byot_ray.envs import resolve_games
     from byot_ray.runtime.checkpoint import load_checkpoint
-    from byot_ray.runtime.common import ModelShape, make_model, settings_for
-    from byot_ray.teachers import load_teacher
+    from byot_ray.runtime.common import ModelShape, make_model
 
     run_dir = Path(run_dir)
     cfg = load_config(run_dir / "config.yaml")
     games = resolve_games(cfg.suite, cfg.games)
     if cfg.algo == "ppo_experts":
-        return cfg, games, {g: load_teacher(str(run_dir / "experts" / g / "latest.pt"), g,
-                                            env_spec(g, settings_for(cfg, g, train=True)), cfg.model.kind)
-                            for g in games}
+        return cfg, games, expert_policies(cfg, games, run_dir / "experts")
     model = make_model(cfg, ModelShape.for_games(cfg, games))
     model.load_state_dict(load_checkpoint(run_dir / "latest.pt")["student"])
     return cfg, games, {g: model for g in games}
-
-
-def evaluate_games(cfg, games: list[str], policies: dict, seed: int, episodes: int,
-                   greedy: bool | None = None) -> dict[str, dict]:
-    """Each game played by the protocol on the run's evaluation settings and seeds
-    (``seed``: the run's), ``episodes`` whole games each: {game: score summary + episodes}.
-    The first games of each env are those of an evaluation with fewer episodes, so more
-    episodes extend the run's own evaluation. ``greedy`` None: ``cfg.eval.greedy``."""
-    from byot_ray.envs import make_vec_env
-    from byot_ray.runtime.common import settings_for
-    from byot_ray.seeding import eval_seed
-
-    greedy = cfg.eval.greedy if greedy is None else greedy
-    out = {}
-    for gid, g in enumerate(games):
-        with make_vec_env(g, cfg.envs.eval_num_envs, settings_for(cfg, g, train=False),
-                          seed=eval_seed(seed, gid)) as env:
-            played = evaluate_policy(policies[g], env, episodes, game_id=gid, greedy=greedy, seed=seed)
-        out[g] = {**score_summary(played.scores), "episodes": len(played)}
-    return out

@@ -13,10 +13,8 @@ import time
 
 import torch
 
-from byot_ray.envs import make_vec_env
-from byot_ray.evaluation import evaluate_policy, score_summary
-from byot_ray.runtime.common import ModelShape, actor_setup, make_model, settings_for
-from byot_ray.seeding import eval_seed
+from byot_ray.evaluation import evaluate_game, score_summary
+from byot_ray.runtime.common import ModelShape, actor_setup, make_model
 
 
 class Evaluator:
@@ -38,10 +36,7 @@ class Evaluator:
         for game in games or self.games:
             t = time.perf_counter()
             gid = self.games.index(game)
-            with make_vec_env(game, self.cfg.envs.eval_num_envs, settings_for(self.cfg, game, train=False),
-                              seed=eval_seed(self.seed, gid)) as env:
-                played = evaluate_policy(self.model, env, episodes or self.cfg.eval.episodes,
-                                         game_id=gid, greedy=self.cfg.eval.greedy, seed=self.seed)
+            played = evaluate_game(self.cfg, game, gid, self.model, self.seed, episodes or self.cfg.eval.episodes)
             out[game] = {**score_summary(played.scores), "episodes": len(played),
                          "scores": played.scores.tolist(), "lengths": played.lengths.tolist(),
                          "truncated": int(played.truncated.sum()),
