@@ -66,6 +66,9 @@ class Method(NamedTuple):
 # fresh-Adam-per-spawn BYOT (each game's teacher keeps its Adam state across phases);
 # byot_nd300_keep_adam: the same on the best N_D (do teachers that fall behind the experts,
 # ``training_vs_experts``, lose their progress with the fresh Adam of every spawn?);
+# byot_stop_kl_keep_adam: the best setting distilled harder, up to 1,000 steps until the KL to
+# every teacher is below 0.0005 (does the student's greedy play lose what the teachers learned
+# to near-ties of the argmax? ``distill/agree/<game>`` says how often their argmaxes agree);
 # byot_nf5 halves the fine-tuning updates per phase (so twice the distillation rounds).
 # byot_bf16 / byot_nd300_bf16: the same with model.precision=bf16 (bf16 autocast in the
 # learners' forward/backward): does the faster arithmetic learn as well?
@@ -79,6 +82,9 @@ METHOD_SPECS = {
     "byot_keep_adam": Method("byot", ("finetune.keep_optimizer_state=true",), "BYOT, teacher Adam kept", "tab:cyan"),
     "byot_nd300_keep_adam": Method("byot", ("distill.steps=300", "finetune.keep_optimizer_state=true"),
                                    "BYOT, N_D = 300, teacher Adam kept", "darkcyan"),
+    "byot_stop_kl_keep_adam": Method("byot", ("distill.steps=1000", "distill.stop_kl=0.0005",
+                                              "finetune.keep_optimizer_state=true"),
+                                     "BYOT, KL < 0.0005 (<= 1000 steps), teacher Adam kept", "teal"),
     "byot_nf5": Method("byot", ("finetune.updates=5",), "BYOT, N_F = 5", "tab:olive"),
     "byot_bf16": Method("byot", ("model.precision=bf16",), "BYOT (paper), bf16 learners", "darkblue"),
     "byot_nd300_bf16": Method("byot", ("distill.steps=300", "model.precision=bf16"), "BYOT, N_D = 300, bf16 learners",
@@ -91,7 +97,8 @@ METHOD_SPECS = {
     "ppo_experts": Method("ppo_experts", (), "PPO experts", "tab:gray"),
 }
 METHODS = tuple(METHOD_SPECS)
-HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/")
+HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/", "distill/agree/",
+                    "distill/steps")
 HISTORY_KEYS = ("perf/iteration_s",)
 CACHE_VERSION = 2  # 2: the whole-game evaluation protocol (issue 8); version-1 results are not comparable
 

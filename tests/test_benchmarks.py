@@ -151,7 +151,7 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
     bench = _script("throughput")
     out, plot = tmp_path / "throughput.json", tmp_path / "throughput.png"
     res = bench.main(["--tiny", "--quiet", "--atari-games", "1", "2", "--byot-atari-games", "1", "--minatar-games", "1",
-                      "--num-envs-sweep", "--no-eval-on", "--bf16", "--out", str(out), "--plot", str(plot)])
+                      "--num-envs-sweep", "--no-eval-on", "--out", str(out), "--plot", str(plot)])
     assert json.loads(out.read_text())["ratios"] == res["ratios"]
     assert plot.stat().st_size > 10_000
     assert res["cleanrl"]["ours"]["parameters"] == 4_874_931 == res["rllib"]["ours"]["parameters"]
@@ -168,19 +168,15 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
                 "bytes_per_transition"):
         assert key in res["ratios"], key
     assert set(res["ratios"]["byot_vs_cleanrl"]) == {"1"}
-    # --bf16: the same cases under model.precision=bf16, and the recipe with the same autocast
-    assert res["byot"]["atari_bf16"]["1"]["env_steps_per_iteration"] == 4 * 16 * 1
-    assert res["byot"]["minatar_bf16"]["1"]["env_steps_per_iteration"] == 4 * 16 * 1
-    assert res["cleanrl"]["ours_bf16"]["parameters"] == 4_874_931
-    assert set(res["ratios"]["bf16"]) == {"byot_vs_cleanrl", "byot_vs_cleanrl_bf16", "byot_vs_rllib",
-                                          "byot_vs_byot_fp32", "minatar_byot_vs_byot_fp32"}
-    assert set(res["ratios"]["bf16"]["minatar_byot_vs_byot_fp32"]) == {"1"}
+    # the variants (--bf16, --variants) run these same children with their overrides: which ones,
+    # the recipe under one, and their ratios from known numbers are the next test's
+    assert "bf16" not in res["ratios"]
     assert res["command"].startswith("python benchmarks/throughput.py --tiny") and res["machine"]
 
 
 def test_throughput_variants_and_their_ratios_known_answer():
     """--bf16 / --variants: which variants run with which overrides (a bad name is refused
-    naming it), the CleanRL loop with fused Adam and a compiled update really has them,
+    naming it), the CleanRL loop with bf16, fused Adam and a compiled update really has them,
     and each variant's ratios from numbers known in advance."""
     from byot_ray.config import load_config
 
@@ -200,8 +196,8 @@ def test_throughput_variants_and_their_ratios_known_answer():
         assert (cfg.model.precision, cfg.model.fused_adam, cfg.model.compile) == (v["precision"], v["fused_adam"], v["compile"])
 
     loop = bench.case_cleanrl({"game": "Breakout", "device": "cpu", "num_envs": 2, "horizon": 8, "threads": 1,
-                               "net": "cleanrl", "updates": 1, "fused_adam": True, "compile": True})
-    assert loop["fused_adam"] is True and loop["compile"] is True and loop["precision"] == "fp32"
+                               "net": "cleanrl", "updates": 1, **got["bf16_fused_compile"]})
+    assert loop["fused_adam"] is True and loop["compile"] is True and loop["precision"] == "bf16"
     assert loop["env_steps_per_s"] > 0
 
     it = lambda v: {"1": {"iteration_env_steps_per_s": v, "finetune_env_steps_per_s": v, "ray_layer_share": 0.0,  # noqa: E731

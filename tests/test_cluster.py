@@ -26,8 +26,23 @@ def _submit(env, dashboard, *entrypoint, timeout=300):
                            "--", *entrypoint], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
 
 
+# A job entrypoint that joins the cluster as byot_ray does ($RAY_ADDRESS, set by Ray for a job's driver).
+_JOIN_AND_SAY = """
+import os, ray
+from byot_ray.config import load_config
+from byot_ray.runtime.connect import connect_ray
+assert os.environ.get("RAY_ADDRESS"), "Ray set no RAY_ADDRESS for the job's driver"
+assert connect_ray(load_config("configs/smoke.yaml")) is False  # joined, did not start one
+print(f"joined the cluster: {int(ray.cluster_resources()['CPU'])} CPUs")
+"""
+
+
 @pytest.mark.parametrize("auth", ["default", "token"])
 def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth, free_ports):
+    """``ray job submit`` against a head started here, under Ray's default auth (the token
+    in ~/.ray/auth_token) and under an explicit RAY_AUTH_TOKEN: the job's driver joins the
+    cluster through ``$RAY_ADDRESS``; with the token, the smoke run finishes as a job,
+    logs to MLflow and leaves the cluster running, and wrong or missing tokens are refused."""
     tmp = Path(tempfile.mkdtemp(prefix="byot-js-", dir="/tmp"))  # short: AF_UNIX socket paths
     home = tmp / "home"  # a fresh ~/.ray: no token from earlier runs on this machine
     home.mkdir()
@@ -39,10 +54,13 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth, free_ports):
     else:  # Ray's default (2.61: token auth on), with the token in ~/.ray/auth_token as its docs say
         head_env = base
         subprocess.run([RAY, "get-auth-token", "--generate"], env=base, capture_output=True, check=True, timeout=60)
-    port, dashboard = free_ports(2)
+    # the agent's port too: another Ray on this machine (a benchmark, a user's cluster) holds
+    # the default 52365, and a head whose agent cannot bind it never accepts a job
+    port, dashboard, agent = free_ports(3)
     head = subprocess.Popen([RAY, "start", "--head", "--block", "--num-cpus=2", f"--port={port}",
                              "--node-ip-address=127.0.0.1", "--dashboard-host=127.0.0.1",
-                             f"--dashboard-port={dashboard}", "--include-dashboard=true", "--disable-usage-stats"],
+                             f"--dashboard-port={dashboard}", f"--dashboard-agent-listen-port={agent}",
+                             "--include-dashboard=true", "--disable-usage-stats"],
                             cwd=ROOT, env=head_env, stdout=open(tmp / "head.log", "w"), stderr=subprocess.STDOUT,
                             start_new_session=True)
     try:
@@ -57,6 +75,10 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth, free_ports):
                 r = _submit(env, dashboard, "python", "-c", "print('should not run')", timeout=60)
                 assert r.returncode != 0, f"a submission with {name} was accepted"
                 assert "should not run" not in r.stdout and "AuthenticationError" in r.stderr, (name, r.stderr[-1500:])
+        if auth == "default":  # a job's driver joins the cluster under Ray's default auth (the run: below)
+            r = _submit(client, dashboard, "python", "-c", _JOIN_AND_SAY)
+            assert r.returncode == 0 and "joined the cluster: 2 CPUs" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
+            return
         store = f"sqlite:///{tmp_path / 'm.db'}"
         r = _submit(client, dashboard, "python", "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
                     "games=[breakout, asterix]", f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={store}")
@@ -67,6 +89,8 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth, free_ports):
             [mlflow.tracking.MlflowClient(store).get_experiment_by_name("byot_ray_smoke").experiment_id])
         assert len(runs) == 1 and runs[0].info.status == "FINISHED"
         assert {"eval/ens_iqm", "eval/score/breakout", "train/return/asterix"} <= set(runs[0].data.metrics)
+        # the run joined the cluster named by $RAY_ADDRESS (set by Ray for a job's driver) and left it running
+        assert head.poll() is None and _submit(client, dashboard, "true", timeout=60).returncode == 0
     finally:
         for sig in (signal.SIGTERM, signal.SIGKILL):  # the head's process group: what this test started
             try:

@@ -2,11 +2,9 @@
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -104,36 +102,11 @@ def test_cli_reports_a_bad_config_value():
     assert r.returncode == 2 and "breakout" in r.stderr
 
 
-def test_a_killed_driver_resumes_into_the_same_mlflow_run(tmp_path):
-    args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
-            f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
-            "runtime.num_cpus=2", "env_steps_per_game=1536", "eval.every_iterations=3"]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-    deadline = time.time() + 240
-    ckpts = []
-    while time.time() < deadline and not ckpts:
-        ckpts = list((tmp_path / "runs").glob("*/*/latest.pt"))
-        time.sleep(0.2)
-    assert ckpts, "no checkpoint appeared"
-    os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started
-    proc.wait(timeout=30)
-    run_dir = ckpts[0].parent
-    assert not (run_dir / "DONE").exists()
-    r = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert "resuming" in r.stdout
-    assert (run_dir / "DONE").exists()  # the same run folder was continued
-    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
-    runs = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])
-    assert len(runs) == 1 and runs[0].info.status == "FINISHED"
-    steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "train/return/breakout")]
-    assert max(steps) == 1536
-
-
-def test_an_evaluation_in_flight_when_the_driver_dies_is_not_lost(tmp_path):
-    """Killed right after the iteration-2 checkpoint, while that iteration's overlapped
-    evaluation runs: the resumed run evaluates the checkpointed student at that step."""
+def test_a_killed_driver_resumes_and_an_evaluation_in_flight_is_not_lost(tmp_path):
+    """The driver and everything it started killed (SIGKILL to its process group) right
+    after the iteration-2 checkpoint, while that iteration's overlapped evaluation runs:
+    the same command resumes the same run folder into the same MLflow run, and evaluates
+    the checkpointed student at that step. (Resuming from previous.pt: the test below.)"""
     import torch
 
     args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
@@ -150,15 +123,21 @@ def test_an_evaluation_in_flight_when_the_driver_dies_is_not_lost(tmp_path):
                 pass
         time.sleep(0.05)
     assert at_two, "no iteration-2 checkpoint appeared"
-    os.killpg(proc.pid, signal.SIGKILL)
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started
     proc.wait(timeout=30)
+    run_dir = next((tmp_path / "runs").glob("*/*/latest.pt")).parent
+    assert not (run_dir / "DONE").exists()
     r = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert "re-running the evaluation at 512 steps/game" in r.stdout
+    assert "resuming" in r.stdout and "re-running the evaluation at 512 steps/game" in r.stdout
+    assert (run_dir / "DONE").exists()  # the same run folder was continued
     client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
-    run = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])[0]
-    steps = [m.step for m in client.get_metric_history(run.info.run_id, "eval/score/breakout")]
+    runs = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"  # the same MLflow run
+    steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "eval/score/breakout")]
     assert sorted(set(steps)) == [512, 1024]
+    steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "train/return/breakout")]
+    assert max(steps) == 1024
 
 
 def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
@@ -229,46 +208,8 @@ def test_analysis_draws_the_papers_figures_from_mlflow(tmp_path):
     assert steps == [256, 512] and len(values) == 2
 
 
-def test_a_crashed_distiller_is_restored_counted_and_said(tmp_path, capfd):
-    """Killed after the first checkpoint: the distiller is reloaded from it; the run
-    finishes, and the fault is counted in MLflow (``fault/distiller_restores``) and said.
-    (A teacher's faults, kill -9 and a lost node: tests/test_cluster.py.)"""
-    import threading
-
-    cfg = _cfg(tmp_path, "configs/smoke.yaml", "env_steps_per_game=1280", "eval.every_iterations=5",
-               "games=[breakout, asterix]")
-    killed = []
-
-    def kill_after_first_checkpoint():
-        deadline = time.time() + 240
-        while time.time() < deadline:
-            ckpts = list((tmp_path / "runs").glob("*/*/latest.pt"))
-            if ckpts and ray.is_initialized():
-                actor = ray.get_actor("distiller", namespace=f"byot_ray-{ckpts[0].parent.name}")
-                ray.kill(actor, no_restart=False)  # Ray restarts it empty
-                killed.append(True)
-                return
-            time.sleep(0.05)
-
-    thread = threading.Thread(target=kill_after_first_checkpoint, daemon=True)
-    thread.start()
-    out = train(cfg, progress=False)
-    thread.join(timeout=5)
-    assert killed
-    printed = capfd.readouterr()
-    client = mlflow.tracking.MlflowClient(tracking_uri=out["tracking_uri"])
-    run = client.get_run(out["mlflow_run_id"])
-    assert run.info.status == "FINISHED"
-    assert "restoring the last checkpoint" in printed.out and "restores so far: 1" in printed.out
-    assert run.data.metrics["fault/distiller_restores"] == 1
-    for key in ("perf/iteration_s", "distill/kl/breakout", "train/return/asterix"):  # no gap, no step twice
-        steps = [m.step for m in client.get_metric_history(out["mlflow_run_id"], key)]
-        assert sorted(steps) == [256, 512, 768, 1024, 1280], (key, steps)
-    assert out["env_steps_per_game"] == 1280 and out["iterations"] == 5
-
-
-# The driver for the test below: BYOT whose distiller is killed (as in the test above) after the
-# first checkpoint, just before the second distillation, and which waits until Ray has
+# The driver for the test below: BYOT whose distiller is killed after the first checkpoint,
+# just before the second distillation, and which waits until Ray has
 # restarted it empty, so that the distillation call reaches the fresh actor and fails with
 # StudentLost (a distiller still restarting fails with ActorUnavailableError instead).
 _KILL_THE_DISTILLER_THEN_RUN = """
@@ -301,58 +242,32 @@ sys.exit(main.cli(sys.argv[1:]))
 """
 
 
-def test_a_restored_distiller_leaves_no_unhandled_error_on_stderr(tmp_path):
-    """A distillation call that fails (StudentLost) fails in both of its returns; the
-    weights return, never fetched, used to be reported by Ray as an "Unhandled error ...
-    StudentLost" traceback on stderr when it was dropped (``algorithms.base.get_outputs``)."""
+def test_a_crashed_distiller_is_restored_counted_and_said(tmp_path):
+    """Killed after the first checkpoint: the distiller is reloaded from it; the run
+    finishes, and the fault is counted in MLflow (``fault/distiller_restores``) and said,
+    with no step missing or logged twice. The distillation call that fails (StudentLost)
+    fails in both of its returns; the weights return, never fetched, used to be reported by
+    Ray as an "Unhandled error ... StudentLost" traceback on stderr when it was dropped
+    (``algorithms.base.get_outputs``). (A teacher's faults, kill -9 and a lost node:
+    tests/test_cluster.py.)"""
+    store = f"sqlite:///{tmp_path / 'mlflow.db'}"
     r = subprocess.run([sys.executable, "-c", _KILL_THE_DISTILLER_THEN_RUN, "--config", "configs/smoke.yaml",
-                        "--no-progress", f"output_dir={tmp_path / 'runs'}",
-                        f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "runtime.num_cpus=2",
-                        "env_steps_per_game=768", "eval.every_iterations=5", "games=[breakout, asterix]"],
+                        "--no-progress", f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={store}",
+                        "runtime.num_cpus=2", "env_steps_per_game=768", "eval.every_iterations=5",
+                        "games=[breakout, asterix]"],
                        cwd=ROOT, capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "[test] the distiller was killed and restarted" in r.stdout
     assert "the central actor failed (RayTaskError(StudentLost))" in r.stdout  # the path under test
-    assert "restores so far: 1" in r.stdout
+    assert "restoring the last checkpoint" in r.stdout and "restores so far: 1" in r.stdout
     assert "Unhandled error" not in r.stderr and "StudentLost" not in r.stderr, r.stderr[-3000:]
-
-
-def test_runs_on_an_existing_cluster_given_by_ray_address(tmp_path):
-    """``RAY_ADDRESS`` set (as under ``ray job submit``): join that cluster, leave it running."""
-    ray_cli = str(Path(sys.executable).parent / "ray")
-    # a short temp dir: Ray's socket paths under it must stay within the 107-byte AF_UNIX limit
-    ray_tmp = tempfile.mkdtemp(prefix="byot-rt-", dir="/tmp")
-    env = dict(os.environ, RAY_TMPDIR=ray_tmp)
-    port = 6390 + os.getpid() % 50
-    # --block keeps `ray start` in the foreground; its process group holds this cluster's
-    # processes (and no others), so the test stops exactly what it started.
-    head = subprocess.Popen([ray_cli, "start", "--head", "--block", "--num-cpus=2", f"--port={port}",
-                             "--include-dashboard=false", "--disable-usage-stats"],
-                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
-    try:
-        address = f"127.0.0.1:{port}"
-        deadline = time.time() + 120
-        while subprocess.run([ray_cli, "status", f"--address={address}"], env=env,
-                             capture_output=True, timeout=60).returncode != 0:
-            assert time.time() < deadline and head.poll() is None, "the Ray head did not start"
-            time.sleep(1)
-        r = subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
-                            f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}",
-                            "games=[breakout, asterix]"],
-                           cwd=ROOT, env=dict(env, RAY_ADDRESS=address), capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-        assert "ENS_IQM" in r.stdout
-        # the cluster outlives the job
-        assert subprocess.run([ray_cli, "status", f"--address={address}"], env=env,
-                              capture_output=True, timeout=60).returncode == 0
-    finally:
-        os.killpg(head.pid, signal.SIGTERM)
-        try:
-            head.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)
-        shutil.rmtree(ray_tmp, ignore_errors=True)
+    client = mlflow.tracking.MlflowClient(tracking_uri=store)
+    run = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])[0]
+    assert run.info.status == "FINISHED"
+    assert run.data.metrics["fault/distiller_restores"] == 1
+    for key in ("perf/iteration_s", "distill/kl/breakout", "train/return/asterix"):  # no gap, no step twice
+        steps = [m.step for m in client.get_metric_history(run.info.run_id, key)]
+        assert sorted(steps) == [256, 512, 768], (key, steps)
 
 
 def test_resume_from_previous_logs_no_step_twice_and_refuses_another_store(tmp_path):
