@@ -17,7 +17,10 @@ gap is the greedy argmax, not what the student learned. Reads:
 * ``--offline`` (``benchmarks/offline_minatar.py`` work folders): each finished
   ``offline_pd`` student of ``--sizes`` and its dataset's experts: recovery per mode.
 
-Writes ``--out`` (JSON) with the command and the machine.
+Writes ``--out`` (JSON) with the command and the machine. A unit already in ``--out`` (same
+``--episodes``) is not played again, and one whose run folder is not on this machine (the
+work folders do not travel; ``--out`` is committed) is kept as played there, so a re-run on
+a fresh machine adds the new units to the old ones.
 """
 
 from __future__ import annotations
@@ -51,9 +54,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def _done_run(pattern: str) -> Path:
+def _done_run(pattern: str, optional: bool = False) -> Path | None:
     done = sorted(glob.glob(pattern))
     if not done:
+        if optional:
+            return None
         raise SystemExit(f"no finished run matches {pattern}")
     return Path(done[-1]).parent
 
@@ -93,10 +98,14 @@ def learning_part(args, previous: dict) -> dict:
     for method in ["ppo_experts", *args.methods]:
         for seed in args.seeds:
             t = time.perf_counter()
-            run_dir = _done_run(str(runs / f"{method}-seed{seed}" / "*" / "DONE"))
             old = previous.get("learning", {})
-            if str(run_dir) == old.get("run_dirs", {}).get(method, {}).get(str(seed)):
+            was_played = str(seed) in old.get("played", {}).get(method, {})
+            run_dir = _done_run(str(runs / f"{method}-seed{seed}" / "*" / "DONE"), optional=was_played)
+            if run_dir is None or str(run_dir) == old.get("run_dirs", {}).get(method, {}).get(str(seed)):
                 played.setdefault(method, {})[seed] = old["played"][method][str(seed)]
+                if run_dir is None:
+                    print(f"[greedy_gap] {method} seed {seed}: kept from {args.out} (its run is not on this machine)",
+                          flush=True)
                 continue
             cfg, games, policies = run_policies(run_dir)
             played.setdefault(method, {})[seed] = play(cfg, games, policies, seed, args.episodes)
@@ -157,7 +166,7 @@ def offline_part(args, previous: dict) -> dict:
     from byot_ray.dataset import ExpertDataset
     from byot_ray.evaluation import expert_policies, run_policies
 
-    out = {}
+    out = dict(previous.get("offline", {}))  # units played where their work folders were
     for work in args.offline:
         work = Path(work).expanduser()
         units = json.loads((work / "units.json").read_text())
@@ -203,9 +212,11 @@ def main(argv=None) -> dict:
     previous = _previous(args)
     if args.methods:
         result["learning"] = learning_part(args, previous)
-    if args.offline:
+    if args.offline or previous.get("offline"):
         result["offline"] = offline_part(args, previous)
-    result.update({"command": "python benchmarks/greedy_gap.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+    command = "python benchmarks/greedy_gap.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    earlier = [*previous.get("earlier_commands", []), *([previous["command"]] if previous.get("command") else [])]
+    result.update({"command": command, "earlier_commands": [c for c in earlier if c != command],
                    "machine": machine(), "wall_s": round(time.perf_counter() - t, 1)})
     tmp = Path(args.out).with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1) + "\n")

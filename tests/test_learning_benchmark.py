@@ -81,8 +81,9 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     spec = importlib.util.spec_from_file_location("greedy_gap", ROOT / "benchmarks" / "greedy_gap.py")
     gap_mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(gap_mod)
-    gap = gap_mod.main(["--learning-work", str(tmp_path / "work"), "--methods", "byot", "--seeds", "0",
-                        "--episodes", "4", "--out", str(tmp_path / "gap.json")])["learning"]
+    gap_run = gap_mod.main(["--learning-work", str(tmp_path / "work"), "--methods", "byot", "--seeds", "0",
+                            "--episodes", "4", "--out", str(tmp_path / "gap.json")])
+    gap = gap_run["learning"]
     for method in ("byot", "ppo_experts"):
         played = gap["played"][method]["0"]
         assert {g: played[g]["greedy"]["score"] for g in games} == cache["entries"][f"{method}/seed0"]["final"]
@@ -93,6 +94,12 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
             r = data["random_scores"][g]
             want = (gap["played"]["byot"]["0"][g][mode]["score"] - r) / (expert[g] - r)
             assert summary["methods"]["byot"]["per_game_ens"][g] == pytest.approx(want)
+    # on a machine without the run folders (a fresh one: --out is committed, the work is not),
+    # the units already in --out are kept as played, and nothing is played again
+    monkeypatch.setattr(gap_mod, "play", lambda *a, **k: pytest.fail("a unit in --out was played again"))
+    elsewhere = gap_mod.main(["--learning-work", str(tmp_path / "no_work"), "--methods", "byot", "--seeds", "0",
+                              "--episodes", "4", "--out", str(tmp_path / "gap.json")])
+    assert elsewhere["learning"] == json.loads(json.dumps(gap)) and elsewhere["earlier_commands"] == [gap_run["command"]]
     assert (tmp_path / "work" / "mlflow.db").exists()
 
     # a second invocation trains nothing: every pair is a cache hit
