@@ -7,6 +7,10 @@ distill:
   # 5x more KL after distillation and cost a third of the score. Measured, 3 seeds at
   # 327,680 steps/game (benchmarks/results/learning_minatar.json): IQM ENS 88.0% with 300
   # vs 55.5% with 100; KL left after distillation 0.0014 vs 0.0075.
+  # Stronger still, at 1M steps/game (3 seeds, 256 games, Adam kept as below): steps 1000
+  # with stop_kl 0.0005 (stop once the KL to every teacher is below it), IQM ENS 111.1% vs
+  # 99.0% with 300; it costs ~25-30 s more distillation per iteration on 2 cores, which
+  # would take this run past its 15 minutes, so 300 stays the default here.
   steps: 300
 finetune:
   # Each teacher keeps its Adam state across spawns, not the paper's fresh Adam (minatar5
