@@ -84,7 +84,7 @@ METHOD_SPECS = {
                                    "BYOT, N_D = 300, teacher Adam kept", "darkcyan"),
     "byot_stop_kl_keep_adam": Method("byot", ("distill.steps=1000", "distill.stop_kl=0.0005",
                                               "finetune.keep_optimizer_state=true"),
-                                     "BYOT, KL < 0.0005 (<= 1000 steps), teacher Adam kept", "teal"),
+                                     "BYOT, KL < 0.0005 (<= 1000 steps), teacher Adam kept", "crimson"),
     "byot_nf5": Method("byot", ("finetune.updates=5",), "BYOT, N_F = 5", "tab:olive"),
     "byot_bf16": Method("byot", ("model.precision=bf16",), "BYOT (paper), bf16 learners", "darkblue"),
     "byot_nd300_bf16": Method("byot", ("distill.steps=300", "model.precision=bf16"), "BYOT, N_D = 300, bf16 learners",
@@ -280,7 +280,7 @@ def run_one(args: argparse.Namespace, method: str, seed: int, work: Path) -> dic
         "sum_iteration_s": round(sum(v for _, v in hist.get("perf/iteration_s", [])), 2),
         "run_dir": out["run_dir"], "mlflow_run_id": out["mlflow_run_id"],
         "tracking_uri": out["tracking_uri"], "history": hist,
-        "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"), "machine": machine(),
     }
 
 
@@ -500,6 +500,9 @@ def summarize(cache: dict, args: argparse.Namespace, command: str) -> dict:
         methods[m] = res
     out = {
         "budget_per_game": args.budget, "seeds": args.seeds, "command": command, "machine": machine(),
+        # where each unit trained (the cache travels between machines; units from before this key: unknown)
+        "unit_machines": {m: {str(s): entries[_key(m, s)].get("machine") for s in methods[m]["seeds_done"]}
+                          for m in methods},
         "expert_reference": ref_kind, "methods": methods,
         "env_steps_per_game": first["env_steps_per_game"], "iterations": first["iterations"],
         "steps_per_iteration": first["steps_per_iteration"], "config": want["config"],

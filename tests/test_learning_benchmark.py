@@ -67,6 +67,7 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
     assert png[:8] == PNG_MAGIC and len(png) > 10_000
     cache = json.loads((tmp_path / "work" / "partial.json").read_text())
     assert set(cache["entries"]) == {"byot/seed0", "ppo_experts/seed0"}
+    assert data["unit_machines"] == {m: {"0": bench.machine()} for m in ("byot", "ppo_experts")}  # where each trained
     # the results use each final policy played again for 8 games per game; known answer: played
     # for the run's own 4, the same seeds give exactly the run's logged final scores
     assert data["final_eval_episodes"] == 8 and data["final_eval_missing"] == []
