@@ -95,10 +95,10 @@ def learning_part(args, previous: dict) -> dict:
     runs = Path(args.learning_work) / "runs"
     played: dict[str, dict[int, dict]] = {}
     run_dirs: dict[str, dict[str, str]] = {m: dict(d) for m, d in previous.get("learning", {}).get("run_dirs", {}).items()}
+    old = previous.get("learning", {})
     for method in ["ppo_experts", *args.methods]:
         for seed in args.seeds:
             t = time.perf_counter()
-            old = previous.get("learning", {})
             was_played = str(seed) in old.get("played", {}).get(method, {})
             run_dir = _done_run(str(runs / f"{method}-seed{seed}" / "*" / "DONE"), optional=was_played)
             if run_dir is None or str(run_dir) == old.get("run_dirs", {}).get(method, {}).get(str(seed)):
@@ -179,7 +179,7 @@ def offline_part(args, previous: dict) -> dict:
             cfg, games, student = run_policies(run_dir)
             experts = expert_policies(cfg, games, Path(json.loads(unit["setting"])["experts"]))
             t = time.perf_counter()
-            done = previous.get("offline", {}).get(name, {})
+            done = out.get(name, {})
             if done.get("run_dir") == str(run_dir):
                 out[name] = done
             else:

@@ -97,9 +97,8 @@ METHOD_SPECS = {
     "ppo_experts": Method("ppo_experts", (), "PPO experts", "tab:gray"),
 }
 METHODS = tuple(METHOD_SPECS)
-HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/", "distill/agree/",
-                    "distill/steps")
-HISTORY_KEYS = ("perf/iteration_s",)
+HISTORY_PREFIXES = ("eval/score/", "train/return/", "distill/kl/", "distill/kl_before/", "distill/agree/")
+HISTORY_KEYS = ("perf/iteration_s", "distill/steps")
 CACHE_VERSION = 2  # 2: the whole-game evaluation protocol (issue 8); version-1 results are not comparable
 
 
