@@ -92,9 +92,9 @@ def part_loaders(games: int = 5, repeats: int = 3) -> dict:
     from byot_ray.runtime.distiller import Distiller
 
     res = {}
-    for name, config, game, extra in [
-            ("minatar", "configs/minatar5.yaml", "breakout", []),
-            ("atari", "configs/atari40.yaml", "Breakout", ["envs.num_envs=32"])]:
+    cases = [("minatar", "configs/minatar5.yaml", "breakout", []),
+             ("atari", "configs/atari40.yaml", "Breakout", ["envs.num_envs=32"])]
+    for name, config, game, extra in cases[:1] if SIZE else cases:  # --tiny: one case checks the code
         cfg, batches = _teacher_tables(config, game, extra, copies=games)
         refs = [t for _, t in batches]
         shape = ModelShape.for_games(cfg, [game])
@@ -103,7 +103,7 @@ def part_loaders(games: int = 5, repeats: int = 3) -> dict:
             from byot_ray.config import to_dict
             d = to_dict(cfg)
             d["distill"]["loader"] = loader
-            d["distill"]["steps"] = 20
+            d["distill"]["steps"] = 2 if SIZE else 20
             actor = ray.remote(Distiller).options(num_cpus=1).remote(d, shape, 0, 2, "cpu")
             ray.get(actor.begin.remote())  # a new student, as a run's first iteration has
             runs = []
@@ -134,7 +134,8 @@ def part_overhead(iterations: int) -> dict:
     cfg = load_config(ROOT / "configs/minatar5.yaml", [
         f"max_iterations={iterations}", f"output_dir={tmp / 'runs'}",
         f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}", "eval.every_iterations=1000", *SIZE,
-        *(["finetune.updates=2", "distill.steps=4", "eval.episodes=4"] if SIZE else [])])
+        *(["games=[breakout, asterix]", "finetune.updates=2", "distill.steps=4", "eval.episodes=4",
+                                        "mlflow.report=false"] if SIZE else [])])
     out = train(cfg, str(ROOT / "configs/minatar5.yaml"), progress=False)
     client = mlflow.tracking.MlflowClient(out["tracking_uri"])
 
@@ -168,20 +169,24 @@ def main(argv: list[str] | None = None) -> dict:
     SIZE[:] = TINY if a.tiny else []
     out_path = a.out
     data = json.loads(out_path.read_text()) if out_path.exists() else {}
-    for part in parts:
-        if part == "overhead":
-            data["overhead"] = part_overhead(a.iterations)
-        else:
-            ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
-            try:
-                data[part] = part_ship() if part == "ship" else part_loaders(*((2, 2) if a.tiny else ()))
-            finally:
-                ray.shutdown()
-        data.setdefault("commands", {})[part] = "python benchmarks/runtime.py " + " ".join(
-            sys.argv[1:] if argv is None else argv)
-        data.setdefault("machine", machine_info())
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        out_path.write_text(json.dumps(data, indent=2) + "\n")
+    try:
+        for part in sorted(parts, key=lambda p: p == "overhead"):  # ship and loaders share one Ray
+            if part == "overhead":
+                if ray.is_initialized():
+                    ray.shutdown()  # the run starts its own, as `python -m byot_ray.main` does
+                data["overhead"] = part_overhead(a.iterations)
+            else:
+                if not ray.is_initialized():
+                    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+                data[part] = part_ship() if part == "ship" else part_loaders(*((2, 1) if a.tiny else ()))
+            data.setdefault("commands", {})[part] = "python benchmarks/runtime.py " + " ".join(
+                sys.argv[1:] if argv is None else argv)
+            data.setdefault("machine", machine_info())
+            out_path.parent.mkdir(parents=True, exist_ok=True)
+            out_path.write_text(json.dumps(data, indent=2) + "\n")
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
     print(f"wrote {out_path}")
     return data
 

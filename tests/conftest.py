@@ -50,3 +50,29 @@ def free_ports():
                 s.bind(("127.0.0.1", 0))
             return [s.getsockname()[1] for s in socks]
     return take
+
+
+_MLFLOW_TEMPLATE = None
+
+
+def sqlite_store(path) -> str:
+    """The URI of an MLflow SQLite store at ``path``, new as MLflow makes one. MLflow builds
+    a new store by running all its schema migrations (~4 s on 2 cores, in every test that
+    trained); here they run once per session and each new store is a copy of that empty
+    one. An existing store is left as it is."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    global _MLFLOW_TEMPLATE
+    path = Path(path)
+    if _MLFLOW_TEMPLATE is None:
+        import mlflow
+
+        template = Path(tempfile.mkdtemp(prefix="byot-mlflow-template-")) / "mlflow.db"
+        mlflow.tracking.MlflowClient(f"sqlite:///{template}").search_experiments()
+        _MLFLOW_TEMPLATE = template
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(_MLFLOW_TEMPLATE, path)
+    return f"sqlite:///{path}"

@@ -9,6 +9,7 @@ import torch
 from byot_ray.config import load_config
 from byot_ray.algorithms.loop import train
 from byot_ray.multitask import pcgrad_combine
+from conftest import sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = "games=[breakout, space_invaders]"
@@ -16,7 +17,7 @@ GAMES = "games=[breakout, space_invaders]"
 
 def _cfg(tmp_path, *overrides):
     return load_config(ROOT / "configs/smoke.yaml", [
-        f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+        f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={sqlite_store(tmp_path / 'mlflow.db')}",
         "runtime.num_cpus=2", GAMES, *overrides])
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -25,6 +26,7 @@ def test_determinism_recording_matches_the_committed_one(tmp_path):
     floats may legitimately differ on another CPU or numeric stack)."""
     det = _script("determinism")
     record = tmp_path / "det.json"
+    sqlite_store(tmp_path / "a" / "mlflow.db")  # the store the script names under --work
     assert det.main(["--record", str(record), "--work", str(tmp_path / "a"), "--suites", "smoke",
                      "--algos", "byot"]) == 0
     data = json.loads(record.read_text())
@@ -47,6 +49,7 @@ def tiny_experts(tmp_path_factory):
     """Two single-game experts trained by benchmarks/minatar_experts.py at a tiny size."""
     tmp = tmp_path_factory.mktemp("experts")
     ref = tmp / "reference.json"
+    sqlite_store(tmp / "w" / "mlflow.db")
     out = _script("minatar_experts").main([
         "--config", str(ROOT / "configs/smoke.yaml"), "--budget", "256", "--games", "breakout", "space_invaders",
         "--episodes", "4", "--work", str(tmp / "w"), "--reference", str(ref), "--no-progress",
@@ -82,6 +85,7 @@ def test_offline_benchmark_distils_the_experts_caches_units_and_reevaluates(tiny
     # whole games long enough that an expert scores (space_invaders), and one that may not (breakout)
     config.write_text(f"base: {ROOT / 'configs/smoke.yaml'}\ngames: [breakout, space_invaders]\n"
                       "envs: {minatar: {max_episode_steps: 300}}\neval: {episodes: 8}\n")
+    sqlite_store(tmp_path / "w" / "mlflow.db")
     argv = ["--config", str(config), "--experts-dir", str(experts_dir), "--sizes", "256", "--seeds", "0",
             "--budget", "512", "--eval-every", "1", "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o.json"),
             "--plot", str(tmp_path / "o.png"), "runtime.num_cpus=2", "mlflow.report=false"]

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import mlflow
 import pytest
+from conftest import sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 RAY = str(Path(sys.executable).parent / "ray")
@@ -79,7 +80,7 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth, free_ports):
             r = _submit(client, dashboard, "python", "-c", _JOIN_AND_SAY)
             assert r.returncode == 0 and "joined the cluster: 2 CPUs" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
             return
-        store = f"sqlite:///{tmp_path / 'm.db'}"
+        store = sqlite_store(tmp_path / 'm.db')
         r = _submit(client, dashboard, "python", "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
                     "games=[breakout, asterix]", f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={store}")
         assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -123,7 +124,7 @@ def test_a_three_node_cluster_spreads_teachers_and_matches_one_node(tmp_path):
     det = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(det)
     common = ["games=[breakout, asterix]", "runtime.teacher_cpus=1", "runtime.distiller_cpus=0.5",
-              "runtime.evaluator_cpus=0.5", "runtime.torch_threads=1", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}"]
+              "runtime.evaluator_cpus=0.5", "runtime.torch_threads=1", f"mlflow.tracking_uri={sqlite_store(tmp_path / 'm.db')}"]
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
     try:
         for _ in range(2):
@@ -149,7 +150,7 @@ def test_a_three_node_cluster_spreads_teachers_and_matches_one_node(tmp_path):
 # ---------------------------------------------------------------- faults on a multi-node cluster
 
 _FAULT_RUN = ["--config", "configs/smoke.yaml", "--no-progress", "games=[breakout, asterix]",
-              "env_steps_per_game=768", "eval.every_iterations=3", "runtime.teacher_cpus=1",
+              "env_steps_per_game=1024", "eval.every_iterations=3", "runtime.teacher_cpus=1",
               "runtime.distiller_cpus=0.5", "runtime.evaluator_cpus=0.5", "runtime.torch_threads=1"]
 
 
@@ -209,17 +210,20 @@ def _start(cluster, tmp_path, workers, *extra):
     if not ray.is_initialized():
         ray.init(address=cluster.address, logging_level="ERROR")
     args = [sys.executable, "-m", "byot_ray.main", *_FAULT_RUN, f"output_dir={tmp_path / 'runs'}",
-            f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", f"runtime.ray_address={cluster.address}", *extra]
+            f"mlflow.tracking_uri={sqlite_store(tmp_path / 'mlflow.db')}", f"runtime.ray_address={cluster.address}", *extra]
     return nodes, args
 
 
-def test_a_killed_teacher_process_and_a_lost_node_cost_no_step(tmp_path, worker_nodes):
+def test_a_killed_teacher_a_lost_node_and_one_with_no_room_left_cost_no_step(tmp_path, worker_nodes):
     """Four 1-CPU workers, three of them reserved (two teachers, distiller + evaluator).
     After the first checkpoint the breakout teacher's worker process is killed (kill -9);
-    after the second, the node holding the asterix teacher is removed. Ray restarts the
-    one in place and places the other on the spare node; both phases are retried, the run
-    completes, and MLflow's step axis has every iteration once."""
-    nodes, args = _start(worker_nodes, tmp_path, 4)
+    after the second, the node holding the asterix teacher is removed: Ray restarts the one
+    in place and places the other on the spare node, and both phases are retried. After the
+    third, asterix's new node goes too, and now no node can take it: the run says it is
+    waiting, stops after runtime.node_wait_s with how to resume (exit 3); with a node added,
+    the same command continues it in the same MLflow run to the end, and MLflow's step axis
+    has every iteration once."""
+    nodes, args = _start(worker_nodes, tmp_path, 4, "runtime.node_wait_s=10")
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         _wait_for(lambda: _checkpointed_iteration(tmp_path) >= 1, "the first checkpoint", proc=proc)
@@ -228,39 +232,20 @@ def test_a_killed_teacher_process_and_a_lost_node_cost_no_step(tmp_path, worker_
         _wait_for(lambda: _checkpointed_iteration(tmp_path) >= 2, "the second checkpoint", proc=proc)
         lost = _teacher("teacher:asterix").node_id
         worker_nodes.remove_node(next(n for n in nodes if n.node_id == lost), allow_graceful=False)
+        _wait_for(lambda: _checkpointed_iteration(tmp_path) >= 3, "the third checkpoint", proc=proc)
+        moved = _teacher("teacher:asterix").node_id
+        assert moved != lost  # placed on the spare node
+        worker_nodes.remove_node(next(n for n in nodes if n.node_id == moved), allow_graceful=False)
+        t = time.time()
         out, _ = proc.communicate(timeout=400)
     finally:
         proc.kill()
-    assert proc.returncode == 0, out[-4000:]
-    assert "the breakout actor was restarted by Ray" in out and "the asterix actor was restarted by Ray" in out
-    assert _teacher("teacher:asterix").node_id != lost  # placed on the spare node
-    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
-    run = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])[0]
-    for key in ("train/return/breakout", "train/return/asterix", "perf/iteration_s"):
-        assert _steps(client, run.info.run_id, key) == [256, 512, 768], key  # no gap, no duplicate
-    assert run.data.metrics["fault/teacher_restarts"] == 2 and run.data.metrics["fault/distiller_restores"] == 0
-
-
-def test_a_lost_node_with_no_room_left_stops_the_run_resumably(tmp_path, worker_nodes):
-    """Three 1-CPU workers, all reserved: when the asterix teacher's node goes, no node
-    can take it. The run says it is waiting, stops after runtime.node_wait_s with how to
-    resume (exit 3); with a node added, the same command continues it in the same MLflow
-    run to the end."""
-    nodes, args = _start(worker_nodes, tmp_path, 3, "runtime.node_wait_s=10")
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        _wait_for(lambda: _checkpointed_iteration(tmp_path) >= 1, "the first checkpoint", proc=proc)
-        lost = _teacher("teacher:asterix").node_id
-        worker_nodes.remove_node(next(n for n in nodes if n.node_id == lost), allow_graceful=False)
-        t = time.time()
-        out, _ = proc.communicate(timeout=300)
-    finally:
-        proc.kill()
     assert proc.returncode == 3, out[-4000:]
+    assert "the breakout actor was restarted by Ray" in out and "the asterix actor was restarted by Ray" in out
     assert "waiting up to 10 s (runtime.node_wait_s)" in out
     assert "NodeLost: no node took the lost actors within runtime.node_wait_s=10 s" in out
     assert "run the same command again to resume" in out
-    assert time.time() - t < 10 + 90  # the node's death is noticed, then 15 s of waiting
+    assert time.time() - t < 10 + 90  # the node's death is noticed, then 10 s of waiting
     stopped_at = _checkpointed_iteration(tmp_path)
     worker_nodes.add_node(num_cpus=1)
     worker_nodes.wait_for_nodes()
@@ -269,8 +254,12 @@ def test_a_lost_node_with_no_room_left_stops_the_run_resumably(tmp_path, worker_
     assert "resuming" in r.stdout
     client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])
-    assert len(runs) == 1 and runs[0].info.status == "FINISHED" and stopped_at >= 1
-    assert _steps(client, runs[0].info.run_id, "perf/iteration_s") == [256, 512, 768]
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED" and stopped_at >= 3
+    run_id = runs[0].info.run_id
+    for key in ("train/return/breakout", "train/return/asterix", "perf/iteration_s"):
+        assert _steps(client, run_id, key) == [256, 512, 768, 1024], key  # no gap, no duplicate
+    restarts = {m.step: m.value for m in client.get_metric_history(run_id, "fault/teacher_restarts")}
+    assert restarts[768] == 2 and runs[0].data.metrics["fault/distiller_restores"] == 0
 
 
 def test_teachers_sized_per_node_are_placed_by_ray_or_fall_back_to_equal(worker_nodes):

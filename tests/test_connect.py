@@ -16,6 +16,7 @@ import yaml
 from byot_ray.config import load_config
 from byot_ray.runtime.connect import UnreachableError, host_port, probe, redact
 from byot_ray.runtime.tracking import public_config
+from conftest import sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -29,7 +30,7 @@ def _closed_port() -> int:
 
 def _cli(tmp_path, *overrides, env=None, timeout=300):
     return subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
-                           f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}",
+                           f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={sqlite_store(tmp_path / 'm.db')}",
                            *overrides], cwd=ROOT, capture_output=True, text=True, timeout=timeout,
                           env=dict(os.environ if env is None else env))
 

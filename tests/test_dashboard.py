@@ -15,6 +15,7 @@ from byot_ray.algorithms.loop import train
 from byot_ray.config import load_config
 from byot_ray.runtime.connect import dashboard_hint, token_auth_on
 from byot_ray.runtime.dashboard_metrics import PHASE_KEYS
+from conftest import sqlite_store
 
 ROOT = Path(__file__).resolve().parents[1]
 GAMES = ["breakout", "freeway"]  # two of smoke.yaml's five: the same code, a shorter run
@@ -44,7 +45,7 @@ def test_a_run_exports_byot_metrics_and_says_where_the_dashboard_is(tmp_path, ca
     try:
         assert ctx.dashboard_url
         cfg = load_config(ROOT / "configs/smoke.yaml", [f"output_dir={tmp_path / 'runs'}",
-                                                        f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+                                                        f"mlflow.tracking_uri={sqlite_store(tmp_path / 'mlflow.db')}",
                                                         "runtime.num_cpus=2", "runtime.include_dashboard=true",
                                                         "mlflow.report=false", f"games=[{', '.join(GAMES)}]"])
         out = train(cfg, progress=False)

@@ -16,6 +16,7 @@ from byot_ray.envs import env_spec
 from byot_ray.models import build_model
 from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
 from byot_ray.runtime.common import settings_for
+from conftest import sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = ["breakout", "space_invaders"]
@@ -23,7 +24,7 @@ GAMES = ["breakout", "space_invaders"]
 
 def _cfg(tmp_path, *overrides):
     return load_config(ROOT / "configs/smoke.yaml", [
-        f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+        f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={sqlite_store(tmp_path / 'mlflow.db')}",
         "runtime.num_cpus=2", f"games=[{', '.join(GAMES)}]", "mlflow.report=false", *overrides])
 
 

@@ -13,6 +13,7 @@ import pytest
 from byot_ray import report
 from byot_ray.algorithms.loop import train
 from byot_ray.config import ConfigError, load_config
+from conftest import sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = ["breakout", "space_invaders"]
@@ -24,7 +25,7 @@ def smoke(tmp_path_factory):
     """One real training run (MinAtar breakout + space_invaders), with its report on."""
     tmp = tmp_path_factory.mktemp("report")
     cfg = load_config(ROOT / "configs/smoke.yaml", [
-        f"output_dir={tmp / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp / 'mlflow.db'}",
+        f"output_dir={tmp / 'runs'}", f"mlflow.tracking_uri={sqlite_store(tmp / 'mlflow.db')}",
         "runtime.num_cpus=2", f"games=[{', '.join(GAMES)}]"])
     out = train(cfg, progress=False)
     out["tmp"] = tmp

@@ -15,6 +15,7 @@ import ray
 from byot_ray.config import load_config
 from byot_ray.algorithms.loop import train
 from byot_ray.runtime.planner import PlacementError
+from conftest import sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 MINATAR = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
@@ -22,7 +23,7 @@ MINATAR = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
 
 def _cfg(tmp_path, config="configs/smoke.yaml", *overrides):
     return load_config(ROOT / config, [f"output_dir={tmp_path / 'runs'}",
-                                       f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+                                       f"mlflow.tracking_uri={sqlite_store(tmp_path / 'mlflow.db')}",
                                        "runtime.num_cpus=2", *overrides])
 
 
@@ -100,44 +101,6 @@ def test_cli_reports_a_bad_config_value():
     r = subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml",
                         "games=[brekout]"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "breakout" in r.stderr
-
-
-def test_a_killed_driver_resumes_and_an_evaluation_in_flight_is_not_lost(tmp_path):
-    """The driver and everything it started killed (SIGKILL to its process group) right
-    after the iteration-2 checkpoint, while that iteration's overlapped evaluation runs:
-    the same command resumes the same run folder into the same MLflow run, and evaluates
-    the checkpointed student at that step. (Resuming from previous.pt: the test below.)"""
-    import torch
-
-    args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
-            f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
-            "runtime.num_cpus=2", "env_steps_per_game=1024", "eval.every_iterations=2", "games=[breakout, asterix]"]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-    deadline, at_two = time.time() + 240, False
-    while time.time() < deadline and not at_two and proc.poll() is None:
-        for ckpt in (tmp_path / "runs").glob("*/*/latest.pt"):
-            try:
-                at_two = torch.load(ckpt, weights_only=True)["iteration"] == 2
-            except Exception:  # replaced while being read
-                pass
-        time.sleep(0.05)
-    assert at_two, "no iteration-2 checkpoint appeared"
-    os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started
-    proc.wait(timeout=30)
-    run_dir = next((tmp_path / "runs").glob("*/*/latest.pt")).parent
-    assert not (run_dir / "DONE").exists()
-    r = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert "resuming" in r.stdout and "re-running the evaluation at 512 steps/game" in r.stdout
-    assert (run_dir / "DONE").exists()  # the same run folder was continued
-    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
-    runs = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])
-    assert len(runs) == 1 and runs[0].info.status == "FINISHED"  # the same MLflow run
-    steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "eval/score/breakout")]
-    assert sorted(set(steps)) == [512, 1024]
-    steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "train/return/breakout")]
-    assert max(steps) == 1024
 
 
 def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
@@ -250,7 +213,7 @@ def test_a_crashed_distiller_is_restored_counted_and_said(tmp_path):
     Ray as an "Unhandled error ... StudentLost" traceback on stderr when it was dropped
     (``algorithms.base.get_outputs``). (A teacher's faults, kill -9 and a lost node:
     tests/test_cluster.py.)"""
-    store = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    store = sqlite_store(tmp_path / 'mlflow.db')
     r = subprocess.run([sys.executable, "-c", _KILL_THE_DISTILLER_THEN_RUN, "--config", "configs/smoke.yaml",
                         "--no-progress", f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={store}",
                         "runtime.num_cpus=2", "env_steps_per_game=768", "eval.every_iterations=5",
@@ -270,42 +233,66 @@ def test_a_crashed_distiller_is_restored_counted_and_said(tmp_path):
         assert sorted(steps) == [256, 512, 768], (key, steps)
 
 
-def test_resume_from_previous_logs_no_step_twice_and_refuses_another_store(tmp_path):
-    """Killed after the iteration-3 checkpoint with latest.pt lost: the run resumes from
-    previous.pt (iteration 2), re-runs iteration 3 without logging its step a second time;
-    resuming against an MLflow store that lacks the run is refused by name first."""
+def _kill_at_checkpoint(proc, runs: Path, iteration: int) -> Path:
+    """SIGKILL the driver and everything it started (its process group) as soon as a
+    checkpoint of ``iteration`` is written; the checkpoint's path."""
     import torch
 
-    args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
-            f"output_dir={tmp_path / 'runs'}", "runtime.num_cpus=2", "env_steps_per_game=1280",
-            "games=[breakout, asterix]"]
-    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"
-    proc = subprocess.Popen([*args, store], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-    deadline, latest = time.time() + 240, None
-    while time.time() < deadline and latest is None and proc.poll() is None:
-        for ckpt in (tmp_path / "runs").glob("*/*/latest.pt"):
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        for ckpt in runs.glob("*/*/latest.pt"):
             try:
-                latest = ckpt if torch.load(ckpt, weights_only=True)["iteration"] == 3 else None
+                if torch.load(ckpt, weights_only=True)["iteration"] == iteration:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait(timeout=30)
+                    return ckpt
             except Exception:  # replaced while being read
                 pass
         time.sleep(0.05)
-    assert latest is not None, "no iteration-3 checkpoint appeared"
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
-    latest.unlink()  # as if the crash had hit the rotation
+    raise AssertionError(f"no iteration-{iteration} checkpoint appeared")
+
+
+def test_a_killed_driver_resumes_twice_and_no_step_or_evaluation_is_lost_or_logged_twice(tmp_path):
+    """The same command resumes a killed run (SIGKILL to the driver's process group) into
+    the same run folder and MLflow run, twice: (1) killed right after the iteration-2
+    checkpoint, while that iteration's overlapped evaluation runs: the resumed run evaluates
+    the checkpointed student at that step; before that, resuming against an MLflow store
+    that lacks the run is refused by name; (2) killed after the iteration-4 checkpoint with
+    latest.pt lost (as if the crash had hit the rotation): it resumes from previous.pt
+    (iteration 3) and re-runs iteration 4 without logging its step a second time."""
+    runs = tmp_path / "runs"
+    store = sqlite_store(tmp_path / "mlflow.db")
+    args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
+            f"output_dir={runs}", "runtime.num_cpus=2", "env_steps_per_game=1280", "eval.every_iterations=2",
+            "games=[breakout, asterix]"]
+    first = subprocess.Popen([*args, f"mlflow.tracking_uri={store}"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True)
+    run_dir = _kill_at_checkpoint(first, runs, 2).parent
+    assert not (run_dir / "DONE").exists()
 
     other = subprocess.run([*args, f"mlflow.tracking_uri=sqlite:///{tmp_path / 'other.db'}"], cwd=ROOT,
                            capture_output=True, text=True, timeout=120)
     assert other.returncode == 2 and "does not hold" in other.stderr and "Traceback" not in other.stderr
 
-    r = subprocess.run([*args, store], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    with open(tmp_path / "second.log", "w") as log:
+        second = subprocess.Popen([*args, f"mlflow.tracking_uri={store}"], cwd=ROOT, stdout=log,
+                                  stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        _kill_at_checkpoint(second, runs, 4).unlink()  # latest.pt lost with the crash
+    said = (tmp_path / "second.log").read_text()
+    assert "resuming" in said and "re-running the evaluation at 512 steps/game" in said, said[-3000:]
+
+    r = subprocess.run([*args, f"mlflow.tracking_uri={store}"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert "resuming from previous.pt" in r.stdout and "at iteration 2" in r.stdout
+    assert "resuming from previous.pt" in r.stdout and "at iteration 3" in r.stdout
     assert "logged before the crash" in r.stdout
-    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
-    run = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])[0]
-    assert run.info.status == "FINISHED"
-    for key in ("perf/iteration_s", "train/return/breakout", "eval/score/asterix"):
-        steps = [m.step for m in client.get_metric_history(run.info.run_id, key)]
-        assert sorted(steps) == [256, 512, 768, 1024, 1280], (key, steps)
+    assert (run_dir / "DONE").exists()  # the same run folder was continued
+    client = mlflow.tracking.MlflowClient(tracking_uri=store)
+    found = client.search_runs([client.get_experiment_by_name("byot_ray_smoke").experiment_id])
+    assert len(found) == 1 and found[0].info.status == "FINISHED"  # the same MLflow run
+    for key in ("perf/iteration_s", "train/return/breakout", "train/return/asterix"):
+        steps = [m.step for m in client.get_metric_history(found[0].info.run_id, key)]
+        assert sorted(steps) == [256, 512, 768, 1024, 1280], (key, steps)  # no gap, no step twice
+    for key in ("eval/score/breakout", "eval/score/asterix"):
+        steps = [m.step for m in client.get_metric_history(found[0].info.run_id, key)]
+        assert sorted(steps) == [512, 1024, 1280], (key, steps)
