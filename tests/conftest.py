@@ -76,3 +76,29 @@ def sqlite_store(path) -> str:
         path.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(_MLFLOW_TEMPLATE, path)
     return f"sqlite:///{path}"
+
+
+@pytest.fixture
+def all_cores():
+    """For a test that computes in this process alone (no Ray, no child process): torch may
+    use every core for it (at most 4), as the suite's one-thread default wastes the rest."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
+    yield
+    torch.set_num_threads(before)
+
+
+def _one_local_ray():
+    import ray
+
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    try:
+        yield
+    finally:
+        ray.shutdown()
+
+
+# One local Ray for several runs: train() joins a Ray its process already started (as in a
+# notebook) and leaves it as it found it; each run so saves starting and stopping one (~7 s).
+module_ray = pytest.fixture(scope="module")(_one_local_ray)
+test_ray = pytest.fixture(_one_local_ray)

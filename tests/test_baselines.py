@@ -1,5 +1,6 @@
 """The baselines at tiny budgets on a real local Ray, and PCGrad against hand values."""
 
+import time
 from pathlib import Path
 
 import mlflow
@@ -18,7 +19,7 @@ GAMES = "games=[breakout, space_invaders]"
 def _cfg(tmp_path, *overrides):
     return load_config(ROOT / "configs/smoke.yaml", [
         f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={sqlite_store(tmp_path / 'mlflow.db')}",
-        "runtime.num_cpus=2", GAMES, *overrides])
+        "runtime.num_cpus=2", GAMES, "mlflow.report=false", *overrides])
 
 
 def _keys(out):
@@ -35,7 +36,7 @@ def test_pcgrad_projects_conflicting_gradients():
 
 
 @pytest.mark.parametrize("algo", ["multitask_ppo", "pcgrad", "centroid"])
-def test_shared_network_baselines_run_and_log(tmp_path, algo):
+def test_shared_network_baselines_run_and_log(tmp_path, algo, module_ray):
     out = train(_cfg(tmp_path, f"algo={algo}"), progress=False)
     keys = _keys(out)
     for g in ("breakout", "space_invaders"):
@@ -45,7 +46,7 @@ def test_shared_network_baselines_run_and_log(tmp_path, algo):
         assert "learner/conflict_fraction" in keys
 
 
-def test_ppo_experts_feed_offline_byot(tmp_path):
+def test_ppo_experts_feed_offline_byot(tmp_path, module_ray):
     experts = train(_cfg(tmp_path, "algo=ppo_experts"), progress=False)
     exported = {g: Path(experts["run_dir"]) / "experts" / g / "latest.pt" for g in ("breakout", "space_invaders")}
     assert all(p.exists() for p in exported.values())
@@ -55,6 +56,15 @@ def test_ppo_experts_feed_offline_byot(tmp_path):
     assert {"distill/kl/breakout", "eval/score/space_invaders", "eval/ens_iqm"} <= keys
     # offline teachers only collect: buffer_rollouts x horizon x envs = 1 x 16 x 8 per iteration
     assert out["iterations"] == 4
+    # both runs joined this module's Ray, and each gave back its actors and placement group
+    import ray
+    from ray.util.placement_group import placement_group_table
+
+    assert {pg["state"] for pg in placement_group_table().values()} == {"REMOVED"}
+    deadline = time.time() + 30  # Ray's resource view catches up within a heartbeat or two
+    while ray.available_resources().get("CPU", 0.0) < 2.0 and time.time() < deadline:
+        time.sleep(0.2)
+    assert ray.available_resources().get("CPU", 0.0) == 2.0  # no actor of theirs holds a CPU
 
 
 def test_per_game_clipping_weighs_every_game_the_same():

@@ -151,7 +151,8 @@ def test_a_three_node_cluster_spreads_teachers_and_matches_one_node(tmp_path):
 
 _FAULT_RUN = ["--config", "configs/smoke.yaml", "--no-progress", "games=[breakout, asterix]",
               "env_steps_per_game=1024", "eval.every_iterations=3", "runtime.teacher_cpus=1",
-              "runtime.distiller_cpus=0.5", "runtime.evaluator_cpus=0.5", "runtime.torch_threads=1"]
+              "runtime.distiller_cpus=0.5", "runtime.evaluator_cpus=0.5", "runtime.torch_threads=1",
+              "mlflow.report=false"]
 
 
 def _checkpointed_iteration(tmp_path) -> int:

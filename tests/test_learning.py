@@ -11,7 +11,7 @@ from byot_ray.ppo import PPOFineTuner
 from byot_ray.references import minatar_reference_scores
 
 
-def test_ppo_lifts_breakout_clearly_above_random():
+def test_ppo_lifts_breakout_clearly_above_random(all_cores):
     torch.manual_seed(0)
     env = make_vec_env("breakout", 64, MinAtarSettings(), seed=0)
     model = build_model("minatar_cnn", env.spec.obs_shape, 6)

@@ -110,7 +110,7 @@ def test_live_teachers_rllib_and_a_users_function(tmp_path, monkeypatch):
     assert any(k.startswith("eval/recovery") for k in m)
 
 
-def test_live_experts_resume_bit_identically(tmp_path):
+def test_live_experts_resume_bit_identically(tmp_path, test_ray):
     """A live run stopped after its iteration-2 checkpoint and resumed distils exactly what an
     uninterrupted run does (its players replay their first 2 iterations, unshipped): the
     same final student, bit for bit, and the same scores."""

@@ -101,7 +101,7 @@ def test_bf16_multitask_update_and_distillation_steps_are_bf16_their_measures_fp
     _float32_state(distiller.model, distiller.optimizer)
 
 
-def test_a_bf16_student_learns_its_teacher_as_an_fp32_one_does():
+def test_a_bf16_student_learns_its_teacher_as_an_fp32_one_does(all_cores):
     """The distillation known answer of test_distill, under bf16: the KL falls tenfold."""
     torch.manual_seed(0)
     teacher = build_model("minatar_cnn", (10, 10, 10), 6)

@@ -402,3 +402,16 @@ def test_a_sqlite_store_keeps_its_artifacts_beside_it(tmp_path, monkeypatch):
     exp = _client(f"sqlite:///{store / 'mlflow.db'}").get_experiment_by_name("beside")
     assert exp.artifact_location == (store / "artifacts").as_uri()
     assert not (elsewhere / "mlruns").exists()
+
+
+def test_analysis_draws_the_papers_figures_from_mlflow(smoke, tmp_path):
+    from byot_ray import analysis
+
+    uri, run = smoke["tracking_uri"], smoke["mlflow_run_id"]
+    assert analysis.run_games(uri, run) == GAMES
+    analysis.learning_curves(uri, run, path=str(tmp_path / "curves.png"))
+    analysis.aggregate_curve(uri, run, path=str(tmp_path / "iqm.png"))
+    for name in ("curves.png", "iqm.png"):
+        assert (tmp_path / name).read_bytes()[:8] == PNG_MAGIC
+    steps, values = analysis.history(uri, run, "eval/ens_iqm")
+    assert steps == [256, 512] and len(values) == 2

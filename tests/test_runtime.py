@@ -157,20 +157,6 @@ def test_a_games_own_network_depends_on_its_seed_alone(tmp_path, role):
     assert not all(torch.equal(a[k], c[k]) for k in a)
 
 
-def test_analysis_draws_the_papers_figures_from_mlflow(tmp_path):
-    from byot_ray import analysis
-
-    out = train(_cfg(tmp_path, "configs/smoke.yaml", "games=[breakout, asterix]"), progress=False)
-    uri, run = out["tracking_uri"], out["mlflow_run_id"]
-    assert analysis.run_games(uri, run) == ["breakout", "asterix"]
-    analysis.learning_curves(uri, run, path=str(tmp_path / "curves.png"))
-    analysis.aggregate_curve(uri, run, path=str(tmp_path / "iqm.png"))
-    for name in ("curves.png", "iqm.png"):
-        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    steps, values = analysis.history(uri, run, "eval/ens_iqm")
-    assert steps == [256, 512] and len(values) == 2
-
-
 # The driver for the test below: BYOT whose distiller is killed after the first checkpoint,
 # just before the second distillation, and which waits until Ray has
 # restarted it empty, so that the distillation call reaches the fresh actor and fails with
@@ -217,7 +203,7 @@ def test_a_crashed_distiller_is_restored_counted_and_said(tmp_path):
     r = subprocess.run([sys.executable, "-c", _KILL_THE_DISTILLER_THEN_RUN, "--config", "configs/smoke.yaml",
                         "--no-progress", f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={store}",
                         "runtime.num_cpus=2", "env_steps_per_game=768", "eval.every_iterations=5",
-                        "games=[breakout, asterix]"],
+                        "games=[breakout, asterix]", "mlflow.report=false"],
                        cwd=ROOT, capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "[test] the distiller was killed and restarted" in r.stdout
@@ -264,7 +250,7 @@ def test_a_killed_driver_resumes_twice_and_no_step_or_evaluation_is_lost_or_logg
     store = sqlite_store(tmp_path / "mlflow.db")
     args = [sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--no-progress",
             f"output_dir={runs}", "runtime.num_cpus=2", "env_steps_per_game=1280", "eval.every_iterations=2",
-            "games=[breakout, asterix]"]
+            "games=[breakout, asterix]", "mlflow.report=false"]
     first = subprocess.Popen([*args, f"mlflow.tracking_uri={store}"], cwd=ROOT, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL, start_new_session=True)
     run_dir = _kill_at_checkpoint(first, runs, 2).parent

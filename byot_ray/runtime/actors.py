@@ -50,6 +50,11 @@ class Actors:
             scheduling_strategy=strategy(plan.num_teachers + 1),
         ).remote(games, cfg_dict, shape, cfg.seed, e.torch_threads)
 
+    def kill(self) -> None:
+        """End every actor of the run, for good (no restart)."""
+        for actor in [*self.per_game, self.central, self.evaluator]:
+            self.ray.kill(actor, no_restart=True)
+
     def wait_ready(self, timeout_s: float) -> None:
         """Actor constructors build envs and models; surface their errors at once."""
         refs = [a.ping.remote() for a in self.per_game] + [self.central.weights.remote()]

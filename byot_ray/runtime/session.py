@@ -124,6 +124,8 @@ class RunSession:
         self.tracker = None
         self.dashboard = None  # the run's Ray metrics (runtime.dashboard_metrics), once Ray is up
         self.started_ray = False
+        self.pg = None  # the run's placement group and actors, once placed
+        self.actors = None
         self.inputs = None  # what the algorithm's load_inputs read
         self.last_eval: dict | None = None  # {"step", "games": the evaluator's per-game result}
         self.instances: dict[str, str] = {}  # game -> the process that last answered for it
@@ -228,8 +230,26 @@ class RunSession:
             self.tracker.finish(status="FAILED")  # a resume re-opens it
             self.tracker = None
         if self.started_ray:
-            ray.shutdown()
+            ray.shutdown()  # the run's actors and placement group go with it
             self.started_ray = False
+        else:
+            try:
+                self.release()
+            except Exception as e:  # noqa: BLE001 - never hide why the run ended
+                self.say(f"could not give back the run's actors and placement group: {e!r}")
+
+    def release(self) -> None:
+        """Give back what the run holds on a Ray it joined (a notebook's, a test's, a
+        cluster's), so that the next run there can place its own: its actors and its
+        placement group (named ``byot_ray``: a second one by that name is refused)."""
+        from ray.util.placement_group import remove_placement_group
+
+        if self.actors is not None:
+            self.actors.kill()
+            self.actors = None
+        if self.pg is not None:
+            remove_placement_group(self.pg)
+            self.pg = None
 
     @staticmethod
     def say(text: str) -> None:
