@@ -4,6 +4,8 @@ experts' scores one student recovers, against the dataset size.
     python benchmarks/offline_minatar.py                       # sizes 1e4 1e5 1e6, seeds 0 1
     python benchmarks/offline_minatar.py --sizes 100000 --seeds 0 --budget 327680
     python benchmarks/offline_minatar.py --from-cache          # re-render JSON + PNG only
+    python benchmarks/offline_minatar.py --pool A.json B.json --pool-size 100000 --out P.json
+                                       # pool the re-evaluated results of experts of two seeds
 
 1. **Experts**: the single-game PPO experts of the learning benchmark
    (``benchmarks/learning_minatar.py --methods ppo_experts``: 983,040 steps per game), found
@@ -54,6 +56,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--reevaluate", type=int, metavar="EPISODES",
                    help="also play every finished student and its experts for EPISODES games per game "
                         "(same protocol, more games: narrows the recovery's interval)")
+    p.add_argument("--pool", nargs="+", metavar="JSON", help="only pool these --out files (one per experts' "
+                   "seed, re-evaluated) at --pool-size into --out")
+    p.add_argument("--pool-size", default="100000", help="the by_size entry --pool reads")
     p.add_argument("overrides", nargs="*", help="config overrides for the students (key=value)")
     return p.parse_args(argv)
 
@@ -240,6 +245,51 @@ def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
     }
 
 
+def pool(paths: list[Path], size: str, command: str) -> dict:
+    """One recovery over experts of several seeds: each ``--out`` file holds one experts'
+    seed with its students re-evaluated at ``size``; a game's pooled recovery is the mean over
+    the experts' seeds of that seed's recovery (its students' mean score / its expert's
+    score), so every expert counts the same whatever its score."""
+    import re
+
+    parts = []
+    for path in paths:
+        d = json.loads(Path(path).read_text())
+        if size not in d.get("by_size", {}) or not d["by_size"][size].get("reevaluated"):
+            raise SystemExit(f"--pool: {path} has no re-evaluated students at size {size} "
+                             f"(sizes: {sorted(d.get('by_size', {}))})")
+        entry, again = d["by_size"][size], d["by_size"][size]["reevaluated"]
+        seed = re.search(r"ppo_experts-seed(\d+)", d["experts"])
+        parts.append({"file": os.path.relpath(Path(path).resolve(), ROOT), "experts": d["experts"],
+                      "experts_seed": int(seed.group(1)) if seed else None, "student_seeds": again["seeds"],
+                      "episodes": again["episodes"], "mean_recovery": again["mean_recovery"],
+                      "per_game_recovery": again["per_game_recovery"],
+                      "expert_budget_per_game": d["expert_budget_per_game"],
+                      "dataset_transitions_per_game": entry["dataset_transitions_per_game"],
+                      "machine": d.get("machine")})
+    games = sorted(parts[0]["per_game_recovery"])
+    if any(sorted(p["per_game_recovery"]) != games for p in parts):
+        raise SystemExit(f"--pool: the files do not hold the same games ({[sorted(p['per_game_recovery']) for p in parts]})")
+    per_game = {g: _mean([p["per_game_recovery"][g] for p in parts]) for g in games}
+    defined = [v for v in per_game.values() if v is not None]
+    targets = {"mean_recovery": 0.95, "games_at_100pct": 3}
+    over_100 = sum(1 for v in defined if v >= 1.0)
+    mean = _mean(defined)
+    return {
+        "mean_recovery": mean, "per_game_recovery": per_game,
+        "games_over_95pct": sum(1 for v in defined if v >= 0.95), "games_over_100pct": over_100,
+        "expert_budget_per_game": min(p["expert_budget_per_game"] for p in parts),
+        "dataset_transitions_per_game": min(p["dataset_transitions_per_game"] for p in parts),
+        "seeds": {"experts": [p["experts_seed"] for p in parts], "students": parts[0]["student_seeds"]},
+        "episodes_per_game": parts[0]["episodes"], "targets": targets,
+        "targets_met": {"mean_recovery": mean is not None and mean >= targets["mean_recovery"],
+                        "games_at_100pct": over_100 >= targets["games_at_100pct"]},
+        "per_experts_seed": parts, "command": command,
+        "machine": ", ".join(sorted({str(p["machine"]) for p in parts})),  # where the students ran
+        "paper": {"mean_recovery_atari40": 0.861, "games_over_95pct_atari40": 15},
+    }
+
+
 def plot(summary: dict, path: Path) -> None:
     import matplotlib
 
@@ -275,6 +325,14 @@ def plot(summary: dict, path: Path) -> None:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if args.pool:
+        command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+        pooled = pool([Path(p) for p in args.pool], args.pool_size, command.strip())
+        Path(args.out).write_text(json.dumps(pooled, indent=1) + "\n")
+        print(f"[offline_minatar] pooled over experts' seeds {pooled['seeds']['experts']}: mean recovery "
+              f"{_pct(pooled['mean_recovery'])}, {pooled['games_over_100pct']}/5 games >= 100%, "
+              + ", ".join(f"{g} {_pct(v)}" for g, v in pooled["per_game_recovery"].items()))
+        return pooled
     from byot_ray.config import load_config
     from byot_ray.envs import resolve_games
 

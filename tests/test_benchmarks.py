@@ -216,3 +216,26 @@ def test_throughput_variants_and_their_ratios_known_answer():
     assert ratios["fused"] == {"byot_vs_cleanrl": 176.0 / 200.0, "byot_vs_cleanrl_fused": 176.0 / 220.0,
                                "byot_vs_byot_fp32": 176.0 / 160.0, "minatar_byot_vs_byot_fp32": {"5": 9000.0 / 8000.0}}
     assert "bf16" not in ratios and "eval_on" not in ratios
+
+
+def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
+    """--pool: a game's recovery is the mean over the experts' seeds of each seed's
+    re-evaluated recovery; a file without that size re-evaluated is refused naming it."""
+    bench = _script("offline_minatar")
+
+    def result(seed, recovery):
+        return {"experts": f"/c/runs/ppo_experts-seed{seed}/1/experts", "expert_budget_per_game": 1_000_000,
+                "machine": "m", "by_size": {"100": {"dataset_transitions_per_game": 128, "reevaluated": {
+                    "seeds": [0, 1], "episodes": 512, "mean_recovery": sum(recovery.values()) / 2,
+                    "per_game_recovery": recovery}}}}
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(result(0, {"breakout": 0.875, "asterix": 1.125})))
+    b.write_text(json.dumps(result(1, {"breakout": 1.0, "asterix": 0.9375})))
+    got = bench.main(["--pool", str(a), str(b), "--pool-size", "100", "--out", str(tmp_path / "p.json")])
+    assert got == json.loads((tmp_path / "p.json").read_text())
+    assert got["per_game_recovery"] == {"asterix": 1.03125, "breakout": 0.9375}
+    assert got["mean_recovery"] == 0.984375 and got["games_over_100pct"] == 1 and got["games_over_95pct"] == 1
+    assert got["seeds"] == {"experts": [0, 1], "students": [0, 1]} and got["targets_met"] == {
+        "mean_recovery": True, "games_at_100pct": False}
+    with pytest.raises(SystemExit, match=r"a\.json has no re-evaluated students at size 1000"):
+        bench.main(["--pool", str(a), "--pool-size", "1000", "--out", str(tmp_path / "q.json")])
