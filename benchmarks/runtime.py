@@ -3,7 +3,7 @@ input paths. Writes benchmarks/results/runtime.json.
 
     python benchmarks/runtime.py                 # all three parts (~10 minutes on 2 cores)
     python benchmarks/runtime.py --part ship     # or: overhead, loaders
-    python benchmarks/runtime.py --tiny --out /tmp/runtime.json   # a check that it runs (~2 min)
+    python benchmarks/runtime.py --tiny --out /tmp/runtime.json   # a check that it runs (~1 min)
 
 * ship: bytes per transition of real final batches (a Teacher actor on EnvPool Breakout with
   the paper's main model, 128 envs x 128 steps as in Table I/III; MinAtar breakout with

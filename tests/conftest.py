@@ -88,10 +88,11 @@ def all_cores():
     torch.set_num_threads(before)
 
 
-def _one_local_ray():
+def _one_local_ray(env_vars: dict | None = None):
     import ray
 
-    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="ERROR",
+             runtime_env={"env_vars": env_vars} if env_vars else None)
     try:
         yield
     finally:
@@ -101,4 +102,4 @@ def _one_local_ray():
 # One local Ray for several runs: train() joins a Ray its process already started (as in a
 # notebook) and leaves it as it found it; each run so saves starting and stopping one (~7 s).
 module_ray = pytest.fixture(scope="module")(_one_local_ray)
-test_ray = pytest.fixture(_one_local_ray)
+one_ray = pytest.fixture(_one_local_ray)

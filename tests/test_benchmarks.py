@@ -74,7 +74,7 @@ def test_experts_benchmark_trains_through_algo_ppo_experts(tiny_experts, tmp_pat
         {g: {k: v for k, v in r.items() if k != "train_s"} for g, r in json.loads(json.dumps(out)).items()}
 
 
-def test_offline_benchmark_distils_the_experts_caches_units_and_reevaluates(tiny_experts, tmp_path):
+def test_offline_benchmark_distils_the_experts_caches_units_and_reevaluates(tiny_experts, tmp_path, one_ray):
     """benchmarks/offline_minatar.py on those experts: a dataset, one student, the recovery
     equal to its definition on the logged scores; a re-run trains nothing; --reevaluate
     plays exactly the asked number of games for the student and each expert."""

@@ -29,7 +29,7 @@ def _argv(tmp_path, *extra):
             "--set", "runtime.num_cpus=2", GAMES, *extra]
 
 
-def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch):
+def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, one_ray):
     bench = _load_script()
     t0 = time.perf_counter()
     first = bench.main(_argv(tmp_path, "--write-snapshot"))

@@ -22,6 +22,15 @@ ROOT = Path(__file__).resolve().parent.parent
 GAMES = ["breakout", "space_invaders"]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def ray_that_imports_this_file():
+    """One local Ray for this module's runs (each joins it and gives back what it held);
+    its workers can import this file, as a ``python:`` teacher's module must be."""
+    from conftest import _one_local_ray
+
+    yield from _one_local_ray({"PYTHONPATH": f"{Path(__file__).parent}:{ROOT}"})
+
+
 def _cfg(tmp_path, *overrides):
     return load_config(ROOT / "configs/smoke.yaml", [
         f"output_dir={tmp_path / 'runs'}", f"mlflow.tracking_uri={sqlite_store(tmp_path / 'mlflow.db')}",
@@ -91,12 +100,11 @@ def user_teacher(game, spec):
     return teacher
 
 
-def test_live_teachers_rllib_and_a_users_function(tmp_path, monkeypatch):
+def test_live_teachers_rllib_and_a_users_function(tmp_path):
     from byot_ray.rllib_expert import train_rllib_expert
 
-    # a python: teacher's module must be importable where the actors run (the local Ray's
-    # workers inherit this environment)
-    monkeypatch.setenv("PYTHONPATH", f"{Path(__file__).parent}:{ROOT}")
+    # a python: teacher's module must be importable where the actors run: this module's Ray
+    # gives its workers a PYTHONPATH with it (module_ray)
 
     rl_cfg = load_config(ROOT / "configs/smoke.yaml", ["envs.num_envs=4", "ppo.horizon=32", "ppo.epochs=2",
                                                        "runtime.num_cpus=1"])
@@ -110,7 +118,7 @@ def test_live_teachers_rllib_and_a_users_function(tmp_path, monkeypatch):
     assert any(k.startswith("eval/recovery") for k in m)
 
 
-def test_live_experts_resume_bit_identically(tmp_path, test_ray):
+def test_live_experts_resume_bit_identically(tmp_path):
     """A live run stopped after its iteration-2 checkpoint and resumed distils exactly what an
     uninterrupted run does (its players replay their first 2 iterations, unshipped): the
     same final student, bit for bit, and the same scores."""
