@@ -388,6 +388,17 @@ def case_rllib(p: dict) -> dict:
             "peak_rss_mb": peak_rss_mb()}
 
 
+_STORE: list = []
+
+
+def _process_store() -> str:
+    """One MLflow store for every byot case in this process (a new store migrates its
+    schema, ~4 s; the kept --tiny child runs several cases), removed at exit."""
+    if not _STORE:
+        _STORE.append(tempfile.TemporaryDirectory(prefix="byot-throughput-mlflow-"))
+    return f"sqlite:///{_STORE[0].name}/mlflow.db"
+
+
 def case_byot(p: dict) -> dict:
     """BYOT through ``byot_ray.algorithms.loop.train``; per iteration after the first the
     steps/s of the fine-tuning phase and of the whole iteration, and the time split."""
@@ -398,7 +409,7 @@ def case_byot(p: dict) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         overrides = [f"games=[{', '.join(p['games'])}]", f"max_iterations={p['iterations']}",
-                     f"output_dir={tmp}/runs", f"mlflow.tracking_uri=sqlite:///{tmp}/mlflow.db",
+                     f"output_dir={tmp}/runs", f"mlflow.tracking_uri={_process_store()}",
                      "mlflow.report=false", "checkpoint.every_iterations=1000", "checkpoint.resume=false",
                      f"runtime.num_cpus={cores()}", *p["overrides"]]
         cfg = load_config(ROOT / p["config"], overrides)
@@ -472,6 +483,42 @@ def run_child(case: str, params: dict) -> dict:
     return _child_result(_start_child(case, params), case, params)
 
 
+class Children:
+    """How ``measure`` runs its cases one after another: each in a fresh interpreter (its
+    own threads and peak memory), or with ``keep`` (``--tiny``: a check that every path
+    runs, not a measurement) all in one kept interpreter, which saves starting Python,
+    torch and EnvPool again for each (~4 s a case); peak memory is then the kept one's."""
+
+    def __init__(self, keep: bool):
+        self.keep, self.proc, self.stderr = keep, None, None
+
+    def __call__(self, case: str, params: dict) -> dict:
+        if not self.keep:
+            return run_child(case, params)
+        if self.proc is None:
+            env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+            self.stderr = tempfile.TemporaryFile("w+")
+            self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child-loop"],
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.stderr,
+                                         text=True, env=env, cwd=ROOT)
+        self.proc.stdin.write(json.dumps([case, params]) + "\n")
+        self.proc.stdin.flush()
+        for line in self.proc.stdout:  # a case's own output (a run's table) comes first
+            if line.startswith("RESULT "):
+                return json.loads(line[len("RESULT "):])
+        self.proc.wait()
+        self.stderr.seek(0)
+        raise RuntimeError(f"throughput case {case} {params} failed (exit {self.proc.returncode}):\n"
+                           f"{self.stderr.read()[-3000:]}")
+
+    def close(self) -> None:
+        if self.proc is not None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=120)
+            self.stderr.close()
+            self.proc = None
+
+
 def run_side_by_side(case: str, params: list[dict]) -> list[dict]:
     """Several children at once (N CleanRL loops sharing the cores)."""
     procs = [_start_child(case, p) for p in params]
@@ -498,6 +545,14 @@ def sizes(args) -> dict:
 
 
 def measure(args) -> dict:
+    run_child = Children(keep=args.tiny)
+    try:
+        return _measure(args, run_child)
+    finally:
+        run_child.close()
+
+
+def _measure(args, run_child: Children) -> dict:
     n_cores, size = cores(), sizes(args)
     game, device = args.game, args.device
     res: dict = {"settings": {"game": game, "device": device, "cores": n_cores, "num_envs": size["num_envs"],
@@ -765,6 +820,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--plot", default=str(PLOT))
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--child", nargs=2, metavar=("CASE", "PARAMS"), help=argparse.SUPPRESS)
+    p.add_argument("--child-loop", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     for name in args.variants:
         try:
@@ -784,6 +840,11 @@ def main(argv=None) -> dict:
     if args.child:
         case, params = args.child
         print("RESULT " + json.dumps(CASES[case](json.loads(params))), flush=True)
+        return {}
+    if args.child_loop:  # Children(keep=True): one [case, params] a line, until stdin closes
+        for line in sys.stdin:
+            case, params = json.loads(line)
+            print("RESULT " + json.dumps(CASES[case](params)), flush=True)
         return {}
     from benchmarks.components import machine_info
 

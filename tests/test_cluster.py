@@ -93,17 +93,31 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth, free_ports):
         # the run joined the cluster named by $RAY_ADDRESS (set by Ray for a job's driver) and left it running
         assert head.poll() is None and _submit(client, dashboard, "true", timeout=60).returncode == 0
     finally:
-        for sig in (signal.SIGTERM, signal.SIGKILL):  # the head's process group: what this test started
-            try:
-                os.killpg(head.pid, sig)  # (Ray's GCS can outlive `ray start` on SIGTERM)
-            except ProcessLookupError:
-                break
-            try:
-                head.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                pass
-            time.sleep(2)
+        _kill_everything_of(head, tmp)
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _kill_everything_of(head, tmp):
+    """Kill -9 the head's process group (what `ray start` started: a SIGTERM makes it shut
+    down gracefully, ~33 s), then any process left whose environment or command line names
+    this test's folder (a job's driver runs in a session of its own)."""
+    try:
+        os.killpg(head.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    head.wait(timeout=60)
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit() or int(proc.name) == os.getpid():
+            continue
+        try:
+            names_tmp = str(tmp).encode() in (proc / "environ").read_bytes() + (proc / "cmdline").read_bytes()
+        except OSError:  # gone, or not ours to read
+            continue
+        if names_tmp:
+            try:
+                os.kill(int(proc.name), signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
 
 def test_a_three_node_cluster_spreads_teachers_and_matches_one_node(tmp_path):
@@ -195,7 +209,10 @@ def worker_nodes():
     import ray
     from ray.cluster_utils import Cluster
 
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    # A lost node is noticed by Ray's health checks: every 1 s, dead after 3 misses (Ray's
+    # default, 3 s x 5, spends ~15 s of each lost-node phase waiting)
+    checks = {"health_check_period_ms": 1000, "health_check_timeout_ms": 2000, "health_check_failure_threshold": 3}
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "_system_config": checks})
     try:
         yield cluster
     finally:

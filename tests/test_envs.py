@@ -148,6 +148,46 @@ def test_minatar_determinism_and_ownership():
 # --------------------------------------------------------------------------- EnvPool Atari
 
 
+@pytest.mark.parametrize("game", MINATAR_GAMES)
+def test_minatar_games_play_exactly_as_minatar_environment_does(game):
+    """Our game loop (the game's module alone, no renderer) against ``minatar.Environment``,
+    step for step over 6,000 steps with episodes ending and restarting: the same frames,
+    rewards and ends, with sticky actions and difficulty ramping on."""
+    import minatar
+
+    from byot_ray.envs.minatar import StickyGame
+
+    for seed in (0, 7):
+        theirs = minatar.Environment(game, sticky_action_prob=0.1, difficulty_ramping=True)
+        theirs.seed(seed)
+        ours = StickyGame(game, 0.1, True, seed)
+        theirs.reset(), ours.reset()
+        actions = np.random.default_rng(seed).integers(0, 6, 6000)
+        ends = 0
+        for a in actions.tolist():
+            assert ours.act(a) == theirs.act(a)
+            assert np.array_equal(ours.state(), theirs.state())
+            if theirs.env.terminal:
+                ends += 1
+                theirs.reset(), ours.reset()
+                assert np.array_equal(ours.state(), theirs.state())
+        assert ends >= 2, ends
+
+
+def test_playing_minatar_imports_no_renderer():
+    """``import minatar`` imports matplotlib and seaborn (~1.5 s per process); a process
+    that plays a game through byot_ray never does."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from byot_ray.config import MinAtarSettings; from byot_ray.envs import make_vec_env\n"
+            "env = make_vec_env('seaquest', 2, MinAtarSettings(), seed=0); env.reset(); env.step([1, 2])\n"
+            "print(sorted(m for m in ('minatar', 'matplotlib', 'seaborn', 'scipy', 'pandas') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]", r.stdout
+
+
 def test_atari_shapes_frame_order_and_ownership():
     settings = AtariSettings()
     spec = env_spec("Breakout", settings)

@@ -256,7 +256,7 @@ def test_a_killed_driver_resumes_twice_and_no_step_or_evaluation_is_lost_or_logg
     run_dir = _kill_at_checkpoint(first, runs, 2).parent
     assert not (run_dir / "DONE").exists()
 
-    other = subprocess.run([*args, f"mlflow.tracking_uri=sqlite:///{tmp_path / 'other.db'}"], cwd=ROOT,
+    other = subprocess.run([*args, f"mlflow.tracking_uri={sqlite_store(tmp_path / 'other.db')}"], cwd=ROOT,
                            capture_output=True, text=True, timeout=120)
     assert other.returncode == 2 and "does not hold" in other.stderr and "Traceback" not in other.stderr
 

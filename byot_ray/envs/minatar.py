@@ -8,6 +8,9 @@ Autoreset follows the convention in :mod:`byot_ray.envs.base`.
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+
 import numpy as np
 
 from byot_ray.config import MinAtarSettings
@@ -26,8 +29,54 @@ def minatar_spec(game: str, settings: MinAtarSettings) -> EnvSpec:
                    num_actions=NUM_ACTIONS, frame_stack=1, channels_per_frame=settings.channels)
 
 
+def game_module(game: str):
+    """MinAtar's module of one game (its ``Env``), loaded from its file alone. ``import
+    minatar`` also imports matplotlib and seaborn, with scipy and pandas, for its renderer:
+    ~1.5 s and ~100 MB in every process that plays a game (each teacher, the evaluator),
+    while the games themselves need numpy alone."""
+    name = f"byot_ray.envs._minatar_games.{game}"
+    if name not in sys.modules:
+        package = importlib.util.find_spec("minatar")  # finds the package, imports nothing
+        if package is None or not package.submodule_search_locations:
+            raise ImportError("MinAtar is not installed (pip install minatar)")
+        path = f"{package.submodule_search_locations[0]}/environments/{game}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        sys.modules[name] = module
+    return sys.modules[name]
+
+
+class StickyGame:
+    """One MinAtar game as ``minatar.Environment`` runs it, call for call: with probability
+    ``sticky_action_prob`` an action repeats the previous one, drawn from the RNG the game
+    itself uses, which ``seed`` replaces (tests/test_envs.py checks it against
+    ``minatar.Environment`` step for step)."""
+
+    def __init__(self, game: str, sticky_action_prob: float, difficulty_ramping: bool, seed: int):
+        self.env = game_module(game).Env(ramping=difficulty_ramping)
+        self.sticky_action_prob = sticky_action_prob
+        self.last_action = 0
+        self.random = self.env.random = np.random.RandomState(seed)
+
+    def act(self, a: int):
+        if self.random.rand() < self.sticky_action_prob:
+            a = self.last_action
+        self.last_action = a
+        return self.env.act(a)
+
+    def state(self) -> np.ndarray:
+        return self.env.state()
+
+    def reset(self) -> None:
+        self.env.reset()
+
+    def state_shape(self):
+        return self.env.state_shape()
+
+
 class MinAtarVecEnv(VecEnv):
-    """``num_envs`` ``minatar.Environment`` objects stepped in one Python loop.
+    """``num_envs`` MinAtar games (:class:`StickyGame`) stepped in one Python loop.
 
     Env ``i`` is seeded with ``seed + i``. Sticky actions and difficulty ramping come from
     ``settings``; an episode is truncated after ``settings.max_episode_steps`` actions.
@@ -36,19 +85,14 @@ class MinAtarVecEnv(VecEnv):
     """
 
     def __init__(self, game: str, num_envs: int, settings: MinAtarSettings, seed: int = 0):
-        import minatar
-
         self.spec = minatar_spec(game, settings)
         self.num_envs = int(num_envs)
         if self.num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.max_episode_steps = int(settings.max_episode_steps)
         self._envs = []
-        for i in range(self.num_envs):
-            env = minatar.Environment(game, sticky_action_prob=settings.sticky_action_prob,
-                                      difficulty_ramping=settings.difficulty_ramping)
-            env.seed(seed + i)  # replaces the game's RNG too, so reset() below is seeded
-            self._envs.append(env)
+        for i in range(self.num_envs):  # the game's RNG is seeded, so reset() below is too
+            self._envs.append(StickyGame(game, settings.sticky_action_prob, settings.difficulty_ramping, seed + i))
         self._methods = [(env.act, env.state) for env in self._envs]  # fewer lookups per step
         self._game_channels = self._envs[0].state_shape()[2]
         if self._game_channels > settings.channels:
