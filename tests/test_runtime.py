@@ -121,13 +121,14 @@ def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
         actor = actors.per_game[0]  # the teacher as a run places it, with the run's restart options
         ray.get(actor.ping.remote())
         student = build_model("minatar_cnn", (10, 10, 10), 6).state_dict()
-        metrics_ref, table_ref = actor.finetune.options(num_returns=2).remote(student, 150)
+        # 50 updates: ~5 s on 2 cores (~0.1 s an update), so the kill at 1 s falls mid-phase
+        metrics_ref, table_ref = actor.finetune.options(num_returns=2).remote(student, 50)
         time.sleep(1.0)
         ray.kill(actor, no_restart=False)  # the worker process dies mid-phase
         metrics = ray.get(metrics_ref, timeout=180)
-        assert metrics["env_steps"] == 150 * 16 * 8 and ray.get(table_ref).num_rows == 16 * 8
-        # the phase ran again, whole, on the restarted actor
-        assert ray.get(actor.env_steps.remote()) == 150 * 16 * 8
+        assert metrics["env_steps"] == 50 * 16 * 8 and ray.get(table_ref).num_rows == 16 * 8
+        # the phase ran again, whole, on the restarted actor (a phase done before the kill: 0 here)
+        assert ray.get(actor.env_steps.remote()) == 50 * 16 * 8
     finally:
         ray.shutdown()
 
