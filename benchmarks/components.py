@@ -62,7 +62,7 @@ def bench_envs(seconds_per_case: float = 2.0) -> dict:
     return out
 
 
-def bench_ppo(updates: int = 3) -> dict:
+def bench_ppo(updates: int = 3, horizon: int = 128) -> dict:
     """PPO fine-tuner throughput on CPU, one torch thread: env steps/s while collecting
     rollouts (with inference) and samples/s of the update (epochs x batch / update time),
     for the MinAtar CNN and the paper's main Atari model."""
@@ -73,8 +73,8 @@ def bench_ppo(updates: int = 3) -> dict:
     from byot_ray.ppo import PPOFineTuner
 
     torch.set_num_threads(1)
-    cases = [("minatar", "breakout", MinAtarSettings(), "minatar_cnn", 64, 128),
-             ("atari", "Breakout", AtariSettings(), "nature_cnn", 8, 128)]
+    cases = [("minatar", "breakout", MinAtarSettings(), "minatar_cnn", 64, horizon),
+             ("atari", "Breakout", AtariSettings(), "nature_cnn", 8, horizon)]
     out = {}
     for suite, game, settings, kind, n, horizon in cases:
         env = make_vec_env(game, n, settings, seed=0)
@@ -133,11 +133,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--only", choices=["envs", "ppo"], help="run one section")
     parser.add_argument("--updates", type=int, default=3, help="timed PPO updates per case")
+    parser.add_argument("--horizon", type=int, default=128, help="rollout steps per env per PPO update")
     args = parser.parse_args(argv)
     if args.only in (None, "envs"):
         write_results("envs", bench_envs(args.seconds), args.out)
     if args.only in (None, "ppo"):
-        write_results("ppo", bench_ppo(args.updates), args.out)
+        write_results("ppo", bench_ppo(args.updates, args.horizon), args.out)
     print(f"wrote {args.out}")
 
 

@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         for part in sorted(parts, key=lambda p: p == "overhead"):  # ship and loaders share one Ray
             if part == "overhead":
-                if ray.is_initialized():
+                if ray.is_initialized() and not a.tiny:  # --tiny checks the code: it joins this one
                     ray.shutdown()  # the run starts its own, as `python -m byot_ray.main` does
                 data["overhead"] = part_overhead(a.iterations)
             else:

@@ -139,9 +139,10 @@ def test_runtime_benchmark_runs_tiny(tmp_path):
 
 def test_component_and_random_benchmarks_run_tiny(tmp_path):
     out = tmp_path / "components.json"
-    _script("components").main(["--seconds", "0.05", "--updates", "1", "--out", str(out)])
+    _script("components").main(["--seconds", "0.05", "--updates", "1", "--horizon", "16", "--out", str(out)])
     data = json.loads(out.read_text())
     assert data["envs"] and data["ppo"]["atari/nature_cnn"]["params"] > 1_000_000
+    assert data["ppo"]["atari/nature_cnn"]["horizon"] == 16 and data["ppo"]["minatar/minatar_cnn"]["updates"] == 1
     ref = tmp_path / "ref.json"
     assert _script("minatar_random").main(["--games", "breakout", "--episodes", "3", "--num-envs", "2",
                                            "--out", str(ref)]) == 0

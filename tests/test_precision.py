@@ -102,7 +102,9 @@ def test_bf16_multitask_update_and_distillation_steps_are_bf16_their_measures_fp
 
 
 def test_a_bf16_student_learns_its_teacher_as_an_fp32_one_does(all_cores):
-    """The distillation known answer of test_distill, under bf16: the KL falls tenfold."""
+    """The distillation known answer of test_distill, under bf16: the KL falls tenfold, in
+    half its steps (150: ~70x here; bf16 matmuls on a CPU without bf16 units are ~15x
+    slower than fp32)."""
     torch.manual_seed(0)
     teacher = build_model("minatar_cnn", (10, 10, 10), 6)
     with torch.no_grad():
@@ -120,7 +122,7 @@ def test_a_bf16_student_learns_its_teacher_as_an_fp32_one_does(all_cores):
     with torch.no_grad():
         logits, values = teacher(obs)
     data = [GameData("breakout", 0, obs, logits, values)]
-    out = PolicyDistiller(build_model("minatar_cnn", (10, 10, 10), 6), DistillConfig(steps=300, minibatches=8, lr=1e-3),
+    out = PolicyDistiller(build_model("minatar_cnn", (10, 10, 10), 6), DistillConfig(steps=150, minibatches=8, lr=1e-3),
                           seed=0, precision="bf16").distill(data)
     assert out["kl_before"][0] > 0.05 and out["kl"][0] <= 0.1 * out["kl_before"][0], (out["kl_before"], out["kl"])
 
