@@ -41,6 +41,9 @@ SUITES = {  # name: (config, overrides, algos)
     "smoke": ("configs/smoke.yaml", (), ALGOS),
     "minatar5": ("configs/minatar5.yaml", ("max_iterations=2",), ALGOS),
     "default": ("configs/default.yaml", (), ("byot",)),  # `make run`
+    # one smoke game: how the test suite checks the recording itself on a machine other than
+    # the recording's, where only the code path, not the floats, can be compared
+    "smoke1": ("configs/smoke.yaml", ("games=[breakout]",), ("byot",)),
 }
 HISTORY_PREFIXES = ("eval/score/", "train/return/")
 

@@ -346,7 +346,9 @@ def case_rllib(p: dict) -> dict:
             o, r, term, trunc, _ = self.env.step(np.array([action], dtype=np.int32))
             return self._obs(o), float(r[0]), bool(term[0]), bool(trunc[0]), {}
 
-    ray.init(num_cpus=cores(), include_dashboard=False, log_to_driver=False)
+    started = not ray.is_initialized()  # the kept --tiny child has one Ray for all its cases
+    if started:
+        ray.init(num_cpus=cores(), include_dashboard=False, log_to_driver=False)
     register_env("byot_envpool_atari", lambda cfg: EnvPoolAtari(cfg))
     if ours:  # exactly our network, through byot_ray.rllib_module
         from ray.rllib.core.rl_module.rl_module import RLModuleSpec
@@ -383,7 +385,8 @@ def case_rllib(p: dict) -> dict:
         steps = result["env_runners"]["num_env_steps_sampled"]
         runs.append(steps / (time.perf_counter() - start))
     algo.stop()
-    ray.shutdown()
+    if started:
+        ray.shutdown()
     return {"env_steps_per_s": _median(runs), "repeats": runs, "parameters": int(params),
             "peak_rss_mb": peak_rss_mb()}
 
@@ -486,8 +489,9 @@ def run_child(case: str, params: dict) -> dict:
 class Children:
     """How ``measure`` runs its cases one after another: each in a fresh interpreter (its
     own threads and peak memory), or with ``keep`` (``--tiny``: a check that every path
-    runs, not a measurement) all in one kept interpreter, which saves starting Python,
-    torch and EnvPool again for each (~4 s a case); peak memory is then the kept one's."""
+    runs, not a measurement) all in one kept interpreter with one Ray, which saves starting
+    Python, torch, EnvPool and Ray again for each (~4-8 s a case); peak memory is then the
+    kept one's."""
 
     def __init__(self, keep: bool):
         self.keep, self.proc, self.stderr = keep, None, None
@@ -842,6 +846,9 @@ def main(argv=None) -> dict:
         print("RESULT " + json.dumps(CASES[case](json.loads(params))), flush=True)
         return {}
     if args.child_loop:  # Children(keep=True): one [case, params] a line, until stdin closes
+        import ray
+
+        ray.init(num_cpus=cores(), include_dashboard=False, log_to_driver=False)  # joined by every case
         for line in sys.stdin:
             case, params = json.loads(line)
             print("RESULT " + json.dumps(CASES[case](params)), flush=True)

@@ -23,23 +23,28 @@ def _script(name):
 def test_determinism_recording_matches_the_committed_one(tmp_path):
     """Our regression test: BYOT on the smoke config gives, bit for bit, the recorded
     evaluation histories, results and final weights (where the machine is the recording's:
-    floats may legitimately differ on another CPU or numeric stack)."""
+    floats may legitimately differ on another CPU or numeric stack; there the recording
+    itself is checked on one smoke game)."""
     det = _script("determinism")
+    committed = json.loads((ROOT / "benchmarks/results/determinism.json").read_text())
+    suite = "smoke" if committed["machine"] == det.machine() else "smoke1"
     record = tmp_path / "det.json"
     sqlite_store(tmp_path / "a" / "mlflow.db")  # the store the script names under --work
-    assert det.main(["--record", str(record), "--work", str(tmp_path / "a"), "--suites", "smoke",
+    assert det.main(["--record", str(record), "--work", str(tmp_path / "a"), "--suites", suite,
                      "--algos", "byot"]) == 0
     data = json.loads(record.read_text())
-    now = {"smoke": {"byot": data["smoke"]["byot"]}}
-    assert data["smoke"]["byot"]["weights"]["student"] and data["smoke"]["byot"]["history"]
+    now = {suite: {"byot": data[suite]["byot"]}}
+    assert data[suite]["byot"]["weights"]["student"] and data[suite]["byot"]["history"]
+    assert [r["game"] for r in data[suite]["byot"]["results"]] == (["breakout"] if suite == "smoke1" else
+                                                                   ["asterix", "breakout", "freeway", "seaquest",
+                                                                    "space_invaders"])
     changed = json.loads(json.dumps(data))
-    changed["smoke"]["byot"]["weights"]["student"] = "0" * 64  # one weight digest differs
+    changed[suite]["byot"]["weights"]["student"] = "0" * 64  # one weight digest differs
     assert det.compare(data, now) == [] and "weights differ" in det.compare(changed, now)[0]
     renormed = json.loads(json.dumps(data))  # a re-measured reference changes only the ENS column
-    renormed["smoke"]["byot"]["results"][0]["ens"] = "0.123"
+    renormed[suite]["byot"]["results"][0]["ens"] = "0.123"
     assert det.compare(renormed, now) == []
-    committed = json.loads((ROOT / "benchmarks/results/determinism.json").read_text())
-    if committed["machine"] != det.machine():
+    if suite != "smoke":
         pytest.skip(f"recorded on {committed['machine']}, this machine is {det.machine()}")
     assert det.compare(committed, now) == []
 

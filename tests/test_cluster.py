@@ -241,7 +241,7 @@ def test_a_killed_teacher_a_lost_node_and_one_with_no_room_left_cost_no_step(tmp
     waiting, stops after runtime.node_wait_s with how to resume (exit 3); with a node added,
     the same command continues it in the same MLflow run to the end, and MLflow's step axis
     has every iteration once."""
-    nodes, args = _start(worker_nodes, tmp_path, 4, "runtime.node_wait_s=10")
+    nodes, args = _start(worker_nodes, tmp_path, 4, "runtime.node_wait_s=5")
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         _wait_for(lambda: _checkpointed_iteration(tmp_path) >= 1, "the first checkpoint", proc=proc)
@@ -260,10 +260,10 @@ def test_a_killed_teacher_a_lost_node_and_one_with_no_room_left_cost_no_step(tmp
         proc.kill()
     assert proc.returncode == 3, out[-4000:]
     assert "the breakout actor was restarted by Ray" in out and "the asterix actor was restarted by Ray" in out
-    assert "waiting up to 10 s (runtime.node_wait_s)" in out
-    assert "NodeLost: no node took the lost actors within runtime.node_wait_s=10 s" in out
+    assert "waiting up to 5 s (runtime.node_wait_s)" in out
+    assert "NodeLost: no node took the lost actors within runtime.node_wait_s=5 s" in out
     assert "run the same command again to resume" in out
-    assert time.time() - t < 10 + 90  # the node's death is noticed, then 10 s of waiting
+    assert time.time() - t < 5 + 90  # the node's death is noticed, then 5 s of waiting
     stopped_at = _checkpointed_iteration(tmp_path)
     worker_nodes.add_node(num_cpus=1)
     worker_nodes.wait_for_nodes()
