@@ -53,6 +53,8 @@ iteration, measured and extrapolated to the paper's N_F = 100).
 from __future__ import annotations
 
 import argparse
+import atexit
+import functools
 import json
 import os
 import statistics
@@ -391,15 +393,13 @@ def case_rllib(p: dict) -> dict:
             "peak_rss_mb": peak_rss_mb()}
 
 
-_STORE: list = []
-
-
+@functools.cache
 def _process_store() -> str:
     """One MLflow store for every byot case in this process (a new store migrates its
     schema, ~4 s; the kept --tiny child runs several cases), removed at exit."""
-    if not _STORE:
-        _STORE.append(tempfile.TemporaryDirectory(prefix="byot-throughput-mlflow-"))
-    return f"sqlite:///{_STORE[0].name}/mlflow.db"
+    folder = tempfile.TemporaryDirectory(prefix="byot-throughput-mlflow-")
+    atexit.register(folder.cleanup)
+    return f"sqlite:///{folder.name}/mlflow.db"
 
 
 def case_byot(p: dict) -> dict:
@@ -468,9 +468,14 @@ CASES = {"env": case_env, "cleanrl": case_cleanrl, "rllib": case_rllib, "byot": 
 
 def _start_child(case: str, params: dict) -> subprocess.Popen:
     """One case in a fresh interpreter (its own threads and peak memory)."""
+    return _spawn_self(["--child", case, json.dumps(params)], stderr=subprocess.PIPE)
+
+
+def _spawn_self(args: list[str], **popen) -> subprocess.Popen:
+    """This script in a new interpreter that can import byot_ray and benchmarks."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child", case, json.dumps(params)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    return subprocess.Popen([sys.executable, str(Path(__file__).resolve()), *args], stdout=subprocess.PIPE,
+                            text=True, env=env, cwd=ROOT, **popen)
 
 
 def _child_result(proc: subprocess.Popen, case: str, params: dict, timeout: float = 3600) -> dict:
@@ -500,11 +505,8 @@ class Children:
         if not self.keep:
             return run_child(case, params)
         if self.proc is None:
-            env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
             self.stderr = tempfile.TemporaryFile("w+")
-            self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child-loop"],
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.stderr,
-                                         text=True, env=env, cwd=ROOT)
+            self.proc = _spawn_self(["--child-loop"], stdin=subprocess.PIPE, stderr=self.stderr)
         self.proc.stdin.write(json.dumps([case, params]) + "\n")
         self.proc.stdin.flush()
         for line in self.proc.stdout:  # a case's own output (a run's table) comes first
@@ -549,14 +551,14 @@ def sizes(args) -> dict:
 
 
 def measure(args) -> dict:
-    run_child = Children(keep=args.tiny)
+    run_case = Children(keep=args.tiny)
     try:
-        return _measure(args, run_child)
+        return _measure(args, run_case)
     finally:
-        run_child.close()
+        run_case.close()
 
 
-def _measure(args, run_child: Children) -> dict:
+def _measure(args, run_case: Children) -> dict:
     n_cores, size = cores(), sizes(args)
     game, device = args.game, args.device
     res: dict = {"settings": {"game": game, "device": device, "cores": n_cores, "num_envs": size["num_envs"],
@@ -569,20 +571,20 @@ def _measure(args, run_child: Children) -> dict:
     if "limit" in args.parts:
         say("limit: env, env + inference")
         res["limit"] = {
-            "env": run_child("env", dict(base, threads=n_cores, env_threads=n_cores, infer=False,
+            "env": run_case("env", dict(base, threads=n_cores, env_threads=n_cores, infer=False,
                                          steps=size["env_steps"], repeats=size["repeats"])),
-            "env_inference": run_child("env", dict(base, threads=n_cores, env_threads=n_cores, infer=True,
+            "env_inference": run_case("env", dict(base, threads=n_cores, env_threads=n_cores, infer=True,
                                                    steps=size["env_steps"] // 4 or 1, repeats=size["repeats"])),
         }
     if "cleanrl" in args.parts:
         res["cleanrl"] = {}
         for net in ("ours", "cleanrl"):
             say(f"cleanrl: {net} network")
-            res["cleanrl"][net] = run_child("cleanrl", dict(base, net=net, threads=n_cores,
+            res["cleanrl"][net] = run_case("cleanrl", dict(base, net=net, threads=n_cores,
                                                             updates=size["cleanrl_updates"]))
         for name, v in variants(args).items():
             say(f"cleanrl: ours network, {name}")
-            res["cleanrl"][f"ours_{name}"] = run_child("cleanrl", dict(
+            res["cleanrl"][f"ours_{name}"] = run_case("cleanrl", dict(
                 base, net="ours", threads=n_cores, updates=size["cleanrl_updates"], **v))
         res["cleanrl"]["side_by_side"] = {}
         for n in args.atari_games:
@@ -604,7 +606,7 @@ def _measure(args, run_child: Children) -> dict:
         res["rllib"] = {}
         for net in ("ours",) if args.tiny else ("ours", "catalog"):
             say(f"rllib: {net} network")
-            res["rllib"][net] = run_child("rllib", dict(base, net=net, threads=n_cores, ppo=ppo,
+            res["rllib"][net] = run_case("rllib", dict(base, net=net, threads=n_cores, ppo=ppo,
                                                         repeats=size["repeats"]))
     if "byot" in args.parts:
         res["byot"] = {"atari": {}, "minatar": {}, "atari_eval_on": {}, "atari_num_envs": {}}
@@ -613,38 +615,38 @@ def _measure(args, run_child: Children) -> dict:
         dev = [] if device == "cpu" else ["runtime.teacher_gpus=-1"]
         for n in args.byot_atari_games or args.atari_games:
             say(f"byot: {n} Atari game(s)")
-            res["byot"]["atari"][str(n)] = run_child("byot", dict(
+            res["byot"]["atari"][str(n)] = run_case("byot", dict(
                 config="configs/atari40.yaml", games=list(ATARI_GAMES[:n]), iterations=iters,
                 overrides=size["atari_overrides"] + eval_off + dev))
         for name, v in variants(args).items():
             say(f"byot: 1 Atari game, {name}")
-            res["byot"][f"atari_{name}"] = {"1": run_child("byot", dict(
+            res["byot"][f"atari_{name}"] = {"1": run_case("byot", dict(
                 config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
                 overrides=size["atari_overrides"] + eval_off + dev + variant_overrides(v)))}
         if args.one_thread_baseline:  # the plan before teachers' threads followed the phase
             say("byot: 1 Atari game, runtime.torch_threads=1")
-            res["byot"]["atari_one_thread"] = {"1": run_child("byot", dict(
+            res["byot"]["atari_one_thread"] = {"1": run_case("byot", dict(
                 config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
                 overrides=size["atari_overrides"] + eval_off + dev + ["runtime.torch_threads=1"]))}
         if args.eval_on:
             say("byot: 1 Atari game, evaluation on")
-            res["byot"]["atari_eval_on"]["1"] = run_child("byot", dict(
+            res["byot"]["atari_eval_on"]["1"] = run_case("byot", dict(
                 config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
                 overrides=size["atari_overrides"] + ["eval.every_iterations=1"] + dev))
         for num_envs in args.num_envs_sweep:
             say(f"byot: 1 Atari game, {num_envs} envs")
             over = [o for o in size["atari_overrides"] if not o.startswith("envs.num_envs=")]
-            res["byot"]["atari_num_envs"][str(num_envs)] = run_child("byot", dict(
+            res["byot"]["atari_num_envs"][str(num_envs)] = run_case("byot", dict(
                 config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
                 overrides=over + [f"envs.num_envs={num_envs}"] + eval_off + dev))
         for n in args.minatar_games:
             say(f"byot: {n} MinAtar game(s)")
-            res["byot"]["minatar"][str(n)] = run_child("byot", dict(
+            res["byot"]["minatar"][str(n)] = run_case("byot", dict(
                 config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
                 overrides=size["minatar_overrides"] + eval_off + dev))
             for name, v in variants(args).items():
                 say(f"byot: {n} MinAtar game(s), {name}")
-                res["byot"].setdefault(f"minatar_{name}", {})[str(n)] = run_child("byot", dict(
+                res["byot"].setdefault(f"minatar_{name}", {})[str(n)] = run_case("byot", dict(
                     config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
                     overrides=size["minatar_overrides"] + eval_off + dev + variant_overrides(v)))
     res["ratios"] = ratios(res)
