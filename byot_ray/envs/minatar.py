@@ -32,7 +32,7 @@ def minatar_spec(game: str, settings: MinAtarSettings) -> EnvSpec:
 def game_module(game: str):
     """MinAtar's module of one game (its ``Env``), loaded from its file alone. ``import
     minatar`` also imports matplotlib and seaborn, with scipy and pandas, for its renderer:
-    ~1.5 s and ~100 MB in every process that plays a game (each teacher, the evaluator),
+    ~1.5 s and ~80 MB in every process that plays a game (each teacher, the evaluator),
     while the games themselves need numpy alone."""
     name = f"byot_ray.envs._minatar_games.{game}"
     if name not in sys.modules:
