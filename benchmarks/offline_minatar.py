@@ -59,6 +59,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--pool", nargs="+", metavar="JSON", help="only pool these --out files (one per experts' "
                    "seed, re-evaluated) at --pool-size into --out")
     p.add_argument("--pool-size", default="100000", help="the by_size entry --pool reads")
+    p.add_argument("--size-study", metavar="JSON", help="with --pool: a --out file over several sizes whose "
+                   "recovery against dataset size the pooled result cites (its re-evaluated means per size)")
     p.add_argument("overrides", nargs="*", help="config overrides for the students (key=value)")
     return p.parse_args(argv)
 
@@ -290,6 +292,23 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
     }
 
 
+def size_study(path: Path) -> dict:
+    """The recovery against dataset size of another --out file, as its re-evaluated means
+    (the runs' own where a size was not re-evaluated), for the pooled result to cite."""
+    d = json.loads(path.read_text())
+    if len(d.get("by_size", {})) < 2:
+        raise SystemExit(f"--size-study: {path} holds {len(d.get('by_size', {}))} dataset size(s), not several")
+    sizes = {}
+    for size, entry in sorted(d["by_size"].items(), key=lambda kv: int(kv[0])):
+        again = entry.get("reevaluated")
+        best = again or entry
+        sizes[size] = {"dataset_transitions_per_game": entry["dataset_transitions_per_game"],
+                       "mean_recovery": best["mean_recovery"], "per_game_recovery": best["per_game_recovery"],
+                       "episodes_per_game": again["episodes"] if again else None, "seeds": entry["seeds"]}
+    return {"file": os.path.relpath(path.resolve(), ROOT), "experts": d["experts"],
+            "expert_budget_per_game": d["expert_budget_per_game"], "by_size": sizes}
+
+
 def plot(summary: dict, path: Path) -> None:
     import matplotlib
 
@@ -328,6 +347,8 @@ def main(argv=None) -> dict:
     if args.pool:
         command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
         pooled = pool([Path(p) for p in args.pool], args.pool_size, command.strip())
+        if args.size_study:
+            pooled["size_study"] = size_study(Path(args.size_study))
         Path(args.out).write_text(json.dumps(pooled, indent=1) + "\n")
         print(f"[offline_minatar] pooled over experts' seeds {pooled['seeds']['experts']}: mean recovery "
               f"{_pct(pooled['mean_recovery'])}, {pooled['games_over_100pct']}/5 games >= 100%, "

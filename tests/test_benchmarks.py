@@ -245,3 +245,22 @@ def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
         "mean_recovery": True, "games_at_100pct": False}
     with pytest.raises(SystemExit, match=r"a\.json has no re-evaluated students at size 1000"):
         bench.main(["--pool", str(a), "--pool-size", "1000", "--out", str(tmp_path / "q.json")])
+    # --size-study: the pooled result cites another file's recovery per size, re-evaluated where it was
+    sizes = {"experts": "/c/e", "expert_budget_per_game": 983_040, "by_size": {
+        "1000": {"dataset_transitions_per_game": 1024, "seeds": [0], "mean_recovery": 0.5,
+                 "per_game_recovery": {"breakout": 0.5}},
+        "100": {"dataset_transitions_per_game": 128, "seeds": [0], "mean_recovery": 0.25,
+                "per_game_recovery": {"breakout": 0.25}, "reevaluated": {
+                    "episodes": 512, "seeds": [0], "mean_recovery": 0.75, "per_game_recovery": {"breakout": 0.75}}}}}
+    c = tmp_path / "c.json"
+    c.write_text(json.dumps(sizes))
+    cited = bench.main(["--pool", str(a), str(b), "--pool-size", "100", "--size-study", str(c),
+                        "--out", str(tmp_path / "p2.json")])["size_study"]
+    assert cited["expert_budget_per_game"] == 983_040 and list(cited["by_size"]) == ["100", "1000"]
+    assert cited["by_size"]["100"] == {"dataset_transitions_per_game": 128, "mean_recovery": 0.75,
+                                       "per_game_recovery": {"breakout": 0.75}, "episodes_per_game": 512,
+                                       "seeds": [0]}
+    assert cited["by_size"]["1000"]["mean_recovery"] == 0.5 and cited["by_size"]["1000"]["episodes_per_game"] is None
+    with pytest.raises(SystemExit, match=r"a\.json holds 1 dataset size\(s\), not several"):
+        bench.main(["--pool", str(a), str(b), "--pool-size", "100", "--size-study", str(a),
+                    "--out", str(tmp_path / "p3.json")])
