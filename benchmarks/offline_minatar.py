@@ -6,6 +6,8 @@ experts' scores one student recovers, against the dataset size.
     python benchmarks/offline_minatar.py --from-cache          # re-render JSON + PNG only
     python benchmarks/offline_minatar.py --pool A.json B.json --pool-size 100000 --out P.json
                                        # pool the re-evaluated results of experts of two seeds
+    python benchmarks/offline_minatar.py --pool A.json B.json --size-study S.json --out P.json --plot P.png
+                                       # ... citing (and plotting) S.json's recovery against dataset size
 
 1. **Experts**: the single-game PPO experts of the learning benchmark
    (``benchmarks/learning_minatar.py --methods ppo_experts``: 983,040 steps per game), found
@@ -60,7 +62,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "seed, re-evaluated) at --pool-size into --out")
     p.add_argument("--pool-size", default="100000", help="the by_size entry --pool reads")
     p.add_argument("--size-study", metavar="JSON", help="with --pool: a --out file over several sizes whose "
-                   "recovery against dataset size the pooled result cites (its re-evaluated means per size)")
+                   "recovery against dataset size the pooled result cites (its re-evaluated means per size) and --plot draws")
     p.add_argument("overrides", nargs="*", help="config overrides for the students (key=value)")
     return p.parse_args(argv)
 
@@ -347,8 +349,9 @@ def main(argv=None) -> dict:
     if args.pool:
         command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
         pooled = pool([Path(p) for p in args.pool], args.pool_size, command.strip())
-        if args.size_study:
+        if args.size_study:  # --plot: that file's recovery against dataset size
             pooled["size_study"] = size_study(Path(args.size_study))
+            plot(json.loads(Path(args.size_study).read_text()), Path(args.plot))
         Path(args.out).write_text(json.dumps(pooled, indent=1) + "\n")
         print(f"[offline_minatar] pooled over experts' seeds {pooled['seeds']['experts']}: mean recovery "
               f"{_pct(pooled['mean_recovery'])}, {pooled['games_over_100pct']}/5 games >= 100%, "

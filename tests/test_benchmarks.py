@@ -255,7 +255,8 @@ def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
     c = tmp_path / "c.json"
     c.write_text(json.dumps(sizes))
     cited = bench.main(["--pool", str(a), str(b), "--pool-size", "100", "--size-study", str(c),
-                        "--out", str(tmp_path / "p2.json")])["size_study"]
+                        "--out", str(tmp_path / "p2.json"), "--plot", str(tmp_path / "p2.png")])["size_study"]
+    assert (tmp_path / "p2.png").stat().st_size > 10_000
     assert cited["expert_budget_per_game"] == 983_040 and list(cited["by_size"]) == ["100", "1000"]
     assert cited["by_size"]["100"] == {"dataset_transitions_per_game": 128, "mean_recovery": 0.75,
                                        "per_game_recovery": {"breakout": 0.75}, "episodes_per_game": 512,
