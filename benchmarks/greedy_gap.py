@@ -20,7 +20,8 @@ gap is the greedy argmax, not what the student learned. Reads:
 Writes ``--out`` (JSON) with the command and the machine. A unit already in ``--out`` (same
 ``--episodes``) is not played again, and one whose run folder is not on this machine (the
 work folders do not travel; ``--out`` is committed) is kept as played there, so a re-run on
-a fresh machine adds the new units to the old ones.
+a fresh machine adds the new units to the old ones. An ``--out`` played for another
+``--episodes`` is refused, not overwritten.
 """
 
 from __future__ import annotations
@@ -79,12 +80,20 @@ def _mean(xs) -> float:
 
 def _previous(args) -> dict:
     """The units a previous run of this command already played (same --out, same
-    --episodes), so a re-run with more units plays only the new ones."""
-    try:
-        old = json.loads(Path(args.out).read_text())
-    except (OSError, ValueError):
+    --episodes), so a re-run with more units plays only the new ones. An --out played
+    with another --episodes, or unreadable, is refused: it holds units of other sessions'
+    machines that a re-run cannot play again, and writing over it would lose them."""
+    path = Path(args.out)
+    if not path.exists():
         return {}
-    return old if old.get("episodes") == args.episodes else {}
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"--out {path}: not a readable result ({e}); move it away or pass another --out")
+    if old.get("episodes") != args.episodes:
+        raise SystemExit(f"--out {path} holds units played for {old.get('episodes')} games per game, not "
+                         f"--episodes {args.episodes}; pass another --out (it would be overwritten)")
+    return old
 
 
 def learning_part(args, previous: dict) -> dict:

@@ -265,3 +265,19 @@ def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
     with pytest.raises(SystemExit, match=r"a\.json holds 1 dataset size\(s\), not several"):
         bench.main(["--pool", str(a), str(b), "--pool-size", "100", "--size-study", str(a),
                     "--out", str(tmp_path / "p3.json")])
+
+
+def test_greedy_gap_refuses_to_overwrite_units_played_for_other_episodes(tmp_path):
+    """--out already holds units played for another --episodes (or is unreadable): refused
+    before playing anything, and the file is unchanged."""
+    bench = _script("greedy_gap")
+    out = tmp_path / "gap.json"
+    out.write_text(json.dumps({"episodes": 256, "offline": {"w/n1-seed0": {}}}))
+    before = out.read_bytes()
+    with pytest.raises(SystemExit, match=r"holds units played for 256 games per game, not --episodes 512"):
+        bench.main(["--methods", "--offline", str(tmp_path / "w"), "--episodes", "512", "--out", str(out)])
+    assert out.read_bytes() == before
+    out.write_text("{not json")
+    with pytest.raises(SystemExit, match=r"gap\.json: not a readable result"):
+        bench.main(["--methods", "--episodes", "256", "--out", str(out)])
+    assert out.read_text() == "{not json"
