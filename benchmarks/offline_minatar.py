@@ -337,7 +337,9 @@ def plot(summary: dict, path: Path) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("dataset size (transitions per game); per-game lines: the runs' own evaluation")
     ax.set_ylabel("recovery: student score / expert score (%)")
-    ax.set_title("Offline policy distillation on MinAtar-5: recovery of the experts' scores")
+    budget = summary.get("expert_budget_per_game")
+    ax.set_title("Offline policy distillation on MinAtar-5: recovery of the experts' scores"
+                 + (f"\n(experts trained {budget:,} env steps per game)" if budget else ""))
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
