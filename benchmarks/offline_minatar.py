@@ -294,10 +294,10 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
     }
 
 
-def size_study(path: Path) -> dict:
-    """The recovery against dataset size of another --out file, as its re-evaluated means
-    (the runs' own where a size was not re-evaluated), for the pooled result to cite."""
-    d = json.loads(path.read_text())
+def size_study(d: dict, path: Path) -> dict:
+    """The recovery against dataset size of another --out file ``d`` (read from ``path``),
+    as its re-evaluated means (the runs' own where a size was not re-evaluated), for the
+    pooled result to cite."""
     if len(d.get("by_size", {})) < 2:
         raise SystemExit(f"--size-study: {path} holds {len(d.get('by_size', {}))} dataset size(s), not several")
     sizes = {}
@@ -352,8 +352,9 @@ def main(argv=None) -> dict:
         command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
         pooled = pool([Path(p) for p in args.pool], args.pool_size, command.strip())
         if args.size_study:  # --plot: that file's recovery against dataset size
-            pooled["size_study"] = size_study(Path(args.size_study))
-            plot(json.loads(Path(args.size_study).read_text()), Path(args.plot))
+            study = json.loads(Path(args.size_study).read_text())
+            pooled["size_study"] = size_study(study, Path(args.size_study))
+            plot(study, Path(args.plot))
         Path(args.out).write_text(json.dumps(pooled, indent=1) + "\n")
         print(f"[offline_minatar] pooled over experts' seeds {pooled['seeds']['experts']}: mean recovery "
               f"{_pct(pooled['mean_recovery'])}, {pooled['games_over_100pct']}/5 games >= 100%, "
