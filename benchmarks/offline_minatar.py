@@ -270,7 +270,11 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
                       "per_game_recovery": again["per_game_recovery"],
                       "expert_budget_per_game": d["expert_budget_per_game"],
                       "dataset_transitions_per_game": entry["dataset_transitions_per_game"],
+                      "student_budget_transitions_per_game": d.get("student_budget_transitions_per_game"),
                       "machine": d.get("machine")})
+    read = {p["file"]: p["student_budget_transitions_per_game"] for p in parts}
+    if len(set(read.values())) > 1:  # one recovery is one recipe: students that read as much
+        raise SystemExit(f"--pool: the files' students read different budgets per game ({read})")
     games = sorted(parts[0]["per_game_recovery"])
     if any(sorted(p["per_game_recovery"]) != games for p in parts):
         raise SystemExit(f"--pool: the files do not hold the same games ({[sorted(p['per_game_recovery']) for p in parts]})")
@@ -284,6 +288,7 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
         "games_over_95pct": sum(1 for v in defined if v >= 0.95), "games_over_100pct": over_100,
         "expert_budget_per_game": min(p["expert_budget_per_game"] for p in parts),
         "dataset_transitions_per_game": min(p["dataset_transitions_per_game"] for p in parts),
+        "student_budget_transitions_per_game": parts[0]["student_budget_transitions_per_game"],
         "seeds": {"experts": [p["experts_seed"] for p in parts], "students": parts[0]["student_seeds"]},
         "episodes_per_game": parts[0]["episodes"], "targets": targets,
         "targets_met": {"mean_recovery": mean is not None and mean >= targets["mean_recovery"],

@@ -229,9 +229,9 @@ def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
     re-evaluated recovery; a file without that size re-evaluated is refused naming it."""
     bench = _script("offline_minatar")
 
-    def result(seed, recovery):
+    def result(seed, recovery, read=983_040):
         return {"experts": f"/c/runs/ppo_experts-seed{seed}/1/experts", "expert_budget_per_game": 1_000_000,
-                "machine": "m", "by_size": {"100": {"dataset_transitions_per_game": 128, "reevaluated": {
+                "student_budget_transitions_per_game": read, "machine": "m", "by_size": {"100": {"dataset_transitions_per_game": 128, "reevaluated": {
                     "seeds": [0, 1], "episodes": 512, "mean_recovery": sum(recovery.values()) / 2,
                     "per_game_recovery": recovery}}}}
     a, b = tmp_path / "a.json", tmp_path / "b.json"
@@ -243,8 +243,14 @@ def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
     assert got["mean_recovery"] == 0.984375 and got["games_over_100pct"] == 1 and got["games_over_95pct"] == 1
     assert got["seeds"] == {"experts": [0, 1], "students": [0, 1]} and got["targets_met"] == {
         "mean_recovery": True, "games_at_100pct": False}
+    assert got["student_budget_transitions_per_game"] == 983_040
     with pytest.raises(SystemExit, match=r"a\.json has no re-evaluated students at size 1000"):
         bench.main(["--pool", str(a), "--pool-size", "1000", "--out", str(tmp_path / "q.json")])
+    longer = tmp_path / "longer.json"  # students that read twice as much are another recipe
+    longer.write_text(json.dumps(result(1, {"breakout": 1.0, "asterix": 0.9375}, read=1_966_080)))
+    with pytest.raises(SystemExit, match=r"read different budgets per game .*a\.json': 983040.*longer\.json': 1966080"):
+        bench.main(["--pool", str(a), str(longer), "--pool-size", "100", "--out", str(tmp_path / "q.json")])
+    assert not (tmp_path / "q.json").exists()
     # --size-study: the pooled result cites another file's recovery per size, re-evaluated where it was
     sizes = {"experts": "/c/e", "expert_budget_per_game": 983_040, "by_size": {
         "1000": {"dataset_transitions_per_game": 1024, "seeds": [0], "mean_recovery": 0.5,
