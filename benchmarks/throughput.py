@@ -543,7 +543,7 @@ def sizes(args) -> dict:
                                                          "eval.greedy=false"],
                 "minatar_overrides": ["envs.num_envs=4", "ppo.horizon=16", "finetune.updates=1", "distill.steps=2",
                                       "eval.episodes=4", "envs.eval_num_envs=4"]}
-    return {"env_steps": 256, "repeats": args.repeats, "cleanrl_updates": args.repeats, "num_envs": args.num_envs,
+    return {"env_steps": 256, "repeats": args.repeats, "cleanrl_updates": args.cleanrl_updates or args.repeats, "num_envs": args.num_envs,
             "horizon": 128, "byot_iterations": args.repeats + 1,
             "atari_overrides": [f"envs.num_envs={args.num_envs}", f"finetune.updates={args.atari_updates}",
                                 "eval.episodes=8", "envs.eval_num_envs=8", "eval.greedy=false"],
@@ -821,6 +821,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="other learner settings, each '_'-joined parts of bf16, fused (fused Adam), "
                         "compile (torch.compile of the updates): e.g. fused fused_compile bf16_fused_compile")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--cleanrl-updates", type=int, default=None,
+                   help="updates timed per CleanRL loop (default: --repeats); more where byot's "
+                        "iterations are long (--atari-updates 100) and --repeats is small")
     p.add_argument("--tiny", action="store_true", help="every path at a check-it-runs size")
     p.add_argument("--out", default=str(RESULTS))
     p.add_argument("--plot", default=str(PLOT))

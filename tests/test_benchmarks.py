@@ -196,6 +196,11 @@ def test_throughput_variants_and_their_ratios_known_answer():
                    "fused": {"precision": "fp32", "fused_adam": True, "compile": False},
                    "bf16_fused_compile": {"precision": "bf16", "fused_adam": True, "compile": True}}
     assert bench.variants(bench.parse_args([])) == {}
+    # the CleanRL loops time --repeats updates unless --cleanrl-updates says how many
+    assert bench.sizes(bench.parse_args(["--repeats", "2"]))["cleanrl_updates"] == 2
+    long = bench.sizes(bench.parse_args(["--repeats", "1", "--cleanrl-updates", "8", "--atari-updates", "100"]))
+    assert (long["cleanrl_updates"], long["byot_iterations"]) == (8, 2)
+    assert "finetune.updates=100" in long["atari_overrides"]
     for bad in ("fp16", "fused_fused"):
         with pytest.raises(SystemExit):
             bench.parse_args(["--variants", bad])
