@@ -8,6 +8,8 @@ experts' scores one student recovers, against the dataset size.
                                        # pool the re-evaluated results of experts of two seeds
     python benchmarks/offline_minatar.py --pool A.json B.json --size-study S.json --out P.json --plot P.png
                                        # ... citing (and plotting) S.json's recovery against dataset size
+    python benchmarks/offline_minatar.py --student-driven 0.5 --seeds 0 --reevaluate 512
+                                       # no dataset: live experts, half the envs played by the student
 
 1. **Experts**: the single-game PPO experts of the learning benchmark
    (``benchmarks/learning_minatar.py --methods ppo_experts``: 983,040 steps per game), found
@@ -20,6 +22,11 @@ experts' scores one student recovers, against the dataset size.
    game (several passes over small datasets), one run per seed; recovery = student
    evaluation score / expert evaluation score per game (``eval/recovery/<game>``, the
    paper's "recovers an average of 86.1%"), and the ENS-based ratio beside it.
+
+``--student-driven F`` replaces steps 2-3 by students distilled from the live experts with
+``offline_pd.student_driven=F`` (DAgger-style: the student plays that share of the envs, the
+experts label every state); every transition is fresh, so such a unit's "size" is the
+budget itself (``dataset_transitions_per_game`` = ``--budget``).
 
 Each finished dataset and (size, seed) run is cached under ``--work`` (default
 ``~/.cache/byot_ray/offline_minatar``) and skipped on a re-run with the same settings.
@@ -63,6 +70,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--pool-size", default="100000", help="the by_size entry --pool reads")
     p.add_argument("--size-study", metavar="JSON", help="with --pool: a --out file over several sizes whose "
                    "recovery against dataset size the pooled result cites (its re-evaluated means per size) and --plot draws")
+    p.add_argument("--student-driven", type=float, metavar="SHARE",
+                   help="no dataset: distil from the live experts with offline_pd.student_driven=SHARE")
     p.add_argument("overrides", nargs="*", help="config overrides for the students (key=value)")
     return p.parse_args(argv)
 
@@ -110,21 +119,42 @@ def dataset_for(args, cfg, games, experts_dir: Path, size: int, work: Path) -> P
     return root
 
 
-def run_student(args, dataset: Path, size: int, seed: int, work: Path) -> dict:
+def run_name(args, size: int, seed: int) -> str:
+    if args.student_driven is not None:
+        return f"offline_pd-live-sd{args.student_driven:g}-seed{seed}"
+    return f"offline_pd-n{size}-seed{seed}"
+
+
+def run_student(args, dataset: Path | None, size: int, seed: int, work: Path,
+                experts_dir: Path | None = None, games: list[str] | None = None) -> dict:
+    """One student from ``dataset``, or (``--student-driven``, dataset None) from the live
+    experts of ``experts_dir``."""
+    import mlflow
+
     from byot_ray.algorithms.loop import train
     from byot_ray.config import load_config
     from byot_ray.dataset import ExpertDataset
 
+    name = run_name(args, size, seed)
+    source = [f"offline_pd.dataset={dataset}"] if dataset is not None else [
+        "expert_checkpoints={" + ", ".join(f"{g}: '{experts_dir / g / 'latest.pt'}'" for g in games) + "}",
+        f"offline_pd.student_driven={args.student_driven}"]
     cfg = load_config(args.config, [
-        "algo=offline_pd", f"offline_pd.dataset={dataset}", f"seed={seed}", f"env_steps_per_game={args.budget}",
+        "algo=offline_pd", *source, f"seed={seed}", f"env_steps_per_game={args.budget}",
         f"eval.every_iterations={args.eval_every}", f"output_dir={work / 'runs'}",
         f"mlflow.tracking_uri=sqlite:///{work / 'mlflow.db'}", "mlflow.experiment=offline_minatar",
-        f"mlflow.run_name=offline_pd-n{size}-seed{seed}", *args.overrides])
+        f"mlflow.run_name={name}", *args.overrides])
     t = time.perf_counter()
     out = train(cfg, progress=False)
-    ds = ExpertDataset(dataset)
     student = {r["game"]: r["eval_score"] for r in out["rows"]}
-    expert = {g: ds.expert_score(g) for g in student}
+    if dataset is not None:
+        ds = ExpertDataset(dataset)
+        expert = {g: ds.expert_score(g) for g in student}
+        transitions = ds.meta["transitions_per_game"]
+    else:  # the experts' evaluation at the start of the live run (same protocol)
+        m = mlflow.tracking.MlflowClient(out["tracking_uri"]).get_run(out["mlflow_run_id"]).data.metrics
+        expert = {g: m[f"eval/expert_score/{g}"] for g in student}
+        transitions = args.budget  # every transition played fresh
     from byot_ray.algorithms.offline_pd import recovery_metrics
 
     rec = recovery_metrics(student, expert, "ens", list(student))
@@ -133,8 +163,8 @@ def run_student(args, dataset: Path, size: int, seed: int, work: Path) -> dict:
             "recovery_ens": {g: rec.get(f"eval/recovery_ens/{g}") for g in student},
             "recovery_mean": rec.get("eval/recovery_mean"), "recovery_ens_mean": rec.get("eval/recovery_ens_mean"),
             "ens_iqm": out["aggregates"].get("ens_iqm"), "wall_s": time.perf_counter() - t,
-            "iterations": out["iterations"], "mlflow_run_id": out["mlflow_run_id"],
-            "dataset_transitions_per_game": ds.meta["transitions_per_game"]}
+            "iterations": out["iterations"], "mlflow_run_id": out["mlflow_run_id"], "run_name": name,
+            "student_driven": args.student_driven, "dataset_transitions_per_game": transitions}
 
 
 def _pct(x) -> str:
@@ -157,13 +187,15 @@ def diagnostics(unit: dict, work: Path) -> dict:
 
     client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{work / 'mlflow.db'}")
     m = client.get_run(unit["mlflow_run_id"]).data.metrics
-    ds = ExpertDataset(work / "datasets" / f"n{unit['size']}")
+    live = unit.get("student_driven") is not None
+    ds = None if live else ExpertDataset(work / "datasets" / f"n{unit['size']}")
     out = {}
     for g in unit["student_score"]:
-        e = ds.manifest(g)["expert_eval"]
+        # a live run logs its experts' scores only: their interval is the re-evaluation's
+        e = {"ci_low": None, "ci_high": None} if live else ds.manifest(g)["expert_eval"]
         s_lo, s_hi = m.get(f"eval/score_ci_low/{g}"), m.get(f"eval/score_ci_high/{g}")
         rng = None
-        if s_lo is not None and e["ci_low"] > 0:
+        if s_lo is not None and e["ci_low"] is not None and e["ci_low"] > 0:
             rng = [s_lo / e["ci_high"], s_hi / e["ci_low"]]
         out[g] = {"student_ci": [s_lo, s_hi], "expert_ci": [e["ci_low"], e["ci_high"]], "recovery_range": rng,
                   "distill_kl_final": m.get(f"distill/kl/{g}")}
@@ -181,7 +213,8 @@ def reevaluate(unit: dict, episodes: int, work: Path, experts_dir: Path) -> dict
     from byot_ray.evaluation import evaluate_games, expert_policies, run_policies
 
     torch.set_num_threads(1)
-    run_dir = Path(sorted(glob.glob(str(work / "runs" / f"offline_pd-n{unit['size']}-seed{unit['seed']}" / "*" / "DONE")))[-1]).parent
+    name = unit.get("run_name", f"offline_pd-n{unit['size']}-seed{unit['seed']}")
+    run_dir = Path(sorted(glob.glob(str(work / "runs" / name / "*" / "DONE")))[-1]).parent
     cfg, games, student_policies = run_policies(run_dir)
     students = evaluate_games(cfg, games, student_policies, unit["seed"], episodes)
     experts = evaluate_games(cfg, games, expert_policies(cfg, games, experts_dir), 0, episodes)
@@ -242,6 +275,7 @@ def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
         "mean_recovery_ens": head.get("mean_recovery_ens"),
         "expert_budget_per_game": budget, "dataset_transitions_per_game": head.get("dataset_transitions_per_game"),
         "seeds": head.get("seeds"), "student_budget_transitions_per_game": args.budget,
+        "student_driven": args.student_driven,  # null: from a dataset; else live, DAgger-style
         "targets": {"mean_recovery": 0.95, "games_at_100pct": 3},
         "by_size": by_size, "experts": str(experts_dir), "config": os.path.relpath(args.config, ROOT),
         "command": command, "machine": machine(),
@@ -271,10 +305,13 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
                       "expert_budget_per_game": d["expert_budget_per_game"],
                       "dataset_transitions_per_game": entry["dataset_transitions_per_game"],
                       "student_budget_transitions_per_game": d.get("student_budget_transitions_per_game"),
-                      "machine": d.get("machine")})
+                      "student_driven": d.get("student_driven"), "machine": d.get("machine")})
     read = {p["file"]: p["student_budget_transitions_per_game"] for p in parts}
     if len(set(read.values())) > 1:  # one recovery is one recipe: students that read as much
         raise SystemExit(f"--pool: the files' students read different budgets per game ({read})")
+    driven = {p["file"]: p["student_driven"] for p in parts}
+    if len(set(driven.values())) > 1:  # ... and learnt from the same states
+        raise SystemExit(f"--pool: the files' students mix datasets and student-driven play ({driven})")
     games = sorted(parts[0]["per_game_recovery"])
     if any(sorted(p["per_game_recovery"]) != games for p in parts):
         raise SystemExit(f"--pool: the files do not hold the same games ({[sorted(p['per_game_recovery']) for p in parts]})")
@@ -289,6 +326,7 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
         "expert_budget_per_game": min(p["expert_budget_per_game"] for p in parts),
         "dataset_transitions_per_game": min(p["dataset_transitions_per_game"] for p in parts),
         "student_budget_transitions_per_game": parts[0]["student_budget_transitions_per_game"],
+        "student_driven": parts[0]["student_driven"],
         "seeds": {"experts": [p["experts_seed"] for p in parts], "students": parts[0]["student_seeds"]},
         "episodes_per_game": parts[0]["episodes"], "targets": targets,
         "targets_met": {"mean_recovery": mean is not None and mean >= targets["mean_recovery"],
@@ -374,18 +412,24 @@ def main(argv=None) -> dict:
     cache = _load(cache_path)
     experts_dir = find_experts(args)
     setting = json.dumps({"budget": args.budget, "config": Path(args.config).read_text(), "overrides": args.overrides,
-                          "eval_every": args.eval_every, "experts": str(experts_dir)}, sort_keys=True)
+                          "eval_every": args.eval_every, "experts": str(experts_dir),
+                          **({"student_driven": args.student_driven} if args.student_driven is not None else {})},
+                         sort_keys=True)
+    if args.student_driven is not None:  # live: one "size", the budget (every transition fresh)
+        args.sizes = [args.budget]
     if not args.from_cache:
         cfg = load_config(args.config)
         games = resolve_games(cfg.suite, cfg.games)
         for size in args.sizes:
-            dataset = dataset_for(args, cfg, games, experts_dir, size, work)
+            live = args.student_driven is not None
+            dataset = None if live else dataset_for(args, cfg, games, experts_dir, size, work)
             for seed in args.seeds:
-                key = f"n{size}-seed{seed}"
+                key = run_name(args, size, seed).removeprefix("offline_pd-")
                 if key in cache and cache[key]["setting"] == setting:
                     continue
                 print(f"[offline_minatar] student {key}", flush=True)
-                cache[key] = {"setting": setting, "result": run_student(args, dataset, size, seed, work)}
+                cache[key] = {"setting": setting, "result": run_student(args, dataset, size, seed, work,
+                                                                        experts_dir, games)}
                 _save(cache_path, cache)
                 r = cache[key]["result"]
                 print(f"[offline_minatar] {key}: mean recovery {_pct(r['recovery_mean'])} "

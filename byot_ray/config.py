@@ -175,6 +175,11 @@ class OfflinePDConfig:
     # default: on 2 cores it hid the reads' wait but the background reads slowed the
     # distiller as much (README, offline section); for machines with cores to spare
     prefetch: bool = False
+    # live experts only: the share of each game's envs that the student plays (the expert
+    # labels every state either way). 0: the experts' own states (the paper's offline PD);
+    # > 0: DAgger-style, the student also learns where its own play leads it. The student
+    # is the one of the iteration before; round(share x envs.num_envs) envs, the first ones
+    student_driven: float = 0.0
 
 
 @dataclass
@@ -269,7 +274,7 @@ _POSITIVE_FLOAT = ["finetune.lr", "distill.lr", "ppo.clip", "finetune.max_grad_n
                    "distill.adam_eps"]
 _NON_NEGATIVE = ["ppo.ent_coef", "ppo.vf_coef", "distill.value_coef", "runtime.teacher_cpus",
                  "runtime.distiller_cpus", "runtime.evaluator_cpus", "runtime.torch_threads"]
-_UNIT_INTERVAL = ["ppo.gamma", "ppo.gae_lambda", "envs.minatar.sticky_action_prob",
+_UNIT_INTERVAL = ["ppo.gamma", "ppo.gae_lambda", "offline_pd.student_driven", "envs.minatar.sticky_action_prob",
                   "envs.minatar_eval_sticky_action_prob",
                   "envs.atari_train.repeat_action_probability",
                   "envs.atari_eval.repeat_action_probability"]

@@ -304,12 +304,21 @@ class TrajectoryRecorder:
     """An expert playing its game on the training settings, one chunk of T steps of every
     env at a time, recorded as dataset rows. Actions are sampled from the expert's policy
     with a seeded generator; the expert's logits and value label every state. Used by the
-    collector and, live, by ``algo=offline_pd`` without a dataset."""
+    collector and, live, by ``algo=offline_pd`` without a dataset.
 
-    def __init__(self, teacher, env, layout: GameLayout, seed: int):
+    With a ``driver`` (a network called like a teacher) and ``driven`` = k > 0, the first k
+    envs act on the driver's policy instead (DAgger-style: the student's own states, still
+    labelled by the expert); ``actions`` then holds what was played."""
+
+    def __init__(self, teacher, env, layout: GameLayout, seed: int, driver=None, driven: int = 0):
         import torch
 
+        if driven and driver is None:
+            raise ValueError("TrajectoryRecorder: driven envs need a driver")
+        if not 0 <= driven <= env.num_envs:
+            raise ValueError(f"TrajectoryRecorder: driven={driven} outside [0, {env.num_envs}] envs")
         self.teacher, self.env, self.layout = teacher, env, layout
+        self.driver, self.driven = driver, int(driven)
         self.generator = torch.Generator().manual_seed(seed)
         n = env.num_envs
         self.obs = env.reset()
@@ -334,8 +343,13 @@ class TrajectoryRecorder:
             with torch.no_grad():
                 logits, values = self.teacher(torch.from_numpy(self.obs))
             logits, values = logits.float(), values.float()
+            acting = logits
+            if self.driven:
+                with torch.no_grad():
+                    driver_logits = self.driver(torch.from_numpy(self.obs[:self.driven]))[0].float()
+                acting = torch.cat([driver_logits, logits[self.driven:]])
             self.inference_s += time.perf_counter() - t
-            action = torch.multinomial(torch.softmax(logits, -1), 1, generator=self.generator).squeeze(1)
+            action = torch.multinomial(torch.softmax(acting, -1), 1, generator=self.generator).squeeze(1)
             buf["obs"].append(self.obs)
             buf["logits"].append(logits.numpy())
             buf["values"].append(values.numpy())

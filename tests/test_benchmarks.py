@@ -6,6 +6,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import mlflow
 import pytest
 import torch
 from conftest import sqlite_store
@@ -229,6 +230,32 @@ def test_throughput_variants_and_their_ratios_known_answer():
     assert "bf16" not in ratios and "eval_on" not in ratios
 
 
+def test_offline_benchmark_student_driven_distils_from_the_live_experts(tiny_experts, tmp_path, one_ray):
+    """--student-driven: no dataset; the live experts label a play half the student's; the
+    unit's "size" is its budget (every transition fresh), its recovery the definition on the
+    experts' scores the run logged, and --reevaluate finds the run by its name."""
+    bench = _script("offline_minatar")
+    _tmp, _ref, experts = tiny_experts
+    experts_dir = Path(experts["breakout"]["checkpoint"]).parents[1]
+    config = tmp_path / "tiny.yaml"
+    config.write_text(f"base: {ROOT / 'configs/smoke.yaml'}\ngames: [breakout, space_invaders]\n"
+                      "envs: {minatar: {max_episode_steps: 300}}\neval: {episodes: 4}\n")
+    sqlite_store(tmp_path / "w" / "mlflow.db")
+    argv = ["--config", str(config), "--experts-dir", str(experts_dir), "--student-driven", "0.5", "--seeds", "0",
+            "--budget", "256", "--eval-every", "1", "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o.json"),
+            "--plot", str(tmp_path / "o.png"), "--reevaluate", "4", "runtime.num_cpus=2", "mlflow.report=false"]
+    got = bench.main(argv)
+    assert not (tmp_path / "w" / "datasets").exists()
+    unit = json.loads((tmp_path / "w/units.json").read_text())["live-sd0.5-seed0"]["result"]
+    assert unit["student_driven"] == 0.5 and unit["dataset_transitions_per_game"] == 256 and unit["size"] == 256
+    for g, expert in unit["expert_score"].items():
+        assert unit["recovery"][g] == (pytest.approx(unit["student_score"][g] / expert) if expert else None)
+    assert got["student_driven"] == 0.5 and got["by_size"]["256"]["reevaluated"]["episodes"] == 4
+    client = mlflow.tracking.MlflowClient(f"sqlite:///{tmp_path / 'w' / 'mlflow.db'}")
+    run = client.get_run(unit["mlflow_run_id"])
+    assert run.data.params["offline_pd.student_driven"] == "0.5" and run.info.run_name.startswith("offline_pd-live-sd0.5-seed0/")
+
+
 def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
     """--pool: a game's recovery is the mean over the experts' seeds of each seed's
     re-evaluated recovery; a file without that size re-evaluated is refused naming it."""
@@ -251,6 +278,10 @@ def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
     assert got["student_budget_transitions_per_game"] == 983_040
     with pytest.raises(SystemExit, match=r"a\.json has no re-evaluated students at size 1000"):
         bench.main(["--pool", str(a), "--pool-size", "1000", "--out", str(tmp_path / "q.json")])
+    driven = tmp_path / "driven.json"  # students that played beside their experts are another recipe
+    driven.write_text(json.dumps({**result(1, {"breakout": 1.0, "asterix": 0.9375}), "student_driven": 0.5}))
+    with pytest.raises(SystemExit, match=r"mix datasets and student-driven play"):
+        bench.main(["--pool", str(a), str(driven), "--pool-size", "100", "--out", str(tmp_path / "q.json")])
     longer = tmp_path / "longer.json"  # students that read twice as much are another recipe
     longer.write_text(json.dumps(result(1, {"breakout": 1.0, "asterix": 0.9375}, read=1_966_080)))
     with pytest.raises(SystemExit, match=r"read different budgets per game .*a\.json': 983040.*longer\.json': 1966080"):

@@ -100,6 +100,67 @@ def user_teacher(game, spec):
     return teacher
 
 
+def action_one_teacher(game, spec):
+    """A teacher that plays action 1 (a logit margin of 60: never anything else)."""
+    def teacher(obs, game_ids=None):
+        logits = torch.zeros(obs.shape[0], spec.num_actions)
+        logits[:, 1] = 60.0
+        return logits, torch.full((obs.shape[0],), 7.0)
+    return teacher
+
+
+def test_student_driven_envs_play_the_students_action_and_keep_the_experts_labels(tmp_path):
+    """Known answer: the expert always plays 1, the student (its policy head's bias) always
+    2; with student_driven=0.5 and 8 envs, envs 0-3 play 2 and envs 4-7 play 1, and every
+    state, the student's included, carries the expert's logits and value. The player is
+    the plain class Ray runs; 0 driven envs is the expert's play as before."""
+    from byot_ray.config import to_dict
+    from byot_ray.dataset import decode_rows
+    from byot_ray.runtime.common import ModelShape, make_model
+    from byot_ray.runtime.offline_sources import ExpertPlayer
+
+    teachers = "{breakout: 'python:test_offline_pd:action_one_teacher'}"
+    cfg = _cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}", "games=[breakout]",
+               "offline_pd.student_driven=0.5")
+    shape = ModelShape.for_games(cfg, ["breakout"])
+    student = make_model(cfg, shape)
+    with torch.no_grad():
+        student.policy_head.weight.zero_()
+        student.policy_head.bias.zero_()
+        student.policy_head.bias[2] = 60.0
+    player = ExpertPlayer("breakout", 0, to_dict(cfg), shape, seed=3)
+    assert player.driven == 4
+    for it in range(2):
+        _, table = player.next_batch(it, student.state_dict())
+        rows = decode_rows(table, player.layout)
+        T = player.layout.horizon
+        actions = rows.actions.reshape(8, T)  # row r: env r's T steps
+        assert (actions[:4] == 2).all() and (actions[4:] == 1).all()
+        assert (rows.logits[:, 1] == 60.0).all() and (rows.values == 7.0).all()
+    with pytest.raises(ValueError, match="needs the student's weights"):
+        player.next_batch(2)
+
+    expert_only = _cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}", "games=[breakout]")
+    a = ExpertPlayer("breakout", 0, to_dict(expert_only), shape, seed=3)
+    assert a.driven == 0 and (decode_rows(a.next_batch(0)[1], a.layout).actions == 1).all()
+
+
+def test_student_driven_live_run_and_resume(tmp_path):
+    """End to end on Ray: live experts with half the envs played by the student, stopped
+    after iteration 2 and resumed: it finishes the budget (a fresh play from the resumed
+    iteration; not bit-identical by design, the earlier students being gone)."""
+    cfg = _cfg(tmp_path)
+    teachers = "{" + ", ".join(f"{g}: {_expert(tmp_path, cfg, g, i)}" for i, g in enumerate(GAMES)) + "}"
+    common = ["algo=offline_pd", f"expert_checkpoints={teachers}", "offline_pd.student_driven=0.5"]
+    cut = train(_cfg(tmp_path / "cut", *common, "max_iterations=2"), progress=False)
+    assert cut["iterations"] == 2
+    Path(cut["run_dir"], "DONE").unlink()
+    resumed = train(_cfg(tmp_path / "cut", *common), progress=False)
+    assert resumed["run_dir"] == cut["run_dir"] and resumed["iterations"] == 4
+    _, m = _metrics(resumed)
+    assert {"distill/kl/breakout", "eval/recovery_mean"} <= set(m)
+
+
 def test_live_teachers_rllib_and_a_users_function(tmp_path):
     from byot_ray.rllib_expert import train_rllib_expert
 
@@ -144,6 +205,10 @@ def test_live_experts_resume_bit_identically(tmp_path):
     (["algo=offline_pd"], r"offline_pd\.dataset: algo=offline_pd needs a dataset"),
     (["algo=offline_pd", "offline_pd.dataset=x", "expert_checkpoints={breakout: x.pt}"],
      r"expert_checkpoints: algo=offline_pd reads its experts' data from offline_pd\.dataset"),
+    (["algo=offline_pd", "offline_pd.dataset=x", "offline_pd.student_driven=0.5"],
+     r"offline_pd\.student_driven: the student can only play beside live experts"),
+    (["algo=offline_pd", "expert_checkpoints={breakout: x.pt}", "offline_pd.student_driven=1.5"],
+     r"offline_pd\.student_driven: expected a value in \[0, 1\]"),
     (["algo=offline", "expert_checkpoints={breakout: 'rllib:x'}"],
      r"algo=offline replays byot_ray expert checkpoints only"),
 ])

@@ -6,7 +6,10 @@ Each iteration, top to bottom:
    ``ppo.horizon`` x ``envs.num_envs`` transitions labelled with its expert's logits and
    value: read from an expert dataset (``offline_pd.dataset``: a ``DatasetReader``
    streaming it through Ray Data) or played live by the expert (``expert_checkpoints``:
-   an ``ExpertPlayer``; any teacher of ``byot_ray.teachers``, RLlib's included).
+   an ``ExpertPlayer``; any teacher of ``byot_ray.teachers``, RLlib's included). Live,
+   ``offline_pd.student_driven`` > 0 has the current student play that share of the
+   envs while the expert labels every state (DAgger-style: the student also learns the
+   expert's answer where its own play leads, which a fixed dataset never shows it).
 2. **Distill.** The ``Distiller`` runs N_D game-balanced steps of KL + value regression
    into the student, exactly BYOT's phase 2 (``distill.*``).
 3. **Evaluate, log, checkpoint**, by the loop. Each evaluation also logs the student's
@@ -64,6 +67,9 @@ class OfflinePD(BYOT):
         if not cfg.offline_pd.dataset and not cfg.expert_checkpoints:
             raise ConfigError("offline_pd.dataset: algo=offline_pd needs a dataset (python -m byot_ray.dataset "
                               "collect) or live experts (expert_checkpoints: game -> teacher)")
+        if cfg.offline_pd.student_driven and cfg.offline_pd.dataset:
+            raise ConfigError("offline_pd.student_driven: the student can only play beside live experts "
+                              "(expert_checkpoints); a dataset's states are fixed. Set it to 0 or drop offline_pd.dataset")
         if cfg.ppo.target_kl is not None:
             raise ConfigError("ppo.target_kl: algo=offline_pd runs no PPO updates; leave it null")
 
@@ -108,7 +114,8 @@ class OfflinePD(BYOT):
     def fine_tune(self) -> tuple[list[dict], list]:
         """Step 1: every game's B_i, from its reader or its expert."""
         i = self.run.state.iteration
-        calls = [a.next_batch.options(num_returns=2).remote(i) for a in self.per_game]
+        student = (self.weights_ref,) if self.cfg.offline_pd.student_driven else ()  # it plays beside its experts
+        calls = [a.next_batch.options(num_returns=2).remote(i, *student) for a in self.per_game]
         return self.run.gather([m for m, _ in calls]), [table for _, table in calls]
 
     def eval_metrics(self, result: dict[str, dict]) -> dict[str, float]:

@@ -4,7 +4,9 @@
   (``byot_ray.dataset``) through Ray Data; batch i is a function of i alone, so a
   restarted reader or a resumed run reads exactly what an uninterrupted one would.
 * ``ExpertPlayer`` (``expert:<game>``): a live expert (any ``byot_ray.teachers`` source)
-  plays its game and labels every state with its logits and value.
+  plays its game and labels every state with its logits and value; with
+  ``offline_pd.student_driven`` > 0 the student plays that share of the envs (the expert
+  still labels every state: DAgger-style).
 
 Both hand the distiller the same thing: dataset rows (an Arrow table, each frame once)
 tagged with the run's game id, plus metrics in the shape a BYOT teacher reports.
@@ -52,6 +54,7 @@ class OfflineSource:
                  torch_threads: int = 1, device: str = "cpu"):
         self.cfg = actor_setup(cfg_dict, torch_threads)
         self.game, self.game_id, self.seed, self.torch_threads = game, game_id, seed, torch_threads
+        self.shape = shape
         self.instance = f"{os.getpid()}:{time.time_ns()}"  # a Ray restart is a new process
 
     def ping(self) -> str:
@@ -98,6 +101,13 @@ class ExpertPlayer(OfflineSource):
         spec = env_spec(game, self.settings)
         self.teacher = load_teacher(cfg.expert_checkpoints[game], game, spec, cfg.model.kind)
         self.layout = GameLayout.of(spec, self.game_id, cfg.ppo.horizon)
+        self.driven = round(cfg.offline_pd.student_driven * cfg.envs.num_envs)
+        self.student = None
+        if self.driven:  # the student as it plays this game (its game id)
+            from byot_ray.runtime.common import make_model
+            from byot_ray.teachers import NetworkTeacher
+
+            self.student = NetworkTeacher(make_model(cfg, self.shape), self.game_id).eval()
         self.env = None
         self._start_play()
 
@@ -110,7 +120,8 @@ class ExpertPlayer(OfflineSource):
             self.env.close()
         self.env = make_vec_env(self.game, self.cfg.envs.num_envs, self.settings, seed=self.seed,
                                 num_threads=self.torch_threads)
-        self.recorder = TrajectoryRecorder(self.teacher, self.env, self.layout, seed=self.seed)
+        self.recorder = TrajectoryRecorder(self.teacher, self.env, self.layout, seed=self.seed,
+                                           driver=self.student, driven=self.driven)
         self.chunks = 0  # rollouts played so far
 
     def expert_evaluation(self) -> dict:
@@ -120,14 +131,26 @@ class ExpertPlayer(OfflineSource):
         return expert_evaluation(self.cfg, self.game, self.game_id, self.teacher, self.cfg.seed,
                                  self.cfg.eval.episodes, self.cfg.eval.greedy)
 
-    def next_batch(self, iteration: int):
+    def next_batch(self, iteration: int, student: dict | None = None):
         """Rollouts ``[iteration x R, (iteration + 1) x R)`` (R = ``finetune.buffer_rollouts``)
         of the expert's one endless seeded play, the envs continuing their episodes across
         iterations; returns ``(metrics, table)`` (num_returns=2). A restarted player or a
         resumed run first replays the rollouts before it, unshipped (costing their env
         steps and inference, no learning), so it hands over exactly what an uninterrupted
-        player would: live mode resumes bit-identically, as a dataset does."""
+        player would: live mode resumes bit-identically, as a dataset does.
+
+        ``student``: the student's weights, which play the driven envs
+        (``offline_pd.student_driven``). Earlier students are gone, so such a play cannot be
+        replayed: a restarted player or a resumed run starts a fresh play at ``iteration``
+        (seeded as at the start); the run continues, not bit-identically."""
         first = iteration * self.cfg.finetune.buffer_rollouts
+        if self.driven:
+            if student is None:
+                raise ValueError(f"{self.game}: offline_pd.student_driven > 0 needs the student's weights")
+            self.student.model.load_state_dict(student)
+            if self.chunks != first:  # a restart, a resume or a retried iteration
+                self._start_play()
+                self.chunks = first
         if self.chunks > first:  # asked for an earlier iteration again (a retried one): from the start
             self._start_play()
         t, inference = time.perf_counter(), self.recorder.inference_s  # a replay counts in both
@@ -142,5 +165,6 @@ class ExpertPlayer(OfflineSource):
                  "env_steps": float(table.num_rows * self.layout.horizon)}
         if returns:
             extra["train_return"] = float(sum(returns) / len(returns))
+
         return _metrics(self.game, self.instance, table, self.layout.horizon, time.perf_counter() - t,
                         **extra), table
