@@ -44,6 +44,14 @@ autocast / its Adam fused / its update's forward compiled), and ``ratios.<name>`
 it with the recipe as CleanRL writes it (fp32, default Adam, eager), like for like, and
 with byot's defaults. ``--bf16`` is ``--variants bf16``.
 
+``--interleave K`` adds K pairs of the two sides of the headline ratio, run alternately
+(the 1-game CleanRL loop with our network, and byot's 1-game Atari iteration; pair k runs
+the loop first when k is even, byot first when k is odd, so a machine that drifts over the
+run biases neither side): ``interleaved`` holds every pair, and ``ratios.interleaved`` the
+median of the pairs' ratios (iteration and fine-tuning phase over the loop). On a machine
+whose speed drifts by 10-35% within minutes, this ratio, not one of two cases run far
+apart, is the one to quote.
+
 ``ratios``: ``byot_vs_cleanrl`` (full iteration over the same-network CleanRL loop, per
 number of games), ``byot_vs_rllib``, ``rollout_vs_limit`` (byot's rollout steps/s over the
 env + inference limit), ``ray_layer_share`` (spawn, shipping and waiting as a share of an
@@ -463,7 +471,49 @@ def case_byot(p: dict) -> dict:
         return res
 
 
-CASES = {"env": case_env, "cleanrl": case_cleanrl, "rllib": case_rllib, "byot": case_byot}
+def case_teacher(p: dict) -> dict:
+    """byot_ray's ``Teacher`` actor class alone, on one Atari game: a spawn and
+    ``updates`` PPO updates and its final batch (``Teacher.finetune``), after a 1-update
+    warm-up, in this plain process (``in_ray`` false) or as a Ray actor of 1 CPU with the
+    same torch threads, as the planner places a lone teacher. Beside the CleanRL loop it
+    tells where the iteration's time goes: the fine-tuning code, the actor's process, or the
+    rest of the run."""
+    import torch
+
+    from byot_ray.config import load_config, to_dict
+    from byot_ray.runtime.common import ModelShape, make_model, state_dict_cpu
+    from byot_ray.runtime.teacher import Teacher
+
+    cfg = load_config(ROOT / "configs/atari40.yaml", [f"games=[{p['game']}]", *p["overrides"]])
+    shape = ModelShape.for_games(cfg, [p["game"]])
+    torch.manual_seed(0)
+    weights = state_dict_cpu(make_model(cfg, shape))
+    args = (p["game"], 0, to_dict(cfg), shape, 0, p["threads"], p["device"])
+    if p["in_ray"]:
+        import ray
+
+        if not ray.is_initialized():  # --tiny's kept interpreter has one already
+            ray.init(num_cpus=cores(), include_dashboard=False, log_to_driver=False,
+                     runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
+        actor = ray.remote(Teacher).options(num_cpus=1).remote(*args)
+        finetune = lambda n: ray.get(actor.finetune.options(num_returns=2).remote(weights, n)[0])  # noqa: E731
+    else:
+        teacher = Teacher(*args)
+        finetune = lambda n: teacher.finetune(weights, n)[0]  # noqa: E731
+    finetune(1)
+    t = time.perf_counter()
+    m = finetune(p["updates"])
+    wall = time.perf_counter() - t
+    if p["in_ray"]:
+        ray.kill(actor)
+    steps = p["updates"] * cfg.envs.num_envs * cfg.ppo.horizon
+    return {"env_steps_per_s": steps / wall, "in_ray": p["in_ray"], "threads": p["threads"],
+            "split_s": {"env": m["rollout_s"] - m["inference_s"], "inference": m["inference_s"],
+                        "learning": m["update_s"] + m["relabel_s"], "rest": wall - m["rollout_s"] - m["update_s"] - m["relabel_s"]},
+            "peak_rss_mb": peak_rss_mb()}
+
+
+CASES = {"env": case_env, "cleanrl": case_cleanrl, "rllib": case_rllib, "byot": case_byot, "teacher": case_teacher}
 
 
 def _start_child(case: str, params: dict) -> subprocess.Popen:
@@ -649,8 +699,49 @@ def _measure(args, run_case: Children) -> dict:
                 res["byot"].setdefault(f"minatar_{name}", {})[str(n)] = run_case("byot", dict(
                     config="configs/minatar5.yaml", games=list(MINATAR_GAMES[:n]), iterations=iters,
                     overrides=size["minatar_overrides"] + eval_off + dev + variant_overrides(v)))
+    if args.interleave:
+        res["interleaved"] = []
+        for k in range(args.interleave):
+            pair = {}
+            for side in interleave_order(k, args.interleave_teacher):
+                say(f"interleaved pair {k + 1}/{args.interleave}: {side}")
+                if side.startswith("teacher"):
+                    pair[side] = run_case("teacher", dict(
+                        base, threads=n_cores, updates=size["cleanrl_updates"], in_ray=side == "teacher_in_ray",
+                        overrides=[o for o in size["atari_overrides"] if not o.startswith("finetune.updates=")]))
+                elif side == "cleanrl":
+                    pair["cleanrl"] = run_case("cleanrl", dict(base, net="ours", threads=n_cores,
+                                                                updates=size["cleanrl_updates"]))
+                else:
+                    pair["byot"] = run_case("byot", dict(
+                        config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=size["byot_iterations"],
+                        overrides=size["atari_overrides"] + ["eval.every_iterations=1000"] +
+                        ([] if device == "cpu" else ["runtime.teacher_gpus=-1"])))
+            pair["order"] = interleave_order(k, args.interleave_teacher)
+            res["interleaved"].append(pair)
     res["ratios"] = ratios(res)
     return res
+
+
+def interleave_order(k: int, teacher: bool = False) -> list[str]:
+    """Pair k's sides in the order they run, reversed every other pair (ABBA ABBA ...), so
+    a linear drift cancels; ``teacher``: the Teacher class alone, plain and in Ray, too."""
+    sides = ["cleanrl", "teacher_plain", "teacher_in_ray", "byot"] if teacher else ["cleanrl", "byot"]
+    return sides if k % 2 == 0 else sides[::-1]
+
+
+def interleaved_ratios(pairs: list[dict]) -> dict:
+    """Per pair byot's iteration and fine-tuning steps/s over the CleanRL loop's, and their
+    medians: the headline ratio with both sides measured minutes apart."""
+    it = [p["byot"]["iteration_env_steps_per_s"] / p["cleanrl"]["env_steps_per_s"] for p in pairs]
+    ft = [p["byot"]["finetune_env_steps_per_s"] / p["cleanrl"]["env_steps_per_s"] for p in pairs]
+    out = {"byot_vs_cleanrl": statistics.median(it), "byot_finetune_vs_cleanrl": statistics.median(ft),
+           "per_pair_byot_vs_cleanrl": it, "per_pair_byot_finetune_vs_cleanrl": ft, "pairs": len(pairs)}
+    for side in ("teacher_plain", "teacher_in_ray"):
+        if all(side in p for p in pairs):
+            r = [p[side]["env_steps_per_s"] / p["cleanrl"]["env_steps_per_s"] for p in pairs]
+            out[f"{side}_vs_cleanrl"], out[f"per_pair_{side}_vs_cleanrl"] = statistics.median(r), r
+    return out
 
 
 VARIANT_PARTS = {"bf16": ("precision", "bf16"), "fused": ("fused_adam", True), "compile": ("compile", True)}
@@ -726,6 +817,8 @@ def ratios(res: dict) -> dict:
         mm, mv = res["byot"].get("minatar", {}), res["byot"].get(f"minatar_{name}", {})
         out[name]["minatar_byot_vs_byot_fp32"] = {
             n: mv[n]["iteration_env_steps_per_s"] / mm[n]["iteration_env_steps_per_s"] for n in mv if n in mm}
+    if res.get("interleaved"):
+        out["interleaved"] = interleaved_ratios(res["interleaved"])
     if "1" in byot:
         out["ray_layer_share"] = byot["1"]["ray_layer_share"]
         out["ray_layer_share_at_nf100"] = byot["1"]["ray_layer_share_at_nf100"]
@@ -798,7 +891,8 @@ def plot(res: dict, path: Path) -> None:
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="benchmarks/throughput.py", description=__doc__.split("\n\n")[0])
-    p.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
+    p.add_argument("--parts", nargs="*", default=list(PARTS), choices=PARTS,
+                   help="(none: only --interleave)")
     p.add_argument("--device", default="cpu", help="torch device of learners and inference (cpu, cuda)")
     p.add_argument("--game", default="Breakout")
     p.add_argument("--num-envs", type=int, default=8)
@@ -824,6 +918,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--cleanrl-updates", type=int, default=None,
                    help="updates timed per CleanRL loop (default: --repeats); more where byot's "
                         "iterations are long (--atari-updates 100) and --repeats is small")
+    p.add_argument("--interleave", type=int, default=0, metavar="K",
+                   help="K pairs of the 1-game CleanRL loop and byot's 1-game Atari iteration, run "
+                        "alternately (ABBA): ratios.interleaved, robust to a machine that drifts")
+    p.add_argument("--interleave-teacher", action="store_true",
+                   help="each pair also times byot_ray's Teacher class alone (--cleanrl-updates "
+                        "updates), in a plain process and as a Ray actor: which layer costs what")
     p.add_argument("--tiny", action="store_true", help="every path at a check-it-runs size")
     p.add_argument("--out", default=str(RESULTS))
     p.add_argument("--plot", default=str(PLOT))

@@ -162,8 +162,13 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
     bench = _script("throughput")
     out, plot = tmp_path / "throughput.json", tmp_path / "throughput.png"
     res = bench.main(["--tiny", "--quiet", "--atari-games", "1", "2", "--byot-atari-games", "1", "--minatar-games", "1",
-                      "--num-envs-sweep", "--no-eval-on", "--out", str(out), "--plot", str(plot)])
+                      "--num-envs-sweep", "--no-eval-on", "--interleave", "1", "--interleave-teacher", "--out", str(out),
+                      "--plot", str(plot)])
     assert json.loads(out.read_text())["ratios"] == res["ratios"]
+    pair = res["interleaved"][0]
+    assert res["ratios"]["interleaved"]["pairs"] == 1 and pair["order"] == ["cleanrl", "teacher_plain", "teacher_in_ray", "byot"]
+    assert pair["teacher_in_ray"]["in_ray"] and not pair["teacher_plain"]["in_ray"]
+    assert "teacher_in_ray_vs_cleanrl" in res["ratios"]["interleaved"]
     assert plot.stat().st_size > 10_000
     assert res["cleanrl"]["ours"]["parameters"] == 4_874_931 == res["rllib"]["ours"]["parameters"]
     assert res["cleanrl"]["cleanrl"]["parameters"] == 1_693_875  # CleanRL's own Atari network
@@ -183,6 +188,26 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
     # the recipe under one, and their ratios from known numbers are the next test's
     assert "bf16" not in res["ratios"]
     assert res["command"].startswith("python benchmarks/throughput.py --tiny") and res["machine"]
+
+
+def test_throughput_interleaved_pairs_known_answer():
+    """--interleave: pairs alternate ABBA, and the ratio is the median of the pairs' ratios
+    (numbers known in advance)."""
+    bench = _script("throughput")
+    assert [bench.interleave_order(k) for k in range(3)] == [["cleanrl", "byot"], ["byot", "cleanrl"],
+                                                              ["cleanrl", "byot"]]
+    pairs = [{"cleanrl": {"env_steps_per_s": c}, "byot": {"iteration_env_steps_per_s": i, "finetune_env_steps_per_s": f}}
+             for c, i, f in ((200.0, 180.0, 190.0), (100.0, 95.0, 110.0), (250.0, 200.0, 250.0))]
+    got = bench.ratios({"interleaved": pairs})["interleaved"]
+    assert got == {"byot_vs_cleanrl": 0.9, "byot_finetune_vs_cleanrl": 1.0, "pairs": 3,
+                   "per_pair_byot_vs_cleanrl": [0.9, 0.95, 0.8], "per_pair_byot_finetune_vs_cleanrl": [0.95, 1.1, 1.0]}
+    assert bench.interleave_order(1, teacher=True) == ["byot", "teacher_in_ray", "teacher_plain", "cleanrl"]
+    for p, t in zip(pairs, (150.0, 120.0, 200.0)):
+        p["teacher_plain"] = p["teacher_in_ray"] = {"env_steps_per_s": t}
+    got = bench.interleaved_ratios(pairs)
+    assert got["teacher_plain_vs_cleanrl"] == got["teacher_in_ray_vs_cleanrl"] == 0.8
+    assert got["per_pair_teacher_in_ray_vs_cleanrl"] == [0.75, 1.2, 0.8]
+    assert bench.parse_args(["--interleave", "4"]).interleave == 4 and bench.parse_args([]).interleave == 0
 
 
 def test_throughput_variants_and_their_ratios_known_answer():
