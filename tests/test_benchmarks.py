@@ -80,21 +80,27 @@ def test_experts_benchmark_trains_through_algo_ppo_experts(tiny_experts, tmp_pat
         {g: {k: v for k, v in r.items() if k != "train_s"} for g, r in json.loads(json.dumps(out)).items()}
 
 
-def test_offline_benchmark_distils_the_experts_caches_units_and_reevaluates(tiny_experts, tmp_path, one_ray):
-    """benchmarks/offline_minatar.py on those experts: a dataset, one student, the recovery
-    equal to its definition on the logged scores; a re-run trains nothing; --reevaluate
-    plays exactly the asked number of games for the student and each expert."""
-    bench = _script("offline_minatar")
+def _offline_argv(tiny_experts, tmp_path, eval_episodes: int, *extra) -> list[str]:
+    """benchmarks/offline_minatar.py's arguments on the tiny experts, a tiny config and a
+    work folder in tmp_path."""
     _tmp, _ref, experts = tiny_experts
     experts_dir = Path(experts["breakout"]["checkpoint"]).parents[1]
     config = tmp_path / "tiny.yaml"
     # whole games long enough that an expert scores (space_invaders), and one that may not (breakout)
     config.write_text(f"base: {ROOT / 'configs/smoke.yaml'}\ngames: [breakout, space_invaders]\n"
-                      "envs: {minatar: {max_episode_steps: 300}}\neval: {episodes: 8}\n")
+                      f"envs: {{minatar: {{max_episode_steps: 300}}}}\neval: {{episodes: {eval_episodes}}}\n")
     sqlite_store(tmp_path / "w" / "mlflow.db")
-    argv = ["--config", str(config), "--experts-dir", str(experts_dir), "--sizes", "256", "--seeds", "0",
-            "--budget", "512", "--eval-every", "1", "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o.json"),
-            "--plot", str(tmp_path / "o.png"), "runtime.num_cpus=2", "mlflow.report=false"]
+    return ["--config", str(config), "--experts-dir", str(experts_dir), "--seeds", "0", "--eval-every", "1",
+            "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o.json"), "--plot", str(tmp_path / "o.png"),
+            *extra, "runtime.num_cpus=2", "mlflow.report=false"]
+
+
+def test_offline_benchmark_distils_the_experts_caches_units_and_reevaluates(tiny_experts, tmp_path, one_ray):
+    """benchmarks/offline_minatar.py on those experts: a dataset, one student, the recovery
+    equal to its definition on the logged scores; a re-run trains nothing; --reevaluate
+    plays exactly the asked number of games for the student and each expert."""
+    bench = _script("offline_minatar")
+    argv = _offline_argv(tiny_experts, tmp_path, 8, "--sizes", "256", "--budget", "512")
     first = bench.main(argv)
     unit = json.loads((tmp_path / "w/units.json").read_text())["n256-seed0"]["result"]
     assert first["by_size"]["256"]["seeds"] == [0] and first["student_budget_transitions_per_game"] == 512
@@ -260,15 +266,7 @@ def test_offline_benchmark_student_driven_distils_from_the_live_experts(tiny_exp
     unit's "size" is its budget (every transition fresh), its recovery the definition on the
     experts' scores the run logged, and --reevaluate finds the run by its name."""
     bench = _script("offline_minatar")
-    _tmp, _ref, experts = tiny_experts
-    experts_dir = Path(experts["breakout"]["checkpoint"]).parents[1]
-    config = tmp_path / "tiny.yaml"
-    config.write_text(f"base: {ROOT / 'configs/smoke.yaml'}\ngames: [breakout, space_invaders]\n"
-                      "envs: {minatar: {max_episode_steps: 300}}\neval: {episodes: 4}\n")
-    sqlite_store(tmp_path / "w" / "mlflow.db")
-    argv = ["--config", str(config), "--experts-dir", str(experts_dir), "--student-driven", "0.5", "--seeds", "0",
-            "--budget", "256", "--eval-every", "1", "--work", str(tmp_path / "w"), "--out", str(tmp_path / "o.json"),
-            "--plot", str(tmp_path / "o.png"), "--reevaluate", "4", "runtime.num_cpus=2", "mlflow.report=false"]
+    argv = _offline_argv(tiny_experts, tmp_path, 4, "--student-driven", "0.5", "--budget", "256", "--reevaluate", "4")
     got = bench.main(argv)
     assert not (tmp_path / "w" / "datasets").exists()
     unit = json.loads((tmp_path / "w/units.json").read_text())["live-sd0.5-seed0"]["result"]
