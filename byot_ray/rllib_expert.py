@@ -19,6 +19,7 @@ import argparse
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -148,6 +149,10 @@ def _check_resources(config: PPOConfig) -> None:
 
     need = sum(b.get("CPU", 0.0) for b in PPO.default_resource_request(config).bundles)
     have = ray.available_resources().get("CPU", 0.0)
+    deadline = time.monotonic() + 10.0  # CPUs a job just gave back take a moment to show
+    while have < need <= ray.cluster_resources().get("CPU", 0.0) and time.monotonic() < deadline:
+        time.sleep(0.1)
+        have = ray.available_resources().get("CPU", 0.0)
     if have < need:
         raise PlacementError(f"RLlib PPO needs {need:g} CPUs (main process, env runners, learners), "
                              f"Ray has {have:g} available (runtime.num_cpus or the cluster's)")

@@ -79,6 +79,7 @@ def open_run_dir(cfg: Config, base: str) -> tuple[Path, bool]:
     return run_dir, False
 
 
+RELEASE_WAIT_S = 10.0  # how long release() waits for Ray to free the placement group
 # keys a resumed run may change: where and how it runs, how long, not what it learns
 RESUMABLE_CHANGES = ("checkpoint.", "runtime.", "env_steps_per_game", "max_iterations", "eval.overlap",
                      "offline_pd.prefetch", "mlflow.tracking_uri")  # a moved store is checked to hold the run (require_run)
@@ -242,13 +243,18 @@ class RunSession:
         """Give back what the run holds on a Ray it joined (a notebook's, a test's, a
         cluster's), so that the next run there can place its own: its actors and its
         placement group (named ``byot_ray``: a second one by that name is refused)."""
-        from ray.util.placement_group import remove_placement_group
+        from ray.util.placement_group import placement_group_table, remove_placement_group
 
         if self.actors is not None:
             self.actors.kill()
             self.actors = None
         if self.pg is not None:
             remove_placement_group(self.pg)
+            # Ray removes it asynchronously: wait (briefly) until its CPUs are free again, or
+            # a job started right after this one finds none available
+            deadline = time.monotonic() + RELEASE_WAIT_S
+            while placement_group_table(self.pg).get("state") != "REMOVED" and time.monotonic() < deadline:
+                time.sleep(0.05)
             self.pg = None
 
     @staticmethod
