@@ -150,7 +150,8 @@ def _check_resources(config: PPOConfig) -> None:
     need = sum(b.get("CPU", 0.0) for b in PPO.default_resource_request(config).bundles)
     have = ray.available_resources().get("CPU", 0.0)
     deadline = time.monotonic() + 10.0  # CPUs a job just gave back take a moment to show
-    while have < need <= ray.cluster_resources().get("CPU", 0.0) and time.monotonic() < deadline:
+    total = ray.cluster_resources().get("CPU", 0.0) if ray.is_initialized() else 0.0
+    while have < need <= total and time.monotonic() < deadline:
         time.sleep(0.1)
         have = ray.available_resources().get("CPU", 0.0)
     if have < need:
