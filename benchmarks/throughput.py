@@ -702,8 +702,9 @@ def _measure(args, run_case: Children) -> dict:
     if args.interleave:
         res["interleaved"] = []
         for k in range(args.interleave):
-            pair = {}
-            for side in interleave_order(k, args.interleave_teacher):
+            order = interleave_order(k, args.interleave_teacher)
+            pair = {"order": order}
+            for side in order:
                 say(f"interleaved pair {k + 1}/{args.interleave}: {side}")
                 if side.startswith("teacher"):
                     pair[side] = run_case("teacher", dict(
@@ -717,7 +718,6 @@ def _measure(args, run_case: Children) -> dict:
                         config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=size["byot_iterations"],
                         overrides=size["atari_overrides"] + ["eval.every_iterations=1000"] +
                         ([] if device == "cpu" else ["runtime.teacher_gpus=-1"])))
-            pair["order"] = interleave_order(k, args.interleave_teacher)
             res["interleaved"].append(pair)
     res["ratios"] = ratios(res)
     return res
