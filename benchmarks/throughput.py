@@ -618,6 +618,19 @@ def _measure(args, run_case: Children) -> dict:
     say = (lambda *a: None) if args.quiet else (
         lambda *a: print(f"[throughput {time.time() - t0:6.0f}s]", *a, flush=True))
     base = {"game": game, "device": device, "num_envs": size["num_envs"], "horizon": size["horizon"]}
+    eval_off = ["eval.every_iterations=1000"]
+    dev = [] if device == "cpu" else ["runtime.teacher_gpus=-1"]
+
+    def cleanrl_ours(**extra) -> dict:
+        """The headline ratio's denominator: the CleanRL loop with our network on every core."""
+        return run_case("cleanrl", dict(base, net="ours", threads=n_cores, updates=size["cleanrl_updates"], **extra))
+
+    def byot_atari(n_games: int, extra: list[str]) -> dict:
+        """byot_ray's iteration on the first n Atari games, evaluation off unless ``extra`` sets it."""
+        return run_case("byot", dict(config="configs/atari40.yaml", games=list(ATARI_GAMES[:n_games]),
+                                     iterations=size["byot_iterations"],
+                                     overrides=size["atari_overrides"] + eval_off + dev + extra))
+
     if "limit" in args.parts:
         say("limit: env, env + inference")
         res["limit"] = {
@@ -634,8 +647,7 @@ def _measure(args, run_case: Children) -> dict:
                                                             updates=size["cleanrl_updates"]))
         for name, v in variants(args).items():
             say(f"cleanrl: ours network, {name}")
-            res["cleanrl"][f"ours_{name}"] = run_case("cleanrl", dict(
-                base, net="ours", threads=n_cores, updates=size["cleanrl_updates"], **v))
+            res["cleanrl"][f"ours_{name}"] = cleanrl_ours(**v)
         res["cleanrl"]["side_by_side"] = {}
         for n in args.atari_games:
             if n == 1:
@@ -661,23 +673,15 @@ def _measure(args, run_case: Children) -> dict:
     if "byot" in args.parts:
         res["byot"] = {"atari": {}, "minatar": {}, "atari_eval_on": {}, "atari_num_envs": {}}
         iters = size["byot_iterations"]
-        eval_off = ["eval.every_iterations=1000"]
-        dev = [] if device == "cpu" else ["runtime.teacher_gpus=-1"]
         for n in args.byot_atari_games or args.atari_games:
             say(f"byot: {n} Atari game(s)")
-            res["byot"]["atari"][str(n)] = run_case("byot", dict(
-                config="configs/atari40.yaml", games=list(ATARI_GAMES[:n]), iterations=iters,
-                overrides=size["atari_overrides"] + eval_off + dev))
+            res["byot"]["atari"][str(n)] = byot_atari(n, [])
         for name, v in variants(args).items():
             say(f"byot: 1 Atari game, {name}")
-            res["byot"][f"atari_{name}"] = {"1": run_case("byot", dict(
-                config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
-                overrides=size["atari_overrides"] + eval_off + dev + variant_overrides(v)))}
+            res["byot"][f"atari_{name}"] = {"1": byot_atari(1, variant_overrides(v))}
         if args.one_thread_baseline:  # the plan before teachers' threads followed the phase
             say("byot: 1 Atari game, runtime.torch_threads=1")
-            res["byot"]["atari_one_thread"] = {"1": run_case("byot", dict(
-                config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=iters,
-                overrides=size["atari_overrides"] + eval_off + dev + ["runtime.torch_threads=1"]))}
+            res["byot"]["atari_one_thread"] = {"1": byot_atari(1, ["runtime.torch_threads=1"])}
         if args.eval_on:
             say("byot: 1 Atari game, evaluation on")
             res["byot"]["atari_eval_on"]["1"] = run_case("byot", dict(
@@ -711,13 +715,9 @@ def _measure(args, run_case: Children) -> dict:
                         base, threads=n_cores, updates=size["cleanrl_updates"], in_ray=side == "teacher_in_ray",
                         overrides=[o for o in size["atari_overrides"] if not o.startswith("finetune.updates=")]))
                 elif side == "cleanrl":
-                    pair["cleanrl"] = run_case("cleanrl", dict(base, net="ours", threads=n_cores,
-                                                                updates=size["cleanrl_updates"]))
+                    pair["cleanrl"] = cleanrl_ours()
                 else:
-                    pair["byot"] = run_case("byot", dict(
-                        config="configs/atari40.yaml", games=[ATARI_GAMES[0]], iterations=size["byot_iterations"],
-                        overrides=size["atari_overrides"] + ["eval.every_iterations=1000"] +
-                        ([] if device == "cpu" else ["runtime.teacher_gpus=-1"])))
+                    pair["byot"] = byot_atari(1, [])
             res["interleaved"].append(pair)
     res["ratios"] = ratios(res)
     return res
