@@ -10,6 +10,8 @@ experts' scores one student recovers, against the dataset size.
                                        # ... citing (and plotting) S.json's recovery against dataset size
     python benchmarks/offline_minatar.py --student-driven 0.5 --seeds 0 --reevaluate 512
                                        # no dataset: live experts, half the envs played by the student
+    python benchmarks/offline_minatar.py --budget-study P1.json P2.json ... --out B.json --plot B.png
+                                       # pooled results against the transitions distilled, per recipe
 
 1. **Experts**: the single-game PPO experts of the learning benchmark
    (``benchmarks/learning_minatar.py --methods ppo_experts``: 983,040 steps per game), found
@@ -70,6 +72,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--pool-size", default="100000", help="the by_size entry --pool reads")
     p.add_argument("--size-study", metavar="JSON", help="with --pool: a --out file over several sizes whose "
                    "recovery against dataset size the pooled result cites (its re-evaluated means per size) and --plot draws")
+    p.add_argument("--budget-study", nargs="+", metavar="JSON", help="only collect these --pool results "
+                   "(any recipes and budgets) into --out and plot their recovery against the transitions "
+                   "each student distilled per game")
     p.add_argument("--student-driven", type=float, metavar="SHARE",
                    help="no dataset: distil from the live experts with offline_pd.student_driven=SHARE")
     p.add_argument("overrides", nargs="*", help="config overrides for the students (key=value)")
@@ -354,6 +359,71 @@ def size_study(d: dict, path: Path) -> dict:
             "expert_budget_per_game": d["expert_budget_per_game"], "by_size": sizes}
 
 
+def recipe_name(student_driven) -> str:
+    return f"student_driven={student_driven:g}" if student_driven else "dataset"
+
+
+def budget_study(paths: list[Path], command: str) -> dict:
+    """Pooled results (``--pool`` outputs) ordered by recipe and by the transitions each
+    student distilled per game: does more distillation close the gap, and in which recipe."""
+    recipes: dict[str, list] = {}
+    for path in paths:
+        d = json.loads(Path(path).read_text())
+        if "per_experts_seed" not in d:
+            raise SystemExit(f"--budget-study: {path} is not a --pool result (no per_experts_seed)")
+        budget = d.get("student_budget_transitions_per_game")
+        if not budget:
+            raise SystemExit(f"--budget-study: {path} does not say how many transitions its students "
+                             "distilled (student_budget_transitions_per_game)")
+        recipes.setdefault(recipe_name(d.get("student_driven")), []).append({
+            "file": os.path.relpath(Path(path).resolve(), ROOT), "transitions_per_game": budget,
+            "dataset_transitions_per_game": d["dataset_transitions_per_game"],
+            "mean_recovery": d["mean_recovery"], "per_game_recovery": d["per_game_recovery"],
+            "games_over_100pct": d["games_over_100pct"], "seeds": d["seeds"],
+            "episodes_per_game": d["episodes_per_game"], "expert_budget_per_game": d["expert_budget_per_game"]})
+    for name, rows in recipes.items():
+        rows.sort(key=lambda r: r["transitions_per_game"])
+        budgets = [r["transitions_per_game"] for r in rows]
+        if len(set(budgets)) < len(budgets):
+            raise SystemExit(f"--budget-study: two files of recipe {name} at the same budget ({budgets})")
+    experts = {r["file"]: r["expert_budget_per_game"] for rows in recipes.values() for r in rows}
+    if len(set(experts.values())) > 1:  # one study, one set of experts
+        raise SystemExit(f"--budget-study: the files' experts were trained for different budgets ({experts})")
+    return {"recipes": recipes, "expert_budget_per_game": next(iter(experts.values())), "command": command}
+
+
+def plot_budget_study(study: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for (name, rows), color in zip(sorted(study["recipes"].items()), ("tab:blue", "tab:red", "tab:green")):
+        x = [r["transitions_per_game"] for r in rows]
+        ax.plot(x, [100 * r["mean_recovery"] for r in rows], color=color, lw=2.5, marker="s",
+                label=f"{name}: mean")
+        for g in sorted(rows[0]["per_game_recovery"]):
+            ax.plot(x, [100 * (r["per_game_recovery"][g] or float("nan")) for r in rows], color=color,
+                    alpha=0.35, lw=1, marker=".")
+            ax.annotate(g, (x[-1], 100 * (rows[-1]["per_game_recovery"][g] or float("nan"))), fontsize=7,
+                        color=color, alpha=0.7, xytext=(3, 0), textcoords="offset points")
+    ax.axhline(95, color="grey", ls="--", lw=1)
+    ax.axhline(100, color="grey", ls=":", lw=1)
+    ax.set_xscale("log", base=2)
+    ticks = sorted({r["transitions_per_game"] for rows in study["recipes"].values() for r in rows})
+    ax.set_xticks(ticks, [f"{t:,}" for t in ticks], fontsize=8)
+    ax.minorticks_off()
+    ax.set_xlabel("transitions distilled per game per student")
+    ax.set_ylabel("recovery, pooled over experts' seeds (%)")
+    ax.set_title("Offline PD on MinAtar-5: recovery against distillation, per recipe\n"
+                 "(thin lines: the games; re-evaluated students and experts)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot(summary: dict, path: Path) -> None:
     import matplotlib
 
@@ -391,6 +461,16 @@ def plot(summary: dict, path: Path) -> None:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if args.budget_study:
+        command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+        study = budget_study([Path(p) for p in args.budget_study], command.strip())
+        Path(args.out).write_text(json.dumps(study, indent=1) + "\n")
+        plot_budget_study(study, Path(args.plot))
+        for name, rows in study["recipes"].items():
+            print(f"[offline_minatar] {name}: " + ", ".join(
+                f"{r['transitions_per_game']:,} -> {_pct(r['mean_recovery'])} ({r['games_over_100pct']}/5 >= 100%)"
+                for r in rows))
+        return study
     if args.pool:
         command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
         pooled = pool([Path(p) for p in args.pool], args.pool_size, command.strip())

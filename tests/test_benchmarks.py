@@ -332,6 +332,50 @@ def test_offline_benchmark_pools_experts_seeds_known_answer(tmp_path):
                     "--out", str(tmp_path / "p3.json")])
 
 
+def test_offline_benchmark_budget_study_orders_pooled_results_by_recipe_known_answer(tmp_path):
+    """--budget-study: pooled results (made here by --pool) grouped by recipe and sorted by the
+    transitions each student distilled; a file that is not a pooled result, two files of one
+    recipe at one budget and experts of different budgets are refused naming the files."""
+    bench = _script("offline_minatar")
+
+    def pooled(name, read, driven, breakout, expert_budget=1_000_000):
+        files = []
+        for seed, r in enumerate((breakout, 1.0)):
+            f = tmp_path / f"{name}-seed{seed}.json"
+            f.write_text(json.dumps({
+                "experts": f"/c/runs/ppo_experts-seed{seed}/1/experts", "expert_budget_per_game": expert_budget,
+                "student_budget_transitions_per_game": read, "machine": "m", "student_driven": driven,
+                "by_size": {"100": {"dataset_transitions_per_game": read if driven else 128, "reevaluated": {
+                    "seeds": [0], "episodes": 512, "mean_recovery": r, "per_game_recovery": {"breakout": r}}}}}))
+            files.append(str(f))
+        out = tmp_path / f"{name}.json"
+        bench.main(["--pool", *files, "--pool-size", "100", "--out", str(out)])
+        return str(out)
+
+    ds2x, ds1x = pooled("ds2x", 2048, None, 0.75), pooled("ds1x", 1024, None, 0.5)
+    sd1x = pooled("sd1x", 1024, 0.5, 1.25)
+    got = bench.main(["--budget-study", ds2x, ds1x, sd1x, "--out", str(tmp_path / "b.json"),
+                      "--plot", str(tmp_path / "b.png")])
+    assert got == json.loads((tmp_path / "b.json").read_text()) and (tmp_path / "b.png").stat().st_size > 10_000
+    assert sorted(got["recipes"]) == ["dataset", "student_driven=0.5"] and got["expert_budget_per_game"] == 1_000_000
+    ds = got["recipes"]["dataset"]
+    assert [r["transitions_per_game"] for r in ds] == [1024, 2048]
+    assert [r["mean_recovery"] for r in ds] == [0.75, 0.875] and [r["games_over_100pct"] for r in ds] == [0, 0]
+    assert [r["dataset_transitions_per_game"] for r in ds] == [128, 128]
+    sd = got["recipes"]["student_driven=0.5"]
+    assert len(sd) == 1 and sd[0]["per_game_recovery"] == {"breakout": 1.125} and sd[0]["games_over_100pct"] == 1
+    assert sd[0]["dataset_transitions_per_game"] == 1024 and sd[0]["seeds"] == {"experts": [0, 1], "students": [0]}
+    with pytest.raises(SystemExit, match=r"ds1x-seed0\.json is not a --pool result"):
+        bench.main(["--budget-study", ds1x, str(tmp_path / "ds1x-seed0.json"), "--out", str(tmp_path / "q.json")])
+    again = pooled("again", 1024, None, 0.25)
+    with pytest.raises(SystemExit, match=r"two files of recipe dataset at the same budget \(\[1024, 1024"):
+        bench.main(["--budget-study", ds1x, again, "--out", str(tmp_path / "q.json")])
+    other = pooled("other", 4096, None, 0.25, expert_budget=500_000)
+    with pytest.raises(SystemExit, match=r"experts were trained for different budgets .*other\.json': 500000"):
+        bench.main(["--budget-study", ds1x, other, "--out", str(tmp_path / "q.json")])
+    assert not (tmp_path / "q.json").exists()
+
+
 def test_greedy_gap_refuses_to_overwrite_units_played_for_other_episodes(tmp_path):
     """--out already holds units played for another --episodes (or is unreadable): refused
     before playing anything, and the file is unchanged."""
