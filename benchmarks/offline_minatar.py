@@ -288,6 +288,32 @@ def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
     }
 
 
+def _sem(triple: list[float], episodes: int) -> float:
+    """The standard error of a [mean, ci_low, ci_high] triple: its interval is Student-t 95%
+    over ``episodes`` games (``byot_ray.evaluation.score_summary``)."""
+    from scipy import stats
+
+    return (triple[2] - triple[1]) / 2 / float(stats.t.ppf(0.975, episodes - 1))
+
+
+def student_vs_expert_z(per_seed: list[dict], episodes: int) -> dict:
+    """Per game, (students' mean score - expert's score) / the standard error of that
+    difference, from the re-evaluation's per-student-seed intervals (the students' seeds
+    averaged; student and expert taken as independent samples, which is conservative).
+    |z| < 1.96: the students and their expert are not told apart at 95%."""
+    out = {}
+    for g in per_seed[0]:
+        students = [seed[g]["student"] for seed in per_seed]
+        expert = per_seed[0][g]["expert"]
+        mean = sum(t[0] for t in students) / len(students)
+        var = sum(_sem(t, episodes) ** 2 for t in students) / len(students) ** 2 + _sem(expert, episodes) ** 2
+        if var > 0:
+            out[g] = (mean - expert[0]) / math.sqrt(var)
+        else:  # every game scored the same: equal, or a difference no interval measures
+            out[g] = 0.0 if mean == expert[0] else None
+    return out
+
+
 def pool(paths: list[Path], size: str, command: str) -> dict:
     """One recovery over experts of several seeds: each ``--out`` file holds one experts'
     seed with its students re-evaluated at ``size``; a game's pooled recovery is the mean over
@@ -307,10 +333,15 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
                       "experts_seed": int(seed.group(1)) if seed else None, "student_seeds": again["seeds"],
                       "episodes": again["episodes"], "mean_recovery": again["mean_recovery"],
                       "per_game_recovery": again["per_game_recovery"],
+                      "per_game_z": student_vs_expert_z(again["per_seed"], again["episodes"])
+                      if again.get("per_seed") else None,
                       "expert_budget_per_game": d["expert_budget_per_game"],
                       "dataset_transitions_per_game": entry["dataset_transitions_per_game"],
                       "student_budget_transitions_per_game": d.get("student_budget_transitions_per_game"),
                       "student_driven": d.get("student_driven"), "machine": d.get("machine")})
+    seeds = [p["experts_seed"] for p in parts]
+    if len(set(seeds)) < len(seeds):  # each expert counts once
+        raise SystemExit(f"--pool: the files share experts' seeds ({dict(zip([p['file'] for p in parts], seeds))})")
     read = {p["file"]: p["student_budget_transitions_per_game"] for p in parts}
     if len(set(read.values())) > 1:  # one recovery is one recipe: students that read as much
         raise SystemExit(f"--pool: the files' students read different budgets per game ({read})")
@@ -325,6 +356,11 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
     targets = {"mean_recovery": 0.95, "games_at_100pct": 3}
     over_100 = sum(1 for v in defined if v >= 1.0)
     mean = _mean(defined)
+    zs = [p["per_game_z"] for p in parts]
+    noise = None if any(z is None for z in zs) else {  # which games are told apart from their experts
+        "below_expert": sorted(g for g in games if any(z[g] is not None and z[g] <= -1.96 for z in zs)),
+        "above_expert": sorted(g for g in games if any(z[g] is not None and z[g] >= 1.96 for z in zs)),
+        "within_noise": sorted(g for g in games if all(z[g] is not None and abs(z[g]) < 1.96 for z in zs))}
     return {
         "mean_recovery": mean, "per_game_recovery": per_game,
         "games_over_95pct": sum(1 for v in defined if v >= 0.95), "games_over_100pct": over_100,
@@ -336,6 +372,7 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
         "episodes_per_game": parts[0]["episodes"], "targets": targets,
         "targets_met": {"mean_recovery": mean is not None and mean >= targets["mean_recovery"],
                         "games_at_100pct": over_100 >= targets["games_at_100pct"]},
+        "student_vs_expert_at_95pct": noise,
         "per_experts_seed": parts, "command": command,
         "machine": ", ".join(sorted({str(p["machine"]) for p in parts})),  # where the students ran
         "paper": {"mean_recovery_atari40": 0.861, "games_over_95pct_atari40": 15},
@@ -380,7 +417,8 @@ def budget_study(paths: list[Path], command: str) -> dict:
             "dataset_transitions_per_game": d["dataset_transitions_per_game"],
             "mean_recovery": d["mean_recovery"], "per_game_recovery": d["per_game_recovery"],
             "games_over_100pct": d["games_over_100pct"], "seeds": d["seeds"],
-            "episodes_per_game": d["episodes_per_game"], "expert_budget_per_game": d["expert_budget_per_game"]})
+            "episodes_per_game": d["episodes_per_game"], "expert_budget_per_game": d["expert_budget_per_game"],
+            "student_vs_expert_at_95pct": d.get("student_vs_expert_at_95pct")})
     for name, rows in recipes.items():
         rows.sort(key=lambda r: r["transitions_per_game"])
         budgets = [r["transitions_per_game"] for r in rows]
@@ -481,7 +519,9 @@ def main(argv=None) -> dict:
         Path(args.out).write_text(json.dumps(pooled, indent=1) + "\n")
         print(f"[offline_minatar] pooled over experts' seeds {pooled['seeds']['experts']}: mean recovery "
               f"{_pct(pooled['mean_recovery'])}, {pooled['games_over_100pct']}/5 games >= 100%, "
-              + ", ".join(f"{g} {_pct(v)}" for g, v in pooled["per_game_recovery"].items()))
+              + ", ".join(f"{g} {_pct(v)}" for g, v in pooled["per_game_recovery"].items())
+              + (f"; not told apart from their experts at 95%: {pooled['student_vs_expert_at_95pct']['within_noise']}"
+                 if pooled["student_vs_expert_at_95pct"] else ""))
         return pooled
     from byot_ray.config import load_config
     from byot_ray.envs import resolve_games

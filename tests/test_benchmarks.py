@@ -376,6 +376,47 @@ def test_offline_benchmark_budget_study_orders_pooled_results_by_recipe_known_an
     assert not (tmp_path / "q.json").exists()
 
 
+def test_offline_benchmark_tells_students_from_their_experts_known_answer(tmp_path):
+    """The pooled result says which games' students are told apart from their experts at 95%:
+    z = (students' mean - expert) / the standard error of the difference, from the
+    re-evaluation's Student-t intervals; one experts' seed pooled twice is refused."""
+    from scipy import stats
+
+    bench = _script("offline_minatar")
+    t = float(stats.t.ppf(0.975, 511))
+
+    def triple(mean, sem):
+        return [mean, mean - t * sem, mean + t * sem]
+
+    # two student seeds (20, sem 3) and (10, sem 4): mean 15, variance (9 + 16) / 4; expert 10, sem 0
+    two = [{"g": {"student": triple(20, 3), "expert": triple(10, 0)}},
+           {"g": {"student": triple(10, 4), "expert": triple(10, 0)}}]
+    assert bench.student_vs_expert_z(two, 512)["g"] == pytest.approx(2.0)
+    assert bench.student_vs_expert_z([{"g": {"student": triple(7, 0), "expert": triple(7, 0)}}], 512) == {"g": 0.0}
+
+    def result(seed, per_seed):
+        return {"experts": f"/c/runs/ppo_experts-seed{seed}/1/experts", "expert_budget_per_game": 1_000_000,
+                "student_budget_transitions_per_game": 1024, "machine": "m", "by_size": {"100": {
+                    "dataset_transitions_per_game": 128, "reevaluated": {
+                        "seeds": [0], "episodes": 512, "mean_recovery": 1.0, "per_seed": [per_seed],
+                        "per_game_recovery": {g: v["student"][0] / v["expert"][0] for g, v in per_seed.items()}}}}}
+    # z per game, seed 0: a -1.0, b +3.0, c 0 (sem 1 each side: 5 - 5 over sqrt 2); seed 1: a -2.5, b 0, c 0
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(result(0, {"a": {"student": triple(9, 3), "expert": triple(12, 0)},
+                                       "b": {"student": triple(13, 1), "expert": triple(10, 0)},
+                                       "c": {"student": triple(5, 1), "expert": triple(5, 1)}})))
+    b.write_text(json.dumps(result(1, {"a": {"student": triple(7, 2), "expert": triple(12, 0)},
+                                       "b": {"student": triple(10, 1), "expert": triple(10, 0)},
+                                       "c": {"student": triple(5, 1), "expert": triple(5, 1)}})))
+    got = bench.main(["--pool", str(a), str(b), "--pool-size", "100", "--out", str(tmp_path / "p.json")])
+    z = [p["per_game_z"] for p in got["per_experts_seed"]]
+    assert z[0] == pytest.approx({"a": -1.0, "b": 3.0, "c": 0.0}) and z[1] == pytest.approx({"a": -2.5, "b": 0.0, "c": 0.0})
+    assert got["student_vs_expert_at_95pct"] == {"below_expert": ["a"], "above_expert": ["b"], "within_noise": ["c"]}
+    with pytest.raises(SystemExit, match=r"share experts' seeds"):
+        bench.main(["--pool", str(a), str(a), "--pool-size", "100", "--out", str(tmp_path / "q.json")])
+    assert not (tmp_path / "q.json").exists()
+
+
 def test_greedy_gap_refuses_to_overwrite_units_played_for_other_episodes(tmp_path):
     """--out already holds units played for another --episodes (or is unreadable): refused
     before playing anything, and the file is unchanged."""
