@@ -499,8 +499,8 @@ def plot(summary: dict, path: Path) -> None:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     if args.budget_study:
-        command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
         study = budget_study([Path(p) for p in args.budget_study], command.strip())
         Path(args.out).write_text(json.dumps(study, indent=1) + "\n")
         plot_budget_study(study, Path(args.plot))
@@ -510,7 +510,6 @@ def main(argv=None) -> dict:
                 for r in rows))
         return study
     if args.pool:
-        command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
         pooled = pool([Path(p) for p in args.pool], args.pool_size, command.strip())
         if args.size_study:  # --plot: that file's recovery against dataset size
             study = json.loads(Path(args.size_study).read_text())
@@ -569,7 +568,6 @@ def main(argv=None) -> dict:
             v["result"]["reevaluation"] = reevaluations[key]
     units = [v["result"] for k, v in cache.items() if v["setting"] == setting
              and v["result"]["size"] in args.sizes and v["result"]["seed"] in args.seeds]
-    command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     summary = summarize(units, args, command.strip(), experts_dir)
     Path(args.out).write_text(json.dumps(summary, indent=1) + "\n")
     plot(summary, Path(args.plot))
