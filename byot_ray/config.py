@@ -147,6 +147,11 @@ class DistillConfig:
     # it (Rusu et al. 2016) so the student keeps the teacher's greedy action with a margin
     temperature: float = 1.0
     lr: float = 5e-4
+    # decay the student's learning rate linearly from lr towards 0 over the run's budget
+    # (CleanRL's anneal_lr; iteration i of n distils at lr x (1 - (i - 1) / n)). Off: the
+    # paper's constant lr. At a constant lr the student's distance to its teachers stops
+    # falling at a floor set by the step size (README, offline section); annealing lowers it
+    anneal_lr: bool = False
     adam_eps: float = 1e-5
     max_grad_norm: float | None = None
     value_coef: float = 1.0

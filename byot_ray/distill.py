@@ -107,6 +107,13 @@ class BalancedMinibatches:
         return idx, j
 
 
+def annealed_lr(lr: float, steps_done: int, budget: int) -> float:
+    """``distill.anneal_lr``: the learning rate of the iteration that starts after
+    ``steps_done`` of ``budget`` env steps per game, linear from ``lr`` (the first) towards
+    0 (CleanRL's ``frac = 1 - (iteration - 1) / num_iterations``, counted in env steps)."""
+    return lr * max(0.0, 1.0 - steps_done / budget)
+
+
 # --------------------------------------------------------------------------- distiller
 
 
@@ -159,12 +166,17 @@ class PolicyDistiller:
         ``distill.minibatches`` minibatches of B."""
         return self.cfg.steps if self.cfg.steps is not None else self.cfg.epochs * self.cfg.minibatches
 
-    def distill(self, data: list[GameData], steps: int | None = None) -> dict[str, object]:
-        """Up to N_D gradient steps (``steps`` overrides the config's budget); with
+    def distill(self, data: list[GameData], steps: int | None = None, lr: float | None = None
+                ) -> dict[str, object]:
+        """Up to N_D gradient steps (``steps`` overrides the config's budget) at learning
+        rate ``lr`` (None: the optimizer's, ``distill.lr`` unless changed before); with
         ``distill.stop_kl``, stops at the end of the first pass over B after which the KL
         to every teacher is below it. Returns per-game KL, value loss and greedy agreement
         (:meth:`measure`) before and after."""
         steps = self.step_budget() if steps is None else steps
+        if lr is not None:
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
         t0 = time.perf_counter()
         kl_before, _, agree_before = self.measure(data)
         t_steps = time.perf_counter()
@@ -202,7 +214,7 @@ class PolicyDistiller:
             "games": [d.game for d in data],
             "kl_before": kl_before, "kl": kl_after, "value_loss": v_after,
             "agree_before": agree_before, "agree": agree,
-            "steps": done, "stopped_early": done < steps,
+            "steps": done, "stopped_early": done < steps, "lr": self.optimizer.param_groups[0]["lr"],
             "samples": samples, "distill_s": total_s, "step_s": step_s,
             "measure_s": total_s - step_s, "samples_per_s": samples / max(step_s, 1e-9),
         }

@@ -196,3 +196,34 @@ def test_distill_budget_config_is_one_reading_at_a_time():
     with pytest.raises(ConfigError, match="^distill.stop_kl: algo=centroid does not distill"):
         load_config("configs/smoke.yaml", ["algo=centroid", "distill.stop_kl=0.01"])
     assert load_config("configs/smoke.yaml", ["distill.steps=null", "distill.epochs=2"]).distill.epochs == 2
+
+
+def test_annealed_lr_known_answer():
+    """distill.anneal_lr: linear from lr at the first iteration towards 0 (CleanRL's anneal_lr)."""
+    from byot_ray.distill import annealed_lr
+
+    lr = 2.0 ** -11  # ~4.9e-4, and every product below exact in binary
+    assert [annealed_lr(lr, done, 4096) for done in (0, 1024, 2048, 3072)] == [lr, 0.75 * lr, 0.5 * lr, 0.25 * lr]
+    assert annealed_lr(lr, 4096, 4096) == 0.0 and annealed_lr(lr, 5000, 4096) == 0.0
+
+
+def test_a_distill_call_at_another_lr_is_a_distiller_built_with_it():
+    """The lr a call names is the one its steps take: bit-identical to a distiller built
+    with that lr; without one the optimizer's stays."""
+    data = [GameData("breakout", 0, _real_states("breakout", 64, 0), torch.randn(64, 6), torch.randn(64))]
+
+    def distiller(lr):
+        torch.manual_seed(0)
+        return PolicyDistiller(build_model("minatar_cnn", (10, 10, 10), 6), DistillConfig(steps=3, minibatches=4, lr=lr),
+                               seed=0)
+
+    built, told = distiller(2e-4), distiller(5e-4)
+    assert built.distill(data)["lr"] == 2e-4
+    assert told.distill(data, lr=2e-4)["lr"] == 2e-4
+    a, b = built.model.state_dict(), told.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    other = distiller(5e-4)
+    assert other.distill(data)["lr"] == 5e-4
+    c = other.model.state_dict()
+    assert not all(torch.equal(a[k], c[k]) for k in a)  # the lr is what made them equal
+    assert told.distill(data)["lr"] == 2e-4  # without one, the last one named stays

@@ -223,3 +223,27 @@ def test_bad_teacher_or_dataset_fails_before_ray(tmp_path):
     with pytest.raises(ConfigError, match=r"expert_checkpoints\.breakout: .*does not exist"):
         train(_cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={{breakout: {tmp_path / 'no.pt'}, "
                                                 f"space_invaders: {tmp_path / 'no.pt'}}}"), progress=False)
+
+
+def test_annealed_lr_falls_by_the_budget_and_resumes_bit_identically(tmp_path):
+    """distill.anneal_lr on a live run of 4 iterations: the student distils at lr x 1, 3/4,
+    1/2, 1/4 (known answer, logged as distill/lr), and a run cut after iteration 2 and
+    resumed ends with the uninterrupted run's student, bit for bit."""
+    cfg = _cfg(tmp_path)
+    teachers = "{" + ", ".join(f"{g}: {_expert(tmp_path, cfg, g, i)}" for i, g in enumerate(GAMES)) + "}"
+    lr = 2.0 ** -11
+    common = ["algo=offline_pd", f"expert_checkpoints={teachers}", "distill.anneal_lr=true", f"distill.lr={lr}"]
+    whole = train(_cfg(tmp_path / "whole", *common), progress=False)
+    client, _ = _metrics(whole)
+    history = client.get_metric_history(whole["mlflow_run_id"], "distill/lr")
+    assert [h.value for h in sorted(history, key=lambda h: h.step)] == [lr, 0.75 * lr, 0.5 * lr, 0.25 * lr]
+    cut = train(_cfg(tmp_path / "cut", *common, "max_iterations=2"), progress=False)
+    Path(cut["run_dir"], "DONE").unlink()
+    resumed = train(_cfg(tmp_path / "cut", *common), progress=False)
+    assert resumed["iterations"] == whole["iterations"] == 4
+
+    def student(out):
+        return torch.load(Path(out["run_dir"]) / "latest.pt", weights_only=True)["student"]
+
+    a, b = student(whole), student(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a)

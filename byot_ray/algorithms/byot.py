@@ -24,6 +24,7 @@ from __future__ import annotations
 import time
 
 from byot_ray.algorithms.base import Algorithm, IterationResult, get_outputs
+from byot_ray.distill import annealed_lr
 from byot_ray.runtime.distiller import Distiller
 from byot_ray.runtime.teacher import Teacher
 
@@ -60,8 +61,12 @@ class BYOT(Algorithm):
 
     def distill(self, final_batches: list) -> dict:
         """Step 4: N_D distillation steps on the union of the B_i; the new student's
-        weights stay in the object store for the next spawn."""
-        self.weights_ref, metrics_ref = self.central.distill.options(num_returns=2).remote(final_batches)
+        weights stay in the object store for the next spawn. With ``distill.anneal_lr`` the
+        learning rate falls with the env steps spent before this iteration."""
+        lr = None
+        if self.cfg.distill.anneal_lr:
+            lr = annealed_lr(self.cfg.distill.lr, self.run.state.env_steps_per_game, self.cfg.env_steps_per_game)
+        self.weights_ref, metrics_ref = self.central.distill.options(num_returns=2).remote(final_batches, None, lr)
         return get_outputs(metrics_ref, self.weights_ref)
 
     def eval_targets(self):
@@ -81,6 +86,8 @@ def phase_metrics(teacher_metrics: list[dict], distill_metrics: dict, finetune_s
         out["perf/peak_rss_mb/distiller"] = distill_metrics["peak_rss_mb"]
     if "steps" in distill_metrics:  # N_D actually run (less than the budget with distill.stop_kl)
         out["distill/steps"] = distill_metrics["steps"]
+    if "lr" in distill_metrics:  # the student's learning rate (falling with distill.anneal_lr)
+        out["distill/lr"] = distill_metrics["lr"]
     out.update({
         "perf/finetune_s": finetune_s,
         "perf/distill_s": distill_s,

@@ -97,16 +97,17 @@ class Distiller(CentralActor):
         data = load_arrow(table_refs) if loader == "arrow" else load_ray_data(table_refs)
         return data, time.perf_counter() - t
 
-    def distill(self, table_refs: list, steps: int | None = None):
-        """BYOT phase 2. Returns ``(new_weights, metrics)``; call with num_returns=2 so the
-        weights stay in the object store for the next spawn."""
+    def distill(self, table_refs: list, steps: int | None = None, lr: float | None = None):
+        """BYOT phase 2 (at learning rate ``lr``: None, the optimizer's). Returns
+        ``(new_weights, metrics)``; call with num_returns=2 so the weights stay in the
+        object store for the next spawn."""
         self.require_live()
         data, load_s = self._load(table_refs)
-        out = self.core.distill(data, steps)
+        out = self.core.distill(data, steps, lr)
         metrics = {"load_s": load_s, "distill_s": out["distill_s"], "step_s": out["step_s"],
                    "measure_s": out["measure_s"],
                    "samples_per_s": out["samples_per_s"], "samples": out["samples"],
-                   "steps": out["steps"], "stopped_early": float(out["stopped_early"]),
+                   "steps": out["steps"], "stopped_early": float(out["stopped_early"]), "lr": out["lr"],
                    "transitions": int(sum(len(d) for d in data)), "peak_rss_mb": peak_rss_mb()}
         for g, game in enumerate(out["games"]):
             metrics[f"kl/{game}"] = float(out["kl"][g])
