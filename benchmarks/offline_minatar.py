@@ -281,6 +281,7 @@ def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
         "expert_budget_per_game": budget, "dataset_transitions_per_game": head.get("dataset_transitions_per_game"),
         "seeds": head.get("seeds"), "student_budget_transitions_per_game": args.budget,
         "student_driven": args.student_driven,  # null: from a dataset; else live, DAgger-style
+        "student_overrides": args.overrides,  # the students' config beyond the recipe (part of it)
         "targets": {"mean_recovery": 0.95, "games_at_100pct": 3},
         "by_size": by_size, "experts": str(experts_dir), "config": os.path.relpath(args.config, ROOT),
         "command": command, "machine": machine(),
@@ -338,7 +339,8 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
                       "expert_budget_per_game": d["expert_budget_per_game"],
                       "dataset_transitions_per_game": entry["dataset_transitions_per_game"],
                       "student_budget_transitions_per_game": d.get("student_budget_transitions_per_game"),
-                      "student_driven": d.get("student_driven"), "machine": d.get("machine")})
+                      "student_driven": d.get("student_driven"),
+                      "student_overrides": d.get("student_overrides", []), "machine": d.get("machine")})
     seeds = [p["experts_seed"] for p in parts]
     if len(set(seeds)) < len(seeds):  # each expert counts once
         raise SystemExit(f"--pool: the files share experts' seeds ({dict(zip([p['file'] for p in parts], seeds))})")
@@ -348,6 +350,9 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
     driven = {p["file"]: p["student_driven"] for p in parts}
     if len(set(driven.values())) > 1:  # ... and learnt from the same states
         raise SystemExit(f"--pool: the files' students mix datasets and student-driven play ({driven})")
+    overrides = {p["file"]: p["student_overrides"] for p in parts}
+    if len({json.dumps(o) for o in overrides.values()}) > 1:  # ... and were configured alike
+        raise SystemExit(f"--pool: the files' students ran with different config overrides ({overrides})")
     games = sorted(parts[0]["per_game_recovery"])
     if any(sorted(p["per_game_recovery"]) != games for p in parts):
         raise SystemExit(f"--pool: the files do not hold the same games ({[sorted(p['per_game_recovery']) for p in parts]})")
@@ -367,7 +372,7 @@ def pool(paths: list[Path], size: str, command: str) -> dict:
         "expert_budget_per_game": min(p["expert_budget_per_game"] for p in parts),
         "dataset_transitions_per_game": min(p["dataset_transitions_per_game"] for p in parts),
         "student_budget_transitions_per_game": parts[0]["student_budget_transitions_per_game"],
-        "student_driven": parts[0]["student_driven"],
+        "student_driven": parts[0]["student_driven"], "student_overrides": parts[0]["student_overrides"],
         "seeds": {"experts": [p["experts_seed"] for p in parts], "students": parts[0]["student_seeds"]},
         "episodes_per_game": parts[0]["episodes"], "targets": targets,
         "targets_met": {"mean_recovery": mean is not None and mean >= targets["mean_recovery"],
@@ -396,8 +401,10 @@ def size_study(d: dict, path: Path) -> dict:
             "expert_budget_per_game": d["expert_budget_per_game"], "by_size": sizes}
 
 
-def recipe_name(student_driven) -> str:
-    return f"student_driven={student_driven:g}" if student_driven else "dataset"
+def recipe_name(student_driven, overrides=()) -> str:
+    """How the students learnt: from a dataset or student-driven play, with any config
+    overrides (e.g. ``distill.anneal_lr=true``) as part of the recipe."""
+    return " ".join([f"student_driven={student_driven:g}" if student_driven else "dataset", *overrides])
 
 
 def budget_study(paths: list[Path], command: str) -> dict:
@@ -412,7 +419,7 @@ def budget_study(paths: list[Path], command: str) -> dict:
         if not budget:
             raise SystemExit(f"--budget-study: {path} does not say how many transitions its students "
                              "distilled (student_budget_transitions_per_game)")
-        recipes.setdefault(recipe_name(d.get("student_driven")), []).append({
+        recipes.setdefault(recipe_name(d.get("student_driven"), d.get("student_overrides", [])), []).append({
             "file": os.path.relpath(Path(path).resolve(), ROOT), "transitions_per_game": budget,
             "dataset_transitions_per_game": d["dataset_transitions_per_game"],
             "mean_recovery": d["mean_recovery"], "per_game_recovery": d["per_game_recovery"],
@@ -437,7 +444,9 @@ def plot_budget_study(study: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for (name, rows), color in zip(sorted(study["recipes"].items()), ("tab:blue", "tab:red", "tab:green")):
+    colors = plt.get_cmap("tab10").colors  # one per recipe (zip would drop recipes past the palette)
+    for k, (name, rows) in enumerate(sorted(study["recipes"].items())):
+        color = colors[k % len(colors)]
         x = [r["transitions_per_game"] for r in rows]
         ax.plot(x, [100 * r["mean_recovery"] for r in rows], color=color, lw=2.5, marker="s",
                 label=f"{name}: mean")

@@ -338,26 +338,32 @@ def test_offline_benchmark_budget_study_orders_pooled_results_by_recipe_known_an
     recipe at one budget and experts of different budgets are refused naming the files."""
     bench = _script("offline_minatar")
 
-    def pooled(name, read, driven, breakout, expert_budget=1_000_000):
+    def pooled(name, read, driven, breakout, expert_budget=1_000_000, overrides=(), pool=True):
         files = []
         for seed, r in enumerate((breakout, 1.0)):
             f = tmp_path / f"{name}-seed{seed}.json"
             f.write_text(json.dumps({
                 "experts": f"/c/runs/ppo_experts-seed{seed}/1/experts", "expert_budget_per_game": expert_budget,
                 "student_budget_transitions_per_game": read, "machine": "m", "student_driven": driven,
+                **({"student_overrides": list(overrides)} if overrides else {}),  # older files: none
                 "by_size": {"100": {"dataset_transitions_per_game": read if driven else 128, "reevaluated": {
                     "seeds": [0], "episodes": 512, "mean_recovery": r, "per_game_recovery": {"breakout": r}}}}}))
             files.append(str(f))
+        if not pool:
+            return files
         out = tmp_path / f"{name}.json"
         bench.main(["--pool", *files, "--pool-size", "100", "--out", str(out)])
         return str(out)
 
     ds2x, ds1x = pooled("ds2x", 2048, None, 0.75), pooled("ds1x", 1024, None, 0.5)
     sd1x = pooled("sd1x", 1024, 0.5, 1.25)
-    got = bench.main(["--budget-study", ds2x, ds1x, sd1x, "--out", str(tmp_path / "b.json"),
+    annealed = pooled("annealed", 1024, 0.5, 1.5, overrides=["distill.anneal_lr=true"])  # same budget, other recipe
+    got = bench.main(["--budget-study", ds2x, ds1x, sd1x, annealed, "--out", str(tmp_path / "b.json"),
                       "--plot", str(tmp_path / "b.png")])
     assert got == json.loads((tmp_path / "b.json").read_text()) and (tmp_path / "b.png").stat().st_size > 10_000
-    assert sorted(got["recipes"]) == ["dataset", "student_driven=0.5"] and got["expert_budget_per_game"] == 1_000_000
+    assert sorted(got["recipes"]) == ["dataset", "student_driven=0.5", "student_driven=0.5 distill.anneal_lr=true"]
+    assert got["recipes"]["student_driven=0.5 distill.anneal_lr=true"][0]["per_game_recovery"] == {"breakout": 1.25}
+    assert got["expert_budget_per_game"] == 1_000_000
     ds = got["recipes"]["dataset"]
     assert [r["transitions_per_game"] for r in ds] == [1024, 2048]
     assert [r["mean_recovery"] for r in ds] == [0.75, 0.875] and [r["games_over_100pct"] for r in ds] == [0, 0]
@@ -370,6 +376,10 @@ def test_offline_benchmark_budget_study_orders_pooled_results_by_recipe_known_an
     again = pooled("again", 1024, None, 0.25)
     with pytest.raises(SystemExit, match=r"two files of recipe dataset at the same budget \(\[1024, 1024"):
         bench.main(["--budget-study", ds1x, again, "--out", str(tmp_path / "q.json")])
+    plain = pooled("plain", 1024, 0.5, 1.0, pool=False)[0]
+    _, tuned = pooled("tuned", 1024, 0.5, 1.0, overrides=["distill.anneal_lr=true"], pool=False)
+    with pytest.raises(SystemExit, match=r"students ran with different config overrides .*tuned-seed1\.json': \['distill"):
+        bench.main(["--pool", plain, tuned, "--pool-size", "100", "--out", str(tmp_path / "q.json")])
     other = pooled("other", 4096, None, 0.25, expert_budget=500_000)
     with pytest.raises(SystemExit, match=r"experts were trained for different budgets .*other\.json': 500000"):
         bench.main(["--budget-study", ds1x, other, "--out", str(tmp_path / "q.json")])
