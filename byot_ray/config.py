@@ -149,8 +149,9 @@ class DistillConfig:
     lr: float = 5e-4
     # decay the student's learning rate linearly from lr towards 0 over the run's budget
     # (CleanRL's anneal_lr; iteration i of n distils at lr x (1 - (i - 1) / n)). Off: the
-    # paper's constant lr. At a constant lr the student's distance to its teachers stops
-    # falling at a floor set by the step size (README, offline section); annealing lowers it
+    # paper's constant lr. Measured on offline PD, MinAtar-5 (README, offline section): it
+    # did not bring the student closer to its experts (KL on fresh states 0.0044 against
+    # 0.0042 at a constant lr, recovery 95.7% against 98.6%)
     anneal_lr: bool = False
     adam_eps: float = 1e-5
     max_grad_norm: float | None = None
