@@ -81,7 +81,9 @@ def test_a_run_exports_byot_metrics_and_says_where_the_dashboard_is(tmp_path, ca
         deadline = time.monotonic() + 30
         while True:  # the driver's last values reach the export within a report interval or two
             families = _scrape(port, headers)
-            got = {name: _by_tag(families.get(name, []), tag) for name, (tag, _) in want.items()}
+            # Ray's OpenCensus export names a gauge's family <name>_1, its OpenTelemetry one <name>
+            got = {name: _by_tag(families.get(name) or families.get(name.removesuffix("_1"), []), tag)
+                   for name, (tag, _) in want.items()}
             if all(got[name] == pytest.approx(values, rel=1e-9) for name, (_, values) in want.items()):
                 break
             assert time.monotonic() < deadline, (got, want)
