@@ -548,7 +548,7 @@ def final_evaluation(entry: dict, episodes: int) -> dict:
     whole games per game by the run's evaluation protocol and seeds."""
     import torch
 
-    from byot_ray.evaluation import evaluate_games, run_policies
+    from byot_ray.evaluation import evaluate_games, free_cores, run_policies
 
     run_dir = Path(entry["run_dir"])
     if not (run_dir / "DONE").exists():
@@ -558,7 +558,7 @@ def final_evaluation(entry: dict, episodes: int) -> dict:
     torch.set_num_threads(1)  # as the run's evaluator: the same floating-point sums
     try:
         cfg, games, policies = run_policies(run_dir)
-        played = evaluate_games(cfg, games, policies, cfg.seed, episodes)
+        played = evaluate_games(cfg, games, policies, cfg.seed, episodes, workers=free_cores())  # games at once
     finally:
         torch.set_num_threads(threads)
     return {"episodes": episodes, "per_game": played}

@@ -215,14 +215,14 @@ def reevaluate(unit: dict, episodes: int, work: Path, experts_dir: Path) -> dict
 
     import torch
 
-    from byot_ray.evaluation import evaluate_games, expert_policies, run_policies
+    from byot_ray.evaluation import evaluate_games, expert_policies, free_cores, run_policies
 
     torch.set_num_threads(1)
     name = unit.get("run_name", f"offline_pd-n{unit['size']}-seed{unit['seed']}")
     run_dir = Path(sorted(glob.glob(str(work / "runs" / name / "*" / "DONE")))[-1]).parent
     cfg, games, student_policies = run_policies(run_dir)
-    students = evaluate_games(cfg, games, student_policies, unit["seed"], episodes)
-    experts = evaluate_games(cfg, games, expert_policies(cfg, games, experts_dir), 0, episodes)
+    students = evaluate_games(cfg, games, student_policies, unit["seed"], episodes, workers=free_cores())
+    experts = evaluate_games(cfg, games, expert_policies(cfg, games, experts_dir), 0, episodes, workers=free_cores())
     out = {}
     for g in games:
         student, expert = students[g], experts[g]

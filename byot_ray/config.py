@@ -198,6 +198,9 @@ class EvalConfig:
     episodes: int = 256  # per game (paper Appendix B)
     greedy: bool = True
     overlap: bool = True  # evaluate while the next fine-tuning phase runs
+    # an evaluation the loop waits for (the last; every one without overlap): each game on
+    # its own idle per-game actor, all at once (same scores as the evaluator's, sooner)
+    spread: bool = True
 
 
 @dataclass

@@ -169,14 +169,42 @@ def evaluate_game(cfg, game: str, game_id: int, policy: nn.Module, seed: int, ep
 
 
 def evaluate_games(cfg, games: list[str], policies: dict, seed: int, episodes: int,
-                   greedy: bool | None = None) -> dict[str, dict]:
+                   greedy: bool | None = None, workers: int = 1) -> dict[str, dict]:
     """:func:`evaluate_game` for every game (``policies``: game -> policy): {game: score
-    summary + episodes}."""
-    out = {}
-    for gid, g in enumerate(games):
-        played = evaluate_game(cfg, g, gid, policies[g], seed, episodes, greedy)
-        out[g] = {**score_summary(played.scores), "episodes": len(played)}
-    return out
+    summary + episodes}.
+
+    ``workers`` > 1 plays that many games at once, each in its own process with this
+    process's torch threads: the same scores to the last digit (a game's are a function
+    of its policy and seeds alone), in less wall time where cores are idle."""
+    workers = min(int(workers), len(games))
+    if workers <= 1:
+        return {g: _summary(evaluate_game(cfg, g, gid, policies[g], seed, episodes, greedy))
+                for gid, g in enumerate(games)}
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=torch.set_num_threads, initargs=(torch.get_num_threads(),)) as pool:
+        futures = {g: pool.submit(_evaluate_one, cfg, g, gid, policies[g], seed, episodes, greedy)
+                   for gid, g in enumerate(games)}
+        return {g: f.result() for g, f in futures.items()}
+
+
+def _evaluate_one(cfg, game: str, game_id: int, policy: nn.Module, seed: int, episodes: int,
+                  greedy: bool | None) -> dict:
+    return _summary(evaluate_game(cfg, game, game_id, policy, seed, episodes, greedy))
+
+
+def _summary(played: EvalEpisodes) -> dict:
+    return {**score_summary(played.scores), "episodes": len(played)}
+
+
+def free_cores() -> int:
+    """The cores this process may run on: how many games ``evaluate_games`` plays at once
+    in a benchmark that has the machine to itself."""
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def expert_policies(cfg, games: list[str], experts_dir) -> dict:

@@ -103,3 +103,19 @@ def _one_local_ray(env_vars: dict | None = None):
 # notebook) and leaves it as it found it; each run so saves starting and stopping one (~7 s).
 module_ray = pytest.fixture(scope="module")(_one_local_ray)
 one_ray = pytest.fixture(_one_local_ray)
+
+
+def assert_spread_evaluation_is_the_evaluators(run_dir, evaluation: dict, role: str) -> None:
+    """The last evaluation (eval.spread: each game played by its own per-game actor) gives
+    exactly the scores of the run's final policies played here, one thread, by the
+    evaluator's code."""
+    from byot_ray.evaluation import run_policies
+    from byot_ray.runtime.evaluator import play_games
+
+    cfg, games, policies = run_policies(run_dir)
+    assert torch.get_num_threads() == 1  # conftest: as the run's evaluator on 2 cores
+    for gid, g in enumerate(games):
+        assert evaluation["games"][g]["played_by"] == f"{role}:{g}"
+        here = play_games(cfg, policies[g], {g: gid}, cfg.seed, cfg.eval.episodes, "here")[g]
+        for key in ("scores", "lengths", "score", "ci_low", "ci_high", "truncated"):
+            assert here[key] == evaluation["games"][g][key], (g, key)

@@ -1,5 +1,6 @@
 """The baselines at tiny budgets on a real local Ray, and PCGrad against hand values."""
 
+import json
 import time
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import torch
 from byot_ray.config import load_config
 from byot_ray.algorithms.loop import train
 from byot_ray.multitask import pcgrad_combine
-from conftest import sqlite_store
+from conftest import assert_spread_evaluation_is_the_evaluators, sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = "games=[breakout, space_invaders]"
@@ -50,6 +51,9 @@ def test_ppo_experts_feed_offline_byot(tmp_path, module_ray):
     experts = train(_cfg(tmp_path, "algo=ppo_experts"), progress=False)
     exported = {g: Path(experts["run_dir"]) / "experts" / g / "latest.pt" for g in ("breakout", "space_invaders")}
     assert all(p.exists() for p in exported.values())
+    # each expert's own weights, its last evaluation played on its own actor (eval.spread)
+    evaluation = json.loads((Path(experts["run_dir"]) / "evaluation.json").read_text())
+    assert_spread_evaluation_is_the_evaluators(experts["run_dir"], evaluation, "expert")
     ckpts = "{" + ", ".join(f"{g}: {p}" for g, p in exported.items()) + "}"
     out = train(_cfg(tmp_path, "algo=offline", f"expert_checkpoints={ckpts}"), progress=False)
     keys = _keys(out)

@@ -80,6 +80,19 @@ def test_experts_benchmark_trains_through_algo_ppo_experts(tiny_experts, tmp_pat
         {g: {k: v for k, v in r.items() if k != "train_s"} for g, r in json.loads(json.dumps(out)).items()}
 
 
+def test_waited_eval_benchmark_plays_a_finished_run_both_ways_to_its_own_scores(tiny_experts, tmp_path):
+    _tmp, _ref, out = tiny_experts
+    run_dir = Path(out["breakout"]["checkpoint"]).parents[2]
+    result = _script("waited_eval").main([str(run_dir), "--episodes", "4", "--pairs", "1", "--workers", "2",
+                                          "--out", str(tmp_path / "w.json")])
+    r = result["by_episodes"]["4"]
+    assert json.loads((tmp_path / "w.json").read_text()) == json.loads(json.dumps(result))
+    assert r["scores_identical"] and result["workers"] == 2 and result["algo"] == "ppo_experts"
+    assert {k: len(v) for k, v in r["seconds"].items()} == {"one_after_another": 1, "at_once": 1}
+    # the run's own last evaluation (4 games per game, each expert on its game): the known answer
+    assert r["per_game_score"] == {g: out[g]["score"] for g in ("breakout", "space_invaders")}
+
+
 def _offline_argv(tiny_experts, tmp_path, eval_episodes: int, *extra) -> list[str]:
     """benchmarks/offline_minatar.py's arguments on the tiny experts, a tiny config and a
     work folder in tmp_path."""

@@ -202,3 +202,20 @@ def test_visited_states_are_every_envs_observation_at_every_step_in_order():
     assert [a.tolist() for a in env.actions] == [[2, 2, 2]] * 4  # greedy: the argmax
     sampled = visited_states(Prefers2(), env, steps=50, greedy=False, seed=0)
     assert len(sampled) == 150 and len({int(a) for a in np.concatenate(env.actions)}) == 3
+
+
+def test_games_played_at_once_in_worker_processes_score_exactly_as_one_after_the_other():
+    """``evaluate_games(workers=2)`` (the benchmarks' final evaluations on 2 cores) gives
+    the sequential scores to the last digit: a game's are a function of its policy and seeds."""
+    from pathlib import Path
+
+    from byot_ray.evaluation import evaluate_games
+
+    cfg = load_config(Path(__file__).resolve().parent.parent / "configs/smoke.yaml", ["eval.episodes=6"])
+    games = ["breakout", "freeway", "asterix"]
+    torch.manual_seed(0)
+    policies = {g: build_model("minatar_cnn", (10, 10, 10), 6) for g in games}  # a network per game
+    one_by_one = evaluate_games(cfg, games, policies, seed=3, episodes=6)
+    at_once = evaluate_games(cfg, games, policies, seed=3, episodes=6, workers=2)
+    assert list(at_once) == games and at_once == one_by_one
+    assert len({v["score"] for v in one_by_one.values()}) > 1  # three games, three different answers

@@ -15,7 +15,7 @@ import ray
 from byot_ray.config import load_config
 from byot_ray.algorithms.loop import train
 from byot_ray.runtime.planner import PlacementError
-from conftest import sqlite_store
+from conftest import assert_spread_evaluation_is_the_evaluators, sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 MINATAR = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
@@ -46,6 +46,7 @@ def test_smoke_run_logs_every_key_for_every_game(tmp_path):
     evaluation = json.loads((Path(out["run_dir"]) / "evaluation.json").read_text())
     for g in MINATAR:  # 4 whole games per game: every one ended by game over or the 24-step limit
         assert evaluation["games"][g]["episodes"] == 4 and max(evaluation["games"][g]["lengths"]) <= 24
+    assert_spread_evaluation_is_the_evaluators(out["run_dir"], evaluation, "teacher")
     row = out["rows"][0]
     assert row["ci_low"] <= row["eval_score"] <= row["ci_high"]
     for key in ("eval/ens_iqm", "eval/ens_median", "eval/ens_mean", "eval/ens_capped_mean",

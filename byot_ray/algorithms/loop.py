@@ -2,7 +2,8 @@
 
 Until the env-step budget is spent: one iteration of the algorithm, its metrics logged
 at step = env steps per game; an evaluation of the new weights started on the
-``Evaluator`` and, with ``eval.overlap``, collected while the next iteration runs; a
+``Evaluator`` and, with ``eval.overlap``, collected while the next iteration runs (one
+the loop waits for, the last, is played by the idle per-game actors: ``eval.spread``); a
 checkpoint every ``checkpoint.every_iterations``. A crash of the central actor rolls back
 to the last checkpoint and repeats the iteration; a crash of the driver is resumed by
 running the same command again (``RunSession``). The last iteration's evaluation is
@@ -65,8 +66,9 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
 
             last = state.done(cfg)
             if last or state.iteration % cfg.eval.every_iterations == 0:
-                evaluation.start(step)
-                if last or not cfg.eval.overlap:
+                waited = last or not cfg.eval.overlap  # nothing else runs until it is done
+                evaluation.start(step, spread=waited)
+                if waited:
                     evaluation.collect(wait=True)
             if last or state.iteration % cfg.checkpoint.every_iterations == 0:
                 evaluation.before_checkpoint()
@@ -79,7 +81,7 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True) ->
         bar.close()
         evaluation.collect(wait=True)
         if state.eval_step != state.env_steps_per_game:  # resumed after the last iteration
-            evaluation.start(state.env_steps_per_game)
+            evaluation.start(state.env_steps_per_game, spread=True)
             evaluation.collect(wait=True)
             run.checkpoint()
         algo.finish()
@@ -112,10 +114,19 @@ class OverlappedEvaluation:
             self.collect(wait=True)
         state.pending_eval_step = None if self.pending is None else self.pending[1]
 
-    def start(self, step: int) -> None:
+    def start(self, step: int, spread: bool = False) -> None:
+        """``spread``: the loop will wait for this one, so with ``eval.spread`` each game is
+        played by its own (idle) per-game actor, all at once, with the evaluator's threads
+        (``runtime.evaluator.GameEvaluation``: the same scores as the evaluator's)."""
         self.collect(wait=True)
-        evaluator = self.run.actors.evaluator
-        self.pending = ([evaluator.evaluate.remote(w, games) for w, games in self.algo.eval_targets()], step)
+        actors, targets = self.run.actors, self.algo.eval_targets()
+        if spread and self.run.cfg.eval.spread:
+            threads, games = actors.plan.evaluator.torch_threads, self.run.games
+            refs = [actors.per_game[games.index(g)].evaluate_own_game.remote(w, threads)
+                    for w, subset in targets for g in subset or games]
+        else:
+            refs = [actors.evaluator.evaluate.remote(w, subset) for w, subset in targets]
+        self.pending = (refs, step)
 
     def collect(self, wait: bool) -> None:
         import ray
@@ -125,8 +136,11 @@ class OverlappedEvaluation:
         refs, step = self.pending
         if not wait and len(ray.wait(refs, num_returns=len(refs), timeout=0)[0]) < len(refs):
             return
+        t = time.perf_counter()
         result = {g: r for part in ray.get(refs) for g, r in part.items()}
         self.run.log_eval(result, step)
+        if wait:  # the loop stood still for it: what eval.spread shortens
+            self.run.tracker.log_metrics({"perf/eval_wait_s": time.perf_counter() - t}, step)
         extra = self.algo.eval_metrics(result)
         if extra:
             self.run.tracker.log_metrics(extra, step)

@@ -16,15 +16,16 @@ import torch
 from byot_ray.envs import make_vec_env
 from byot_ray.ppo import PPOFineTuner
 from byot_ray.runtime.common import ModelShape, actor_setup, learner_options, make_model, settings_for, state_dict_cpu
+from byot_ray.runtime.evaluator import GameEvaluation
 
 
-class GameWorker:
+class GameWorker(GameEvaluation):
     role = "game"  # the dashboard shows ``<role>:<game>``
 
     def __init__(self, game: str, game_id: int, cfg_dict: dict, shape: ModelShape, seed: int,
                  torch_threads: int = 1, device: str = "cpu"):
         cfg = actor_setup(cfg_dict, torch_threads)
-        self.cfg, self.game, self.game_id = cfg, game, game_id
+        self.cfg, self.game, self.game_id, self.shape = cfg, game, game_id, shape
         # which process this is: a Ray restart builds a new one, and the driver counts it
         self.instance = f"{os.getpid()}:{time.time_ns()}"
         self.env = make_vec_env(game, cfg.envs.num_envs, settings_for(cfg, game, train=True),

@@ -23,6 +23,7 @@ import pyarrow as pa
 
 from byot_ray.dataset import DatasetStream, ExpertDataset, GameLayout, TrajectoryRecorder
 from byot_ray.runtime.common import ModelShape, actor_setup, peak_rss_mb
+from byot_ray.runtime.evaluator import GameEvaluation
 
 
 def rows_per_iteration(cfg, horizon: int) -> int:
@@ -45,7 +46,7 @@ def _metrics(game: str, instance: str, table: pa.Table, horizon: int, read_s: fl
             "peak_rss_mb": peak_rss_mb(), **extra}
 
 
-class OfflineSource:
+class OfflineSource(GameEvaluation):
     """What both sources share: built like every per-game actor (``runtime.actors``)."""
 
     role = "source"

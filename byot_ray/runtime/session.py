@@ -81,7 +81,7 @@ def open_run_dir(cfg: Config, base: str) -> tuple[Path, bool]:
 
 RELEASE_WAIT_S = 10.0  # how long release() waits for Ray to free the placement group
 # keys a resumed run may change: where and how it runs, how long, not what it learns
-RESUMABLE_CHANGES = ("checkpoint.", "runtime.", "env_steps_per_game", "max_iterations", "eval.overlap",
+RESUMABLE_CHANGES = ("checkpoint.", "runtime.", "env_steps_per_game", "max_iterations", "eval.overlap", "eval.spread",
                      "offline_pd.prefetch", "mlflow.tracking_uri")  # a moved store is checked to hold the run (require_run)
 
 
