@@ -119,14 +119,8 @@ class OverlappedEvaluation:
         played by its own (idle) per-game actor, all at once, with the evaluator's threads
         (``runtime.evaluator.GameEvaluation``: the same scores as the evaluator's)."""
         self.collect(wait=True)
-        actors, targets = self.run.actors, self.algo.eval_targets()
-        if spread and self.run.cfg.eval.spread:
-            threads, games = actors.plan.evaluator.torch_threads, self.run.games
-            refs = [actors.per_game[games.index(g)].evaluate_own_game.remote(w, threads)
-                    for w, subset in targets for g in subset or games]
-        else:
-            refs = [actors.evaluator.evaluate.remote(w, subset) for w, subset in targets]
-        self.pending = (refs, step)
+        spread = spread and self.run.cfg.eval.spread
+        self.pending = (evaluation_calls(self.run.actors, self.algo.eval_targets(), self.run.games, spread), step)
 
     def collect(self, wait: bool) -> None:
         import ray
@@ -146,6 +140,18 @@ class OverlappedEvaluation:
             self.run.tracker.log_metrics(extra, step)
         self.pending = None
         self.run.state.pending_eval_step = None
+
+
+def evaluation_calls(actors, targets: list[tuple[object, list[str] | None]], games: list[str],
+                     spread: bool, episodes: int | None = None) -> list:
+    """One evaluation's result refs: each ``(weights, games)`` target on the ``Evaluator``,
+    or, ``spread``, each of its games on that game's per-game actor (all at once);
+    ``episodes`` None: ``eval.episodes``."""
+    if not spread:
+        return [actors.evaluator.evaluate.remote(w, subset, episodes) for w, subset in targets]
+    threads = actors.plan.evaluator.torch_threads
+    return [actors.per_game[games.index(g)].evaluate_own_game.remote(w, threads, episodes)
+            for w, subset in targets for g in subset or games]
 
 
 def _mean(d: dict[str, float]) -> float:
