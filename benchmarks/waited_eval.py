@@ -28,41 +28,43 @@ RESULTS = ROOT / "benchmarks" / "results" / "waited_eval.json"
 from benchmarks.components import machine_info  # noqa: E402
 
 
-def timed(cfg, games, policies, seed: int, episodes: int, workers: int) -> tuple[float, dict]:
-    from byot_ray.evaluation import evaluate_games
-
-    t = time.perf_counter()
-    played = evaluate_games(cfg, games, policies, seed, episodes, workers=workers)
-    return time.perf_counter() - t, played
+def abba(label: str, sides: tuple[str, str], play, pairs: int) -> tuple[dict, dict]:
+    """``pairs`` ABBA pairs of the two ``sides``; ``play(side) -> comparable result``. Fails
+    unless every reading of both sides gives the same result. Returns the timing summary
+    (seconds per reading, medians, saved seconds, per-pair and median speed-up of the second
+    side over the first) and the result."""
+    seconds: dict[str, list[float]] = {side: [] for side in sides}
+    results: dict[str, object] = {}
+    for k in range(pairs):
+        for side in (sides if k % 2 == 0 else sides[::-1]):
+            t = time.perf_counter()
+            got = play(side)
+            seconds[side].append(time.perf_counter() - t)
+            if results.setdefault(side, got) != got:
+                raise SystemExit(f"{label}, {side}: two evaluations of the same policy differ")
+            print(f"[waited_eval] {label}, pair {k + 1}, {side}: {seconds[side][-1]:.1f} s", flush=True)
+    first, second = sides
+    if results[first] != results[second]:
+        raise SystemExit(f"{label}: the scores of {second} differ from those of {first}")
+    med = {side: statistics.median(v) for side, v in seconds.items()}
+    ratios = [a / b for a, b in zip(seconds[first], seconds[second])]
+    return {"seconds": seconds, "median_s": med, "saved_s": med[first] - med[second],
+            "speedup_per_pair": ratios, "speedup": statistics.median(ratios), "scores_identical": True}, results[second]
 
 
 def measure(run_dir: Path, episode_counts: list[int], pairs: int, workers: int) -> dict:
     import torch
 
-    from byot_ray.evaluation import run_policies
+    from byot_ray.evaluation import evaluate_games, run_policies
 
     torch.set_num_threads(1)  # as the run's evaluator on a small machine (and the benchmarks)
     cfg, games, policies = run_policies(run_dir)
     out = {}
     for episodes in episode_counts:
-        seconds: dict[str, list[float]] = {"one_after_another": [], "at_once": []}
-        scores: dict[str, dict] = {}
-        for k in range(pairs):
-            order = [("one_after_another", 1), ("at_once", workers)]
-            for name, w in (order if k % 2 == 0 else order[::-1]):
-                s, played = timed(cfg, games, policies, cfg.seed, episodes, w)
-                seconds[name].append(s)
-                if scores.setdefault(name, played) != played:
-                    raise SystemExit(f"{name}: two evaluations of the same policy differ")
-                print(f"[waited_eval] {episodes} episodes, pair {k + 1}, {name}: {s:.1f} s", flush=True)
-        if scores["one_after_another"] != scores["at_once"]:
-            raise SystemExit(f"{episodes} episodes: the scores played at once differ from one after another")
-        med = {n: statistics.median(v) for n, v in seconds.items()}
-        ratios = [a / b for a, b in zip(seconds["one_after_another"], seconds["at_once"])]
-        out[str(episodes)] = {
-            "seconds": seconds, "median_s": med, "saved_s": med["one_after_another"] - med["at_once"],
-            "speedup_per_pair": ratios, "speedup": statistics.median(ratios), "scores_identical": True,
-            "per_game_score": {g: v["score"] for g, v in scores["at_once"].items()}}
+        n = {"one_after_another": 1, "at_once": workers}
+        timing, played = abba(f"{episodes} episodes", tuple(n), pairs=pairs, play=lambda side: evaluate_games(
+            cfg, games, policies, cfg.seed, episodes, workers=n[side]))
+        out[str(episodes)] = {**timing, "per_game_score": {g: v["score"] for g, v in played.items()}}
     return {"run_dir": str(run_dir), "algo": cfg.algo, "games": games, "workers": workers,
             "env_steps_per_game": cfg.env_steps_per_game, "by_episodes": out}
 
@@ -92,30 +94,13 @@ def measure_in_ray(run_dir: Path, episode_counts: list[int], pairs: int, cpus: i
         shared = len({id(p) for p in policies.values()}) == 1
         targets = ([(ray.put(policies[games[0]].state_dict()), None)] if shared else
                    [(ray.put(policies[g].state_dict()), [g]) for g in games])
-        out = {}
-        for episodes in episode_counts:
-            seconds: dict[str, list[float]] = {"evaluator": [], "per_game_actors": []}
-            scores: dict[str, dict] = {}
-            for k in range(pairs):
-                order = [("evaluator", False), ("per_game_actors", True)]
-                for name, spread in (order if k % 2 == 0 else order[::-1]):
-                    t = time.perf_counter()
-                    refs = evaluation_calls(actors, targets, games, spread, episodes=episodes)
-                    played = {g: r for part in ray.get(refs) for g, r in part.items()}
-                    seconds[name].append(time.perf_counter() - t)
-                    got = {g: (r["scores"], r["lengths"]) for g, r in played.items()}
-                    if scores.setdefault(name, got) != got:
-                        raise SystemExit(f"{name}: two evaluations of the same policy differ")
-                    print(f"[waited_eval] in Ray, {episodes} episodes, pair {k + 1}, {name}: "
-                          f"{seconds[name][-1]:.1f} s", flush=True)
-            if scores["evaluator"] != scores["per_game_actors"]:
-                raise SystemExit(f"{episodes} episodes: the per-game actors' scores differ from the evaluator's")
-            med = {n: statistics.median(v) for n, v in seconds.items()}
-            ratios = [a / b for a, b in zip(seconds["evaluator"], seconds["per_game_actors"])]
-            out[str(episodes)] = {"seconds": seconds, "median_s": med,
-                                  "saved_s": med["evaluator"] - med["per_game_actors"],
-                                  "speedup_per_pair": ratios, "speedup": statistics.median(ratios),
-                                  "scores_identical": True}
+
+        def play(episodes: int, side: str) -> dict:
+            refs = evaluation_calls(actors, targets, games, side == "per_game_actors", episodes=episodes)
+            return {g: (r["scores"], r["lengths"]) for part in ray.get(refs) for g, r in part.items()}
+
+        out = {str(e): abba(f"in Ray, {e} episodes", ("evaluator", "per_game_actors"),
+                            lambda side, e=e: play(e, side), pairs)[0] for e in episode_counts}
         return {"plan": plan.describe(), "by_episodes": out}
     finally:
         ray.shutdown()

@@ -178,8 +178,7 @@ def evaluate_games(cfg, games: list[str], policies: dict, seed: int, episodes: i
     of its policy and seeds alone), in less wall time where cores are idle."""
     workers = min(int(workers), len(games))
     if workers <= 1:
-        return {g: _summary(evaluate_game(cfg, g, gid, policies[g], seed, episodes, greedy))
-                for gid, g in enumerate(games)}
+        return {g: _evaluate_one(cfg, g, gid, policies[g], seed, episodes, greedy) for gid, g in enumerate(games)}
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -192,10 +191,7 @@ def evaluate_games(cfg, games: list[str], policies: dict, seed: int, episodes: i
 
 def _evaluate_one(cfg, game: str, game_id: int, policy: nn.Module, seed: int, episodes: int,
                   greedy: bool | None) -> dict:
-    return _summary(evaluate_game(cfg, game, game_id, policy, seed, episodes, greedy))
-
-
-def _summary(played: EvalEpisodes) -> dict:
+    played = evaluate_game(cfg, game, game_id, policy, seed, episodes, greedy)
     return {**score_summary(played.scores), "episodes": len(played)}
 
 
