@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Idempotent setup: a virtualenv in .venv with the CPU build of torch on machines
-# without CUDA, then the package in editable mode with its test extras.
+# without CUDA, then the package in editable mode with its test and docs extras.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -27,5 +27,5 @@ if ! python -c "import torch" 2>/dev/null; then
     fi
   fi
 fi
-python -m pip install -q -e ".[test]"
+python -m pip install -q -e ".[test,docs]"
 touch "$stamp"
