@@ -1,10 +1,12 @@
 """Config loading: every bad value is refused with the dotted key and the expected form."""
 
+import re
 from pathlib import Path
 
 import pytest
 
-from byot_ray.config import ConfigError, flatten, load_config, parse_override, to_dict
+from byot_ray.config import (Config, ConfigError, flatten, get_dotted, key_reference, load_config, parse_override,
+                             to_dict)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -49,7 +51,7 @@ def test_overrides_are_dotted_and_typed():
     ("ppo.clipp=0.2", r"ppo\.clipp: unknown key; did you mean clip"),
     ("ppo.clip=abc", r"ppo\.clip: expected a number, got 'abc'"),
     ("ppo.epochs=1.5", r"ppo\.epochs: expected an integer"),
-    ("envs.num_envs=0", r"envs\.num_envs: expected a value > 0"),
+    ("envs.num_envs=0", r"envs\.num_envs: expected a value in \[1, 872\]"),
     ("ppo.gamma=1.5", r"ppo\.gamma: expected a value in \[0, 1\]"),
     ("algo=dqn", r"algo: expected one of 'byot'"),
     ("model.kind=vit", r"model\.kind: expected one of"),
@@ -58,15 +60,15 @@ def test_overrides_are_dotted_and_typed():
     ("ppo.minibatches=3", r"ppo\.minibatches: .* not divisible by 3"),
     ("envs.atari_eval.reward_clip=true", r"envs\.atari_eval\.reward_clip: evaluation reports"),
     ("algo=offline", r"expert_checkpoints: algo=offline needs"),
-    ("ppo.target_kl=0", r"ppo\.target_kl: expected null or a value > 0"),
-    ("ppo.target_kl=-0.1", r"ppo\.target_kl: expected null or a value > 0"),
+    ("ppo.target_kl=0", r"ppo\.target_kl: expected null \(no early stop\) or a value in \(0, 100\]"),
+    ("ppo.target_kl=-0.1", r"ppo\.target_kl: expected null \(no early stop\)"),
     ("ppo.clip=.inf", r"ppo\.clip: expected a finite number, got inf"),
     ("finetune.lr=.nan", r"finetune\.lr: expected a finite number, got nan"),
     ("ppo.target_kl=.nan", r"ppo\.target_kl: expected a finite number"),
     ("envs.minatar.sticky_action_prob=.nan", r"envs\.minatar\.sticky_action_prob: expected a finite number"),
-    ("distill.max_grad_norm=-1", r"distill\.max_grad_norm: expected null \(no clipping\) or a value > 0"),
+    ("distill.max_grad_norm=-1", r"distill\.max_grad_norm: expected null \(no clipping\) or a value in \(0, 1000000\]"),
     ("distill.max_grad_norm=0", r"distill\.max_grad_norm: expected null"),
-    ("runtime.num_cpus=-1", r"runtime\.num_cpus: expected null \(all cores\) or a value >= 1"),
+    ("runtime.num_cpus=-1", r"runtime\.num_cpus: expected null \(all cores\) or a value in \[1, 4096\]"),
     ("runtime.num_cpus=0", r"runtime\.num_cpus: expected null"),
     ("finetune.buffer_rollouts=3", r"finetune\.buffer_rollouts: expected at most finetune\.updates"),
     ("noequals", r"expected key=value"),
@@ -145,3 +147,55 @@ def test_every_registered_algorithm_declares_its_actors_and_steps():
     # offline teachers only collect, so they may keep more rollouts than N_F
     load_config(ROOT / "configs/smoke.yaml", ["algo=offline", "expert_checkpoints={breakout: x.pt}",
                                               "finetune.buffer_rollouts=3"])
+
+
+# --------------------------------------------------------------------------- every key, its bound
+
+INTERVAL = re.compile(r"a value in ([\[(])(\S+), (\S+)([\])])")
+REFERENCE = key_reference()
+NUMERIC = [s for s in REFERENCE if s.type.split(" or ")[0] in ("int", "float")]
+# what a value at a key's bound needs of the other keys to be accepted as a whole
+COMPANIONS = {"distill.epochs": ["distill.steps=null"], "finetune.buffer_rollouts": ["finetune.updates=1024"]}
+NULL_COMPANIONS = {"distill.steps": ["distill.epochs=1"], "distill.epochs": []}
+
+
+def test_the_reference_lists_every_leaf_key_in_order_with_its_default_and_a_doc():
+    assert [s.key for s in REFERENCE] == list(flatten(to_dict(Config())))
+    assert [s.key for s in REFERENCE if not s.doc] == []
+    assert [s.default for s in REFERENCE] == list(flatten(to_dict(Config())).values())
+    unbounded = [s.key for s in NUMERIC if not INTERVAL.search(s.allowed)]
+    assert unbounded == [], f"numeric keys without a bound: {unbounded}"
+    assert [s.key for s in NUMERIC if not s.why] == []  # every bound says why
+
+
+def _ends(spec):
+    """(value, accepted?) just inside and just outside each end of ``spec``'s interval."""
+    lo_open, lo, hi, hi_open = INTERVAL.search(spec.allowed).groups()
+    lo, hi = float(lo), float(hi)
+    integer = spec.type.startswith("int")
+    step = 1 if integer else None
+    cases = []
+    for end, is_open, sign in ((lo, lo_open == "(", -1), (hi, hi_open == ")", +1)):
+        d = step or max(abs(end) * 1e-6, 1e-9)
+        inside, outside = (end - sign * d, end) if is_open else (end, end + sign * d)
+        if integer:
+            inside, outside = int(inside), int(outside)
+        cases += [(inside, True), (outside, False)]
+    return cases
+
+
+@pytest.mark.parametrize("spec", NUMERIC, ids=lambda s: s.key)
+def test_every_numeric_key_is_refused_by_name_outside_its_bound_at_both_ends(spec):
+    extra = COMPANIONS.get(spec.key, [])
+    interval = INTERVAL.search(spec.allowed).group(0)
+    for value, accepted in _ends(spec):
+        overrides = [*extra, f"{spec.key}={value!r}"]
+        if accepted:
+            assert get_dotted(load_config(overrides=overrides), spec.key) == value
+        else:
+            with pytest.raises(ConfigError, match=rf"^{re.escape(spec.key)}: expected .*{re.escape(interval)}"):
+                load_config(overrides=overrides)
+    if "null (" in spec.allowed:
+        assert get_dotted(load_config(overrides=[*NULL_COMPANIONS.get(spec.key, extra), f"{spec.key}=null"]), spec.key) is None
+    for special in re.findall(r"(-?\d+) \(", spec.allowed):
+        assert get_dotted(load_config(overrides=[f"{spec.key}={special}"]), spec.key) == float(special)

@@ -191,7 +191,7 @@ def test_distill_budget_config_is_one_reading_at_a_time():
 
     with pytest.raises(ConfigError, match="^distill.steps / distill.epochs: set exactly one"):
         load_config("configs/smoke.yaml", ["distill.epochs=2"])
-    with pytest.raises(ConfigError, match="^distill.epochs: expected a value > 0"):
+    with pytest.raises(ConfigError, match=r"^distill.epochs: expected null \(N_D read as steps\) or a value in \[1, 100000\]"):
         load_config("configs/smoke.yaml", ["distill.steps=null", "distill.epochs=0"])
     with pytest.raises(ConfigError, match="^distill.stop_kl: algo=centroid does not distill"):
         load_config("configs/smoke.yaml", ["algo=centroid", "distill.stop_kl=0.01"])

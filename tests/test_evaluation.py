@@ -149,7 +149,7 @@ def test_evaluation_seeds_are_apart_from_training_and_across_run_seeds():
 def test_config_refuses_seeds_and_sizes_outside_the_disjoint_ranges():
     with pytest.raises(ConfigError, match=r"^seed: expected a value in \[0, 8191\]"):
         load_config("configs/smoke.yaml", ["seed=8192"])
-    with pytest.raises(ConfigError, match="^envs.eval_num_envs: expected at most 1024"):
+    with pytest.raises(ConfigError, match=r"^envs.eval_num_envs: expected a value in \[1, 1024\]"):
         load_config("configs/smoke.yaml", ["envs.eval_num_envs=2000"])
 
 
