@@ -469,6 +469,23 @@ def _check_bounds(cfg: Config) -> None:
             raise ConfigError(f"{k}: expected {b.text()}{why}, got {value!r}")
 
 
+#: Teacher sources that run code when loaded: RLlib unpickles its checkpoint, ``python:``
+#: imports a module. Refused unless ``teachers.allow_code`` (``byot_ray.teachers``).
+CODE_SOURCES = ("rllib:", "python:")
+
+
+def code_source_refusal(where: str, source: str) -> str | None:
+    """Why the teacher ``source`` named at ``where`` is refused without ``teachers.allow_code``
+    (None when it loads as data)."""
+    if not source.startswith(CODE_SOURCES):
+        return None
+    how = "RLlib unpickles its checkpoint" if source.startswith("rllib:") else "it imports that module"
+    return (f"{where}: {source!r} runs code when loaded ({how}): a shared config or expert folder could run "
+            "anything as you. Load it only from someone you trust, by setting teachers.allow_code=true "
+            "(python -m byot_ray.dataset collect: --allow-code); byot_ray checkpoints (.pt) load as plain "
+            "tensors and need no permission")
+
+
 def _check_distill_budget(d: DistillConfig) -> None:
     if (d.steps is None) == (d.epochs is None):
         raise ConfigError(f"distill.steps / distill.epochs: set exactly one (the other null), got "
@@ -502,6 +519,10 @@ def _check_ranges(cfg: Config) -> None:
             raise ConfigError(f"{key}: expected a finite number, got {value!r}")
     _check_bounds(cfg)
     _check_distill_budget(cfg.distill)
+    for game, source in cfg.expert_checkpoints.items():
+        refusal = code_source_refusal(f"expert_checkpoints.{game}", source)
+        if refusal and not cfg.teachers.allow_code:
+            raise ConfigError(refusal)
     if len(cfg.games) > seeding.MAX_GAMES:
         raise ConfigError(f"games: at most {seeding.MAX_GAMES} games, got {len(cfg.games)}")
     repeated = sorted({g for g in cfg.games if cfg.games.count(g) > 1})

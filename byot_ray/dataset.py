@@ -270,9 +270,15 @@ def collect(cfg, games: list[str], experts: dict[str, str], out: str | Path,
     existing dataset made with other settings or experts is refused, never overwritten."""
     import torch
 
+    from byot_ray.config import code_source_refusal
+
     missing = [g for g in games if g not in experts]
     if missing:
         raise DatasetError(f"no expert for {missing}: pass --expert GAME=SOURCE for every game")
+    for g in games:  # before anything is written
+        refusal = code_source_refusal(f"--expert {g}", experts[g])
+        if refusal and not cfg.teachers.allow_code:
+            raise DatasetError(refusal)
     root = Path(out)
     plan = dataset_plan(cfg, games, experts, transitions_per_game, seed)
     meta_path = root / META_FILE
@@ -383,7 +389,7 @@ def _collect_game(cfg, game: str, plan: dict, gdir: Path, say) -> None:
     gid, T, N, seed = g["game_id"], plan["horizon"], plan["num_envs"], plan["seed"]
     settings = settings_for(cfg, game, train=True)
     spec = env_spec(game, settings)
-    teacher = load_teacher(g["teacher"], game, spec, cfg.model.kind)
+    teacher = load_teacher(g["teacher"], game, spec, cfg.model.kind, allow_code=cfg.teachers.allow_code)
     layout = GameLayout.of(spec, gid, T)
     tmp = gdir.with_name(gdir.name + ".partial")
     if tmp.exists():
@@ -661,6 +667,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--experts-dir", help="a ppo_experts run's experts/ folder: <dir>/<game>/latest.pt")
     c.add_argument("--transitions-per-game", type=int, required=True)
     c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--allow-code", action="store_true",
+                   help="allow experts that run code when loaded (rllib:<dir> unpickles, python:<mod>:<attr> "
+                        "imports); the same as teachers.allow_code=true")
     c.add_argument("--out", required=True)
     c.add_argument("overrides", nargs="*", help="config overrides key=value")
     i = sub.add_parser("info", help="say what a dataset holds, and check it")
@@ -675,7 +684,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{g}: {m['transitions']:,} transitions, expert score {m['expert_eval']['score']:.3f}, "
                       f"teacher {ds.meta['games'][g]['teacher']}")
             return 0
-        cfg = load_config(args.config, args.overrides)
+        cfg = load_config(args.config, [*args.overrides, *(["teachers.allow_code=true"] if args.allow_code else [])])
         games = resolve_games(cfg.suite, cfg.games)
         experts = {g: str(Path(args.experts_dir) / g / "latest.pt") for g in games} if args.experts_dir else {}
         experts.update(_parse_experts(args.expert))

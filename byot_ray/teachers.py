@@ -10,8 +10,9 @@ the value of ``expert_checkpoints.<game>`` (or ``--expert game=SOURCE`` of
 * ``path/to/latest.pt``: an expert checkpoint of byot_ray (``algo=ppo_experts`` exports one
   per game to ``<run>/experts/<game>/latest.pt``);
 * ``rllib:<dir>``: an RLModule checkpoint, e.g. an expert trained by RLlib's PPO
-  (``python -m byot_ray.rllib_expert``), called through its RLModule API;
-* ``python:<module>:<attr>``: your own code. ``attr`` is called as ``attr(game, spec)``
+  (``python -m byot_ray.rllib_expert``), called through its RLModule API. Loading it
+  unpickles, so it runs code: only with ``allow_code`` (``teachers.allow_code=true``);
+* ``python:<module>:<attr>``: your own code, imported: only with ``allow_code`` too. ``attr`` is called as ``attr(game, spec)``
   (``spec``: the game's ``byot_ray.envs.EnvSpec``) and returns a teacher: an object with
   ``obs_shape``, ``num_actions`` and ``__call__(obs, game_ids=None) -> (logits, values)``
   (torch tensors), or a plain function of that signature, which is then taken to expect
@@ -79,8 +80,15 @@ def source_hash(source: str) -> str:
     return h.hexdigest()
 
 
-def load_teacher(source: str, game: str, spec: EnvSpec, model_kind: str = "auto") -> nn.Module:
-    """The teacher named by ``source`` (see the module doc), checked against ``spec``."""
+def load_teacher(source: str, game: str, spec: EnvSpec, model_kind: str = "auto",
+                 allow_code: bool = False) -> nn.Module:
+    """The teacher named by ``source`` (see the module doc), checked against ``spec``. A
+    source that runs code when loaded (``rllib:``, ``python:``) is refused unless ``allow_code``."""
+    from byot_ray.config import code_source_refusal
+
+    refusal = code_source_refusal(f"expert_checkpoints.{game}", source)
+    if refusal and not allow_code:
+        raise TeacherError(refusal)
     if source.startswith("rllib:"):
         from byot_ray.rllib_expert import RLlibTeacher
 

@@ -50,7 +50,7 @@ TEACHER = "python:test_dataset:recording_teacher"
 
 
 def _cfg(*overrides):
-    return load_config(ROOT / "configs/smoke.yaml", ["games=[breakout, freeway]", *overrides])
+    return load_config(ROOT / "configs/smoke.yaml", ["games=[breakout, freeway]", "teachers.allow_code=true", *overrides])
 
 
 def _collect(root, cfg=None, transitions=256, teacher=TEACHER, seed=0):
@@ -119,7 +119,7 @@ def test_rows_round_trip_bit_exact(k, c):
       "envs.eval_num_envs=1", "envs.atari_eval.max_episode_steps=200", "model.kind=nature_cnn"), ["Pong"]),
 ], ids=["minatar", "atari"])
 def test_collect_stores_exactly_what_the_expert_saw(tmp_path, cfg_args, games):
-    cfg = load_config(ROOT / "configs/smoke.yaml", ["games=[breakout, freeway]", *cfg_args])
+    cfg = _cfg(*cfg_args)
     SEEN.clear()
     root = _collect(tmp_path / "ds", cfg, transitions=cfg.envs.num_envs * cfg.ppo.horizon * 2)
     ds = ExpertDataset(root)

@@ -120,7 +120,7 @@ def test_student_driven_envs_play_the_students_action_and_keep_the_experts_label
     from byot_ray.runtime.offline_sources import ExpertPlayer
 
     teachers = "{breakout: 'python:test_offline_pd:action_one_teacher'}"
-    cfg = _cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}", "games=[breakout]",
+    cfg = _cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}", "games=[breakout]", "teachers.allow_code=true",
                "offline_pd.student_driven=0.5")
     shape = ModelShape.for_games(cfg, ["breakout"])
     student = make_model(cfg, shape)
@@ -171,7 +171,8 @@ def test_live_teachers_rllib_and_a_users_function(tmp_path):
                                                        "runtime.num_cpus=1"])
     rllib_ckpt = train_rllib_expert("breakout", rl_cfg, 2, str(tmp_path / "rllib"))
     teachers = f"{{breakout: 'rllib:{rllib_ckpt}', space_invaders: 'python:test_offline_pd:user_teacher'}}"
-    out = train(_cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}"), progress=False)
+    out = train(_cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}", "teachers.allow_code=true"),
+                progress=False)
     assert out["iterations"] == 4  # live: 1 x 16 x 8 transitions played per game per iteration
     _, m = _metrics(out)
     assert {"eval/expert_score/breakout", "eval/expert_score/space_invaders", "distill/kl/breakout",
@@ -209,7 +210,7 @@ def test_live_experts_resume_bit_identically(tmp_path):
      r"offline_pd\.student_driven: the student can only play beside live experts"),
     (["algo=offline_pd", "expert_checkpoints={breakout: x.pt}", "offline_pd.student_driven=1.5"],
      r"offline_pd\.student_driven: expected a value in \[0, 1\]"),
-    (["algo=offline", "expert_checkpoints={breakout: 'rllib:x'}"],
+    (["algo=offline", "expert_checkpoints={breakout: 'rllib:x'}", "teachers.allow_code=true"],
      r"algo=offline replays byot_ray expert checkpoints only"),
 ])
 def test_config_refusals(tmp_path, overrides, message):

@@ -98,7 +98,7 @@ class OfflinePD(BYOT):
         for g in games:
             try:
                 load_teacher(cfg.expert_checkpoints[g], g, env_spec(g, settings_for(cfg, g, train=True)),
-                             cfg.model.kind)
+                             cfg.model.kind, allow_code=cfg.teachers.allow_code)
             except TeacherError as exc:
                 raise ConfigError(str(exc)) from None
         return None

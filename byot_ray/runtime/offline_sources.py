@@ -100,7 +100,8 @@ class ExpertPlayer(OfflineSource):
         cfg, game = self.cfg, self.game
         self.settings = settings_for(cfg, game, train=True)
         spec = env_spec(game, self.settings)
-        self.teacher = load_teacher(cfg.expert_checkpoints[game], game, spec, cfg.model.kind)
+        self.teacher = load_teacher(cfg.expert_checkpoints[game], game, spec, cfg.model.kind,
+                                    allow_code=cfg.teachers.allow_code)
         self.layout = GameLayout.of(spec, self.game_id, cfg.ppo.horizon)
         self.driven = round(cfg.offline_pd.student_driven * cfg.envs.num_envs)
         self.student = None
