@@ -1,5 +1,5 @@
 # Online BYOT on Atari-40: the paper's Table I (hyperparameters) and Table III (wrappers).
-# Our reading where the paper is ambiguous (see ../shared/SPEC.md and docs/reading.md):
+# Our reading where the paper is ambiguous (see docs/reading.md):
 # * "Fine-tuning steps 100" = 100 PPO updates per fine-tuning phase (N_F). One update is a
 #   rollout of 128 steps on each of 128 envs, so one iteration is 1,638,400 env steps per
 #   game and the 2e8 budget is ~122 iterations. (Table I's "n-iterations 2e6" cannot be
@@ -10,7 +10,7 @@
 #   them (~1.6 passes over B), not 100 passes (distill.epochs: 100, 6,400 steps). Why: it
 #   is the literal reading of "steps", and with N_F = 100 long phases (1.6M env steps) the
 #   teachers move further per phase than on MinAtar, where N_D = 300 steps measured best
-#   (README, learning benchmark). Neither reading has been measured on Atari here (no
+#   (docs/results/learning.md). Neither reading has been measured on Atari here (no
 #   GPU); distill.stop_kl can end distillation by the KL left instead.
 # * Teachers start every phase with a fresh Adam (the paper copies parameters only).
 algo: byot
@@ -54,9 +54,9 @@ model:
   kind: nature_cnn                  # paper Fig. 6 left, ~4.88M parameters
   game_conditioning: false
   precision: fp32                   # the paper's; bf16: autocast in the learners (1.4x an iteration
-                                    # on an AMX CPU, README "bf16"; learning checked on MinAtar, 1 seed)
+                                    # on an AMX CPU, docs/results/throughput.md; learning checked on MinAtar, 1 seed)
   fused_adam: false                 # torch's default Adam; true: one fused kernel per step (faster,
-                                    # other rounding; README "fused Adam")
+                                    # other rounding; docs/results/throughput.md)
   compile: false                    # eager; true: torch.compile of the learners' updates (faster after a
                                     # one-off compile per process; needs a C++ compiler; other rounding)
 ppo:

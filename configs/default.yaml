@@ -1,5 +1,6 @@
-# `python -m byot_ray.main` with no arguments: BYOT on MinAtar-5 sized to finish in
-# under 15 minutes on a 2-core laptop (local Ray, local MLflow store under ./mlruns).
+# `python -m byot_ray.main` with no arguments (`make run`): BYOT on MinAtar-5 sized for a
+# 2-core laptop (local Ray, local MLflow store under ./mlruns). Its measured time, machine
+# and scores: docs/results/default-run.md (benchmarks/results/default_run.json).
 base: minatar5.yaml
 env_steps_per_game: 983040          # 12 iterations x 81,920 steps per game
 distill:
@@ -10,8 +11,9 @@ distill:
   # vs 55.5% with 100; KL left after distillation 0.0014 vs 0.0075.
   # Stronger still, at 1M steps/game (3 seeds, 256 games, Adam kept as below): steps 1000
   # with stop_kl 0.0005 (stop once the KL to every teacher is below it), IQM ENS 111.1% vs
-  # 99.0% with 300; it costs ~25-30 s more distillation per iteration on 2 cores, which
-  # would take this run past its 15 minutes, so 300 stays the default here.
+  # 99.0% with 300 (benchmarks/results/learning_minatar.json, dev seeds 0-2); it costs ~25-30 s
+  # more distillation per iteration on 2 cores, so 300 stays the default here to keep the
+  # run short.
   steps: 300
 finetune:
   # Each teacher keeps its Adam state across spawns, not the paper's fresh Adam (minatar5
