@@ -68,3 +68,5 @@ nav:
   - Glossary: glossary.md
 not_in_nav: |
   figures/**/*.md
+extra_css:
+  - stylesheets/extra.css

@@ -10,10 +10,11 @@ it is set as it is. tests/test_docs.py checks that the committed page equals a f
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
+
+from byot_ray.docs_pages import page_cli
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "reference" / "configuration.md"
@@ -39,8 +40,10 @@ choices behind the paper's values are in [How we read the paper](../reading.md).
 
 
 def _cell(value) -> str:
+    """Text for a table cell: one line, no raw ``|``, ``<`` or ``>`` (they would be HTML)."""
     text = value if isinstance(value, str) else json.dumps(value)
-    return text.replace("|", "\\|").replace("\n", " ")
+    return (text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+            .replace("|", "\\|").replace("\n", " "))
 
 
 def _default(value) -> str:
@@ -48,7 +51,7 @@ def _default(value) -> str:
         return "`null`"
     if isinstance(value, str):
         return f"`{value}`" if value else '`""`'
-    return f"`{_cell(value)}`"
+    return "`" + json.dumps(value).replace("|", "\\|") + "`"
 
 
 def render() -> str:
@@ -62,30 +65,18 @@ def render() -> str:
     top = sections.pop("", [])
     order = ([("Top-level keys", top)] if top else []) + [(f"`{name}.*`", rows) for name, rows in sections.items()]
     for title, rows in order:
-        lines += [f"## {title}", "", "| key | type | default | allowed | what it does | why this range |",
-                  "|---|---|---|---|---|---|"]
+        lines += [f"## {title}", "", "| key (type) | default | allowed | what it does (why this range) |",
+                  "|---|---|---|---|"]
         for s in rows:
-            lines.append(f"| `{s.key}` | `{_cell(s.type)}` | {_default(s.default)} | {_cell(s.allowed) or '-'} | "
-                         f"{_cell(s.doc) or '-'} | {_cell(s.why) or '-'} |")
+            why = f" *Range: {_cell(s.why)}.*" if s.why else ""
+            lines.append(f"| `{s.key}`<br>*{_cell(s.type)}* | {_default(s.default)} | {_cell(s.allowed) or '-'} | "
+                         f"{_cell(s.doc) or '-'}{why} |")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m byot_ray.config_docs", description=__doc__.splitlines()[0])
-    p.add_argument("--check", action="store_true", help="exit 1 if the committed page differs from a fresh one")
-    p.add_argument("--out", default=str(PAGE), help="the page to write (default: docs/reference/configuration.md)")
-    a = p.parse_args(argv)
-    text, out = render(), Path(a.out)
-    if a.check:
-        if not out.exists() or out.read_text() != text:
-            print(f"{out} is stale: run .venv/bin/python -m byot_ray.config_docs", file=sys.stderr)
-            return 1
-        return 0
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(f"wrote {out}")
-    return 0
+    return page_cli("-m byot_ray.config_docs", __doc__.splitlines()[0], render, PAGE, argv)
 
 
 if __name__ == "__main__":

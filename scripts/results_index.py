@@ -13,13 +13,15 @@ the pages that cite a file are found by searching README.md and docs/**/*.md for
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from byot_ray.docs_pages import page_cli  # noqa: E402
+
 RESULTS = ROOT / "benchmarks" / "results"
 PAGE = ROOT / "docs" / "results" / "files.md"
 
@@ -130,10 +132,10 @@ def _flat(value) -> str:
 
 def _machine(value) -> str:
     if isinstance(value, dict) and "cpu" in value:
-        return f"{value['cpu']}, {value.get('cores', '?')} cores"
+        return f"{value['cpu']}, {value.get('cores', '?')} cores".replace("Intel(R) Xeon(R) Processor", "Intel Xeon")
     if isinstance(value, dict):
         return "; ".join(f"{k}: {_machine(v)}" for k, v in value.items())
-    return _flat(value)
+    return _flat(value).replace("Intel(R) Xeon(R) Processor", "Intel Xeon")
 
 
 def metadata(name: str) -> dict[str, str]:
@@ -155,7 +157,7 @@ def metadata(name: str) -> dict[str, str]:
 def _cell(text: str) -> str:
     text = text.replace("|", "\\|")
     text = re.sub(r"/root/|/work/main/", "", text)  # where a run's own paths were absolute
-    return text if len(text) <= 400 else text[:397] + "..."
+    return text
 
 
 def render() -> str:
@@ -175,33 +177,22 @@ def render() -> str:
     for st in ORDER:
         rows = [f for f in files if status(f)[0] == st]
         lines += [f"## {st.capitalize()} ({len(rows)} files)", "",
-                  "| file | what | command | machine | date | cited by |", "|---|---|---|---|---|---|"]
+                  "| file | what | machine | date | cited by |", "|---|---|---|---|---|"]
+        commands = []
         for f in rows:
             m = metadata(f)
             cites = ", ".join("`README.md`" if p == "README.md" else f"[{p[len('docs/'):]}](../{p[len('docs/'):]})"
                               for p in citing_pages(f))
-            lines.append(f"| `{f}` | {_cell(status(f)[1])} | `{_cell(m['command'])}` | {_cell(m['machine'])} | "
+            lines.append(f"| `{f}` | {_cell(status(f)[1])} | {_cell(m['machine'])} | "
                          f"{_cell(m['date'])} | {cites or '**nothing**'} |")
-        lines.append("")
+            if f.endswith(".json"):
+                commands.append(f"* `{f}`: `{_cell(m['command'])}`")
+        lines += ["", f"Their commands, as each file records it:", ""] + commands + [""]
     return "\n".join(lines).rstrip() + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="scripts/results_index.py", description=__doc__.splitlines()[0])
-    p.add_argument("--check", action="store_true", help="exit 1 if the committed page differs from a fresh one")
-    p.add_argument("--out", default=str(PAGE), help="the page to write (default: docs/results/files.md)")
-    a = p.parse_args(argv)
-    text = render()
-    out = Path(a.out)
-    if a.check:
-        if not out.exists() or out.read_text() != text:
-            print(f"{out} is stale: run .venv/bin/python scripts/results_index.py", file=sys.stderr)
-            return 1
-        return 0
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(f"wrote {out}")
-    return 0
+    return page_cli("scripts/results_index.py", __doc__.splitlines()[0], render, PAGE, argv)
 
 
 if __name__ == "__main__":
