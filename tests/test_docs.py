@@ -394,7 +394,7 @@ def test_pages_do_not_talk_about_the_project_s_machinery():
     problems = []
     for page in PAGES:
         for n, line in enumerate(page.read_text().splitlines(), 1):
-            m = (re.search(r"\b(issue \d+|the brief|this session)\b", line, re.I)
+            m = (re.search(r"\b(issue[ -]\d+|the issue's|the brief|(this|earlier) session)\b", line, re.I)
                  or re.search(r"\bSPEC\b|shared/SPEC", line))
             if m:
                 problems.append(f"{_rel(page)}:{n}: {m.group(0)!r}")
