@@ -410,3 +410,22 @@ def test_import_joins_a_screens_units_into_the_ledger(tmp_path, monkeypatch):
     assert {tuple(r["overrides"]) for r in data["ledger"]} == {(), ("ppo.clip=0.2",)}
     assert data["dev"]["methods"]["ppo_experts"]["per_game"] == pytest.approx({g: rnd[g] + 1.0 for g in games})
     assert len(bench.load_cache(tmp_path / "snap.json")["entries"]) == 2
+
+
+def test_every_committed_unit_re_derives_its_setting():
+    """Each unit of the committed snapshot gets its recorded config digest again from its
+    file, budget, evaluation and overrides today. A change of a config file or of the code's
+    defaults that would orphan the committed units (or let them pass for another setting)
+    fails here: either it is meant, and the units' overrides are rewritten to say what they
+    ran with, or it is a bug."""
+    bench = _load_script()
+    snapshot = json.loads((ROOT / "benchmarks/results/learning_minatar.cache.json").read_text())
+    assert snapshot["version"] == bench.CACHE_VERSION and snapshot["entries"]
+    for key, e in snapshot["entries"].items():
+        st = e["settings"]
+        if st["config_digest"].startswith("text-"):  # ran on a config text that is gone: matched by nothing
+            continue
+        again = bench._effective_digest(ROOT / st["config"], st["budget"], st["eval_every"], st["eval_episodes"],
+                                        st["extra"])
+        assert again == st["config_digest"], (key, st["extra"])
+        assert key == bench.cache_key(e["method"], e["seed"], st)
