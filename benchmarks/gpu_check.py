@@ -391,7 +391,7 @@ def install_cuda_torch(check: Check, venv: Path, torch_version: str | None, limi
     as now where there is one. Honours pip's own settings (``PIP_INDEX_URL``...). Returns
     the step's result; on success ``python`` is the venv's interpreter."""
     start = time.monotonic()
-    spec = f"torch=={torch_version.split('+')[0]}" if torch_version else "torch>=2.3,<3"
+    spec = f"torch=={torch_version.split('+')[0]}" if torch_version else "torch>=2.6,<3"
     steps = {"python -m venv": [check.python, "-m", "venv", "--clear", "--without-pip", str(venv)],
              f"pip install {spec}": [check.python, "-m", "pip", "--python", str(venv / "bin" / "python"), "install",
                                      "--no-input", "--disable-pip-version-check", "--timeout", "15", "--retries", "1",

@@ -5,6 +5,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 VENV=${BYOT_VENV:-.venv}
+# the torch floor of pyproject.toml: 2.6 fixes torch.load(weights_only=True) running code
+# (CVE-2025-32434); an older torch already in the venv is replaced
+TORCH="torch>=2.6,<3"
 if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
@@ -13,16 +16,16 @@ fi
 stamp="$VENV/.byot_setup_$(sha1sum pyproject.toml | cut -c1-12)"
 if [ -f "$stamp" ]; then exit 0; fi
 python -m pip install -q --upgrade pip setuptools wheel
-if ! python -c "import torch" 2>/dev/null; then
+if ! python -c "import sys, torch; sys.exit(tuple(map(int, torch.__version__.split('+')[0].split('.')[:2])) < (2, 6))" 2>/dev/null; then
   if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/null 2>&1; then
-    python -m pip install -q "torch>=2.3,<3"            # CUDA build from PyPI
+    python -m pip install -q "$TORCH"            # CUDA build from PyPI
   else
     # CPU build: a local wheel if this machine has one (then its dependencies from the
     # index), else PyTorch's CPU index.
-    if python -m pip install -q --no-index --no-deps "torch>=2.3,<3" 2>/dev/null; then
+    if python -m pip install -q --no-index --no-deps "$TORCH" 2>/dev/null; then
       python -m pip install -q "torch==$(python -c 'import importlib.metadata as m; print(m.version("torch"))')"
     else
-      python -m pip install -q "torch>=2.3,<3" --index-url https://download.pytorch.org/whl/cpu \
+      python -m pip install -q "$TORCH" --index-url https://download.pytorch.org/whl/cpu \
         --extra-index-url https://pypi.org/simple
     fi
   fi
