@@ -200,11 +200,11 @@ class ModelConfig:
 @dataclass
 class PPOConfig:
     horizon: int = key(128, "Steps each env plays per rollout (one PPO update's batch is num_envs x horizon).",
-                       "[1, 4096]", why="a rollout is held in memory whole: 4096 steps x 128 envs of Atari is 58 GB")
+                       "[1, 4096]", why="a rollout is held in memory whole: 4096 steps x 128 envs of stacked Atari states is 15 GB")
     epochs: int = key(4, "Passes over a rollout per PPO update.", "[1, 1000]",
                       why="beyond a thousand passes the policy only overfits its rollout")
     minibatches: int = key(4, "Minibatches per epoch; must divide num_envs x horizon.", "[1, 4096]",
-                           why="at least one; a rollout is at most 4096 x 896 steps, so more would be tiny")
+                           why="at least one; beyond 4096 a minibatch of the paper's 16,384-step rollout is a few steps")
     clip: float = key(0.1, "PPO's clipping range epsilon of the probability ratio.", "(0, 1]",
                       why="0 never moves the policy; above 1 a ratio clipped below 0 means nothing")
     ent_coef: float = key(0.01, "Weight of the entropy bonus.", "[0, 100]",
@@ -347,6 +347,11 @@ class RuntimeConfig:
                                    _SECONDS, why=_SECONDS_WHY)
     node_wait_s: float = key(600.0, "A lost node's actors not placed again within this: the run stops "
                              "(checkpointed; the same command resumes it).", _SECONDS, why=_SECONDS_WHY)
+    phase_timeout_s: float = key(86400.0, "A phase's per-game calls (a fine-tuning or collection phase) not all "
+                                 "answered within this while the placement group is whole: the run stops naming "
+                                 "the actors it waited for (checkpointed; the same command resumes it).",
+                                 "(0, 2592000]", why="a hung call (e.g. a read that never ends) must end the run; "
+                                 "a day is far beyond any phase, 30 days the most a run could want")
     dashboard_host: str = key("127.0.0.1", "The interface a local Ray's dashboard listens on (a warning is "
                               "printed when it is not loopback).", allowed="a host name or IP address")
     include_dashboard: bool = key(False, "Start the dashboard with a local Ray.")
@@ -748,6 +753,9 @@ def config_from_dict(data: dict) -> Config:
 #: Keys that name one run, or what it may load, rather than what it computes: left out of
 #: ``setting_digest``.
 RUN_IDENTITY_KEYS = ("seed", "output_dir", "mlflow", "teachers")
+#: Keys added after digests were first stored that only guard a run (when to give up), so
+#: that adding them left every stored digest valid: left out of ``setting_digest`` too.
+GUARD_KEYS = (("runtime", "phase_timeout_s"),)
 
 
 def setting_digest(cfg: Config) -> str:
@@ -760,4 +768,6 @@ def setting_digest(cfg: Config) -> str:
     values = dataclasses.asdict(cfg)
     for key in RUN_IDENTITY_KEYS:
         values.pop(key, None)
+    for section, key in GUARD_KEYS:
+        values[section].pop(key, None)
     return hashlib.sha1(json.dumps(values, sort_keys=True, default=str).encode()).hexdigest()[:12]

@@ -39,6 +39,7 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -51,10 +52,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from byot_ray.files import fsync, write_atomic
+
 SCHEMA_VERSION = 1
 META_FILE = "dataset.json"
 MANIFEST = "_manifest.json"
 META_KEY = b"byot_dataset"
+PART_NAME = re.compile(r"part-\d{5}\.parquet")  # the writer's part files; nothing else is read
+SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 class DatasetError(ValueError):
@@ -215,20 +220,18 @@ def _sha256(path: Path) -> str:
 
 
 def _write_json_atomic(path: Path, obj: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(json.dumps(obj, indent=1, sort_keys=True) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(obj, indent=1, sort_keys=True) + "\n")
 
 
 def _write_parquet_atomic(path: Path, table: pa.Table) -> None:
+    """Parquet written to a temp file, fsynced, then renamed: a crash leaves no torn part."""
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=path.parent)
     os.close(fd)
     try:
         pq.write_table(table, tmp, compression="zstd", row_group_size=table.num_rows or None)
+        fsync(tmp)
         os.replace(tmp, path)
+        fsync(path.parent)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -432,7 +435,58 @@ def _read_meta(root: Path) -> dict:
     if not isinstance(meta, dict) or meta.get("schema_version") != SCHEMA_VERSION:
         version = meta.get("schema_version") if isinstance(meta, dict) else None
         raise DatasetError(f"{path}: schema version {version!r}; this byot_ray reads version {SCHEMA_VERSION}")
+    _check_meta(path, meta)
     return meta
+
+
+def _count(value, least: int = 1) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= least
+
+
+def _check_meta(path: Path, meta: dict) -> None:
+    """Refuse a ``dataset.json`` without the fields a reader relies on, naming the field."""
+    if not _count(meta.get("horizon")):
+        raise DatasetError(f"{path}: horizon {meta.get('horizon')!r}: expected a whole number of steps >= 1")
+    games = meta.get("games")
+    if not isinstance(games, dict) or not games:
+        raise DatasetError(f"{path}: games: expected a mapping of at least one game, got {games!r:.80}")
+    for g, info in games.items():
+        shape = info.get("obs_shape") if isinstance(info, dict) else None
+        ok = (isinstance(shape, list) and len(shape) == 3 and all(_count(x) for x in shape)
+              and all(_count(info.get(k), 0 if k == "game_id" else 1) for k in ("game_id", "frame_stack", "num_actions")))
+        if not ok:
+            raise DatasetError(f"{path}: games.{g}: expected game_id, obs_shape [C, H, W], frame_stack and "
+                               "num_actions as whole numbers")
+
+
+def _check_manifest(path: Path, manifest, horizon: int) -> dict:
+    """A game's manifest as the collector writes it, or ``DatasetError`` naming the file and
+    the entry: at least one file, each a part file of this folder by the writer's name
+    (never a path), with a whole number of rows, their transitions and a sha256."""
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(files, list):
+        raise DatasetError(f"{path}: not a manifest of python -m byot_ray.dataset collect (no list of files)")
+    if not files:
+        raise DatasetError(f"{path}: lists no files (an empty game); collect it again")
+    seen = set()
+    for i, f in enumerate(files):
+        name = f.get("name") if isinstance(f, dict) else None
+        if not isinstance(name, str) or not PART_NAME.fullmatch(name) or name in seen:
+            raise DatasetError(f"{path}: files[{i}]: name {name!r:.120} is not a part file of this folder "
+                               "(part-NNNNN.parquet, each once)")
+        seen.add(name)
+        if not _count(f.get("rows")) or f.get("transitions") != f["rows"] * horizon:
+            raise DatasetError(f"{path}: files[{i}] ({name}): rows {f.get('rows')!r} and transitions "
+                               f"{f.get('transitions')!r}: expected rows >= 1 and transitions = rows x {horizon}")
+        if not isinstance(f.get("sha256"), str) or not SHA256.fullmatch(f["sha256"]):
+            raise DatasetError(f"{path}: files[{i}] ({name}): sha256 {f.get('sha256')!r:.80} is not a sha256")
+    if manifest.get("transitions") != sum(f["transitions"] for f in files):
+        raise DatasetError(f"{path}: transitions {manifest.get('transitions')!r} is not the sum over its files "
+                           f"({sum(f['transitions'] for f in files)})")
+    score = manifest.get("expert_eval", {}).get("score") if isinstance(manifest.get("expert_eval"), dict) else None
+    if not isinstance(score, (int, float)) or isinstance(score, bool):
+        raise DatasetError(f"{path}: expert_eval.score {score!r}: expected the expert's evaluation score")
+    return manifest
 
 
 class ExpertDataset:
@@ -461,7 +515,11 @@ class ExpertDataset:
             if not path.is_file():
                 raise DatasetError(f"{self.root}: game {game!r} is incomplete (no {MANIFEST}: its collection "
                                    "was cut short); run the same collect command again to finish it")
-            self._manifests[game] = json.loads(path.read_text())
+            try:
+                manifest = json.loads(path.read_text())
+            except (OSError, ValueError) as exc:
+                raise DatasetError(f"{path} cannot be read ({type(exc).__name__}: {str(exc)[:200]})") from None
+            self._manifests[game] = _check_manifest(path, manifest, self.meta["horizon"])
         return self._manifests[game]
 
     def files(self, game: str) -> list[Path]:
@@ -497,12 +555,29 @@ class ExpertDataset:
             self.manifest(g)
 
     def verify(self, game: str) -> None:
-        """Every file of ``game`` as written (sha256); a bad one is named with its row group."""
+        """Every file of ``game`` in full: a plain file of the game's folder, as written
+        (sha256), holding the rows its manifest says and the game's columns and layout (from
+        the Parquet metadata). A bad one is named, with its row group where one is damaged."""
+        folder, want = _game_dir(self.root, game).resolve(), self.layout(game)
         for f, path in zip(self.manifest(game)["files"], self.files(game)):
             if not path.is_file():
                 raise DatasetError(f"{path}: missing (listed in {MANIFEST})")
+            if path.is_symlink() or path.resolve().parent != folder:
+                raise DatasetError(f"{path}: a link to {path.resolve()}, not a file of {folder}; a dataset is "
+                                   "read from its own folder only")
             if _sha256(path) != f["sha256"]:
                 raise DatasetError(f"{path}: changed since it was written ({_locate_damage(path)})")
+            try:
+                pf = pq.ParquetFile(path)
+                have_layout = layout_of(pf.schema_arrow)
+            except DatasetError as exc:
+                raise DatasetError(f"{path}: {exc}") from None
+            except Exception as exc:  # noqa: BLE001 - not Parquet, or not ours
+                raise DatasetError(f"{path}: not a dataset file ({type(exc).__name__}: {str(exc)[:200]})") from None
+            if pf.metadata.num_rows != f["rows"]:
+                raise DatasetError(f"{path}: holds {pf.metadata.num_rows} rows, its {MANIFEST} says {f['rows']}")
+            if have_layout != want or not pf.schema_arrow.equals(want.schema(), check_metadata=False):
+                raise DatasetError(f"{path}: its columns or layout ({have_layout}) are not this game's ({want})")
 
     def read_game(self, game: str) -> Trajectories:
         """The whole of one game in memory (tests and small datasets; training streams)."""
@@ -610,6 +685,13 @@ class DatasetStream:
             self.reads_waited += 1
             self._rows = self._read_table(read)
         self._read_index = read
+        expected = self._read_rows(read)
+        if self._rows.num_rows != expected:  # else take() would wait forever for the rows missing
+            files = [Path(self.files[i]).name for i in self._file_sequence(read * self.files_per_read,
+                                                                              self.files_per_read)]
+            raise DatasetError(f"game {self.layout.game!r}: read {read} ({', '.join(files)}) gave "
+                               f"{self._rows.num_rows} rows, its {MANIFEST} says {expected}: the dataset "
+                               "changed after it was verified")
 
     def _seek(self, position: int) -> tuple[int, int]:
         """(read, offset in it) of ``position``; reads before it are only counted."""

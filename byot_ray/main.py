@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from byot_ray.config import ConfigError, load_config
+from byot_ray.runtime.connect import redact  # errors may quote an address with its credentials
 
 DEFAULT_CONFIG = "configs/default.yaml"
 
@@ -41,6 +42,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     "(BYOT on MinAtar-5, local Ray, local MLflow store).")
     p.add_argument("--config", help=f"YAML config (default: {DEFAULT_CONFIG})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--wait", action="store_true",
+                   help="if the same run is going in another process, wait for it to end instead of failing")
     p.add_argument("overrides", nargs="*", metavar="key=value",
                    help="dotted overrides of any config key, e.g. ppo.clip=0.2 games=[breakout]")
     return p.parse_args(argv)
@@ -52,21 +55,22 @@ def cli(argv: list[str] | None = None) -> int:
     try:
         cfg = load_config(path, args.overrides)
     except ConfigError as exc:
-        print(f"byot_ray: config error: {exc}", file=sys.stderr)
+        print(f"byot_ray: config error: {redact(str(exc))}", file=sys.stderr)
         return 2
     from byot_ray.algorithms.loop import train
     from byot_ray.envs import UnknownGameError
     from byot_ray.runtime.checkpoint import CheckpointError
     from byot_ray.runtime.connect import UnreachableError
-    from byot_ray.runtime.planner import NodeLost, PlacementError
+    from byot_ray.runtime.planner import NodeLost, PhaseTimeout, PlacementError
+    from byot_ray.runtime.runlock import RunLocked
 
     try:
-        train(cfg, path, progress=not args.no_progress)
-    except NodeLost as exc:  # the run is checkpointed: the same command resumes it
-        print(f"byot_ray: {type(exc).__name__}: {exc}", file=sys.stderr)
+        train(cfg, path, progress=not args.no_progress, wait=args.wait)
+    except (NodeLost, PhaseTimeout) as exc:  # the run is checkpointed: the same command resumes it
+        print(f"byot_ray: {type(exc).__name__}: {redact(str(exc))}", file=sys.stderr)
         return 3
-    except (ConfigError, PlacementError, CheckpointError, UnknownGameError, UnreachableError) as exc:
-        print(f"byot_ray: {type(exc).__name__}: {exc}", file=sys.stderr)
+    except (ConfigError, PlacementError, CheckpointError, UnknownGameError, UnreachableError, RunLocked) as exc:
+        print(f"byot_ray: {type(exc).__name__}: {redact(str(exc))}", file=sys.stderr)
         return 2
     return 0
 

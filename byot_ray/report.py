@@ -90,13 +90,18 @@ def format_table(rows: list[dict], aggregates: dict[str, float]) -> str:
 
 
 def write_csv(path: str | Path, rows: list[dict]) -> Path:
+    """``rows`` as CSV at ``path``, written atomically (``byot_ray.files``)."""
+    import io
+
+    from byot_ray.files import write_atomic
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return path
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    return write_atomic(path, text.getvalue())
 
 
 # ----------------------------------------------------------------------------- the report

@@ -115,6 +115,43 @@ module_ray = pytest.fixture(scope="module")(_one_local_ray)
 one_ray = pytest.fixture(_one_local_ray)
 
 
+def kill_the_distiller_once(when: str, before: str = "") -> str:
+    """Python source for a driver script: ``BYOT.distill`` made to kill the central actor
+    (``ray.kill``; Ray restarts it empty) the first time ``when`` (an expression of ``self``,
+    the algorithm) holds, after running the statements ``before``, and to wait until Ray
+    has restarted it, so that the distillation reaches the fresh actor and fails with
+    StudentLost (a distiller still restarting fails with ActorUnavailableError instead)."""
+    import textwrap
+
+    return f"""
+import sys, time
+import ray
+from byot_ray.algorithms.byot import BYOT
+
+distill, killed = BYOT.distill, []
+
+def distill_after_a_kill(self, final_batches):
+    if not killed and {when}:
+        killed.append(True)
+{textwrap.indent(textwrap.dedent(before), " " * 8)}
+        ray.kill(self.central, no_restart=False)  # Ray restarts it empty
+        deadline = time.time() + 180
+        while True:
+            try:  # answered by the restarted process, which holds no student yet
+                if not ray.get(self.central.__ray_call__.remote(lambda actor: actor.live)):
+                    break
+            except ray.exceptions.RayActorError:  # still restarting
+                pass
+            if time.time() > deadline:
+                raise TimeoutError("the distiller was not restarted within 180 s")
+            time.sleep(0.2)
+        print("[test] the distiller was killed and restarted", flush=True)
+    return distill(self, final_batches)
+
+BYOT.distill = distill_after_a_kill
+"""
+
+
 def assert_spread_evaluation_is_the_evaluators(run_dir, evaluation: dict, role: str) -> None:
     """The last evaluation (eval.spread: each game played by its own per-game actor) gives
     exactly the scores of the run's final policies played here, one thread, by the

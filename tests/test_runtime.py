@@ -15,7 +15,7 @@ import ray
 from byot_ray.config import load_config
 from byot_ray.algorithms.loop import train
 from byot_ray.runtime.planner import PlacementError
-from conftest import assert_spread_evaluation_is_the_evaluators, sqlite_store
+from conftest import assert_spread_evaluation_is_the_evaluators, kill_the_distiller_once, sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 MINATAR = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
@@ -162,33 +162,9 @@ def test_a_games_own_network_depends_on_its_seed_alone(tmp_path, role):
 # The driver for the test below: BYOT whose distiller is killed after the first checkpoint,
 # just before the second distillation, and which waits until Ray has
 # restarted it empty, so that the distillation call reaches the fresh actor and fails with
-# StudentLost (a distiller still restarting fails with ActorUnavailableError instead).
-_KILL_THE_DISTILLER_THEN_RUN = """
-import sys, time
-import ray
+# StudentLost (conftest.kill_the_distiller_once). Iteration 1 is checkpointed by then.
+_KILL_THE_DISTILLER_THEN_RUN = kill_the_distiller_once("self.run.state.iteration >= 1") + """
 from byot_ray import main
-from byot_ray.algorithms.byot import BYOT
-
-distill, killed = BYOT.distill, []
-
-def distill_after_a_kill(self, final_batches):
-    if not killed and self.run.state.iteration >= 1:  # iteration 1 is checkpointed
-        killed.append(True)
-        ray.kill(self.central, no_restart=False)  # Ray restarts it empty
-        deadline = time.time() + 180
-        while True:
-            try:  # answered by the restarted process, which holds no student yet
-                if not ray.get(self.central.__ray_call__.remote(lambda actor: actor.live)):
-                    break
-            except ray.exceptions.RayActorError:  # still restarting
-                pass
-            if time.time() > deadline:
-                raise TimeoutError("the distiller was not restarted within 180 s")
-            time.sleep(0.2)
-        print("[test] the distiller was killed and restarted", flush=True)
-    return distill(self, final_batches)
-
-BYOT.distill = distill_after_a_kill
 sys.exit(main.cli(sys.argv[1:]))
 """
 

@@ -22,15 +22,16 @@ from byot_ray.config import Config
 MAX_RESTORES_IN_A_ROW = 3  # a central actor that keeps dying is a failure, not a fault
 
 
-def train(cfg: Config, config_path: str | None = None, progress: bool = True) -> dict:
+def train(cfg: Config, config_path: str | None = None, progress: bool = True, wait: bool = False) -> dict:
     """Run ``cfg.algo`` to the budget (resuming an unfinished run of the same name);
-    returns the final results (per-game rows, aggregates, run folder, MLflow run id)."""
+    returns the final results (per-game rows, aggregates, run folder, MLflow run id).
+    ``wait``: if another process is running the same run, wait for it instead of failing."""
     from tqdm import tqdm
 
     from byot_ray.runtime.session import RunSession
 
     algorithm_cls = algorithms.get(cfg.algo)
-    with RunSession(cfg, config_path, algorithm_cls) as run:
+    with RunSession(cfg, config_path, algorithm_cls, wait=wait) as run:
         algo = algorithm_cls(run)
         algo.start(resumed=run.ckpt is not None)
         state, per_iter = run.state, algorithm_cls.steps_per_iteration(cfg)

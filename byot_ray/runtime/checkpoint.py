@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from byot_ray.files import fsync
 
 class CheckpointError(RuntimeError):
     """A checkpoint that is missing a field or cannot be read; names the file."""
@@ -75,11 +76,7 @@ def save_checkpoint(directory: str | Path, state: dict[str, Any]) -> Path:
             os.replace(link, directory / PREVIOUS)
         fault_point("rotated")
         os.replace(tmp, latest)
-        dir_fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        fsync(directory)
     except BaseException:
         for leftover in (tmp, directory / f".prev-{os.getpid()}.tmp"):
             if os.path.exists(leftover):

@@ -8,6 +8,7 @@ address is first probed with a TCP connection within ``runtime.connect_timeout_s
 from __future__ import annotations
 
 import os
+import re
 import socket
 from urllib.parse import urlsplit
 
@@ -44,13 +45,27 @@ def probe(address: str, what: str, timeout_s: float, default_port: int) -> None:
                                f"{timeout_s:g} s (runtime.connect_timeout_s)") from None
 
 
-def redact(uri: str) -> str:
-    """A URI with any password replaced by ``***`` (for logs, params and messages)."""
-    parts = urlsplit(uri)
-    if parts.password is None:
-        return uri
-    netloc = parts.netloc.replace(f":{parts.password}@", ":***@", 1)
-    return parts._replace(netloc=netloc).geturl()
+#: ``user:password@`` / ``token@`` before a host, with or without a scheme (``user:pw@host:6379``)
+_USERINFO = re.compile(r"(?P<start>[A-Za-z][\w+.\-]*://|(?<![\w.\-~%!$&'()*+,;=:/@]))"
+                       r"(?P<user>[^\s/?#@:'\"<>]*)(?P<pw>:[^\s/?#@'\"<>]*)?@(?=[\w\[])")
+#: query or fragment parameters whose value is a credential (``?token=``, ``&password=``, ``sig=``...)
+SECRET_PARAMS = ("token", "password", "passwd", "pwd", "secret", "signature", "sig", "key", "credential", "auth")
+_SECRET_PARAM = re.compile(r"(?P<sep>[?&;#])(?P<name>[^=&;#\s'\"]*(?:" + "|".join(SECRET_PARAMS) + r")[^=&;#\s'\"]*)"
+                           r"=(?P<value>[^&;#\s'\"<>]*)", re.IGNORECASE)
+
+
+def redact(text: str) -> str:
+    """``text`` (a URI, or a message holding URIs) with every credential replaced by ``***``:
+    a password (``user:***@host``), a user part without one, which is then the credential
+    (``https://***@host``), and the value of a query parameter named like a credential
+    (``?token=***``, ``password``, ``key``, ``secret``, ``signature``...). For logs, params,
+    the run folder's config.yaml, messages and returned values; idempotent."""
+    def userinfo(m: re.Match) -> str:
+        if not m["user"] and not m["pw"]:
+            return m[0]
+        return f"{m['start']}{m['user']}:***@" if m["pw"] is not None else f"{m['start']}***@"
+
+    return _SECRET_PARAM.sub(r"\g<sep>\g<name>=***", _USERINFO.sub(userinfo, text))
 
 
 def connect_ray(cfg: Config) -> bool:
@@ -68,10 +83,40 @@ def connect_ray(cfg: Config) -> bool:
         probe(address, "Ray cluster", cfg.runtime.connect_timeout_s, default_port=6379)
         say_dashboard(ray.init(address=address, runtime_env=env).dashboard_url)
         return False
+    warning = dashboard_warning(cfg.runtime.dashboard_host, cfg.runtime.include_dashboard, token_auth_on())
+    if warning:
+        print(f"[byot_ray] warning: {warning}", flush=True)
     ctx = ray.init(address="local", num_cpus=cfg.runtime.num_cpus, include_dashboard=cfg.runtime.include_dashboard,
                    dashboard_host=cfg.runtime.dashboard_host, runtime_env=env, logging_level="WARNING")
     say_dashboard(ctx.dashboard_url)
     return True
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is this machine only (``localhost``, 127.0.0.0/8, ``::1``)."""
+    import ipaddress
+
+    if host.lower() in ("localhost", "localhost."):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:  # a host name: it may resolve to any interface
+        return False
+
+
+def dashboard_warning(host: str, include_dashboard: bool, auth: bool) -> str | None:
+    """What to say about a local Ray whose dashboard host is not loopback (None if it is):
+    its dashboard, and the Jobs API on it that runs commands, would be reachable from the network."""
+    if is_loopback(host):
+        return None
+    where = ("the Ray dashboard and its Jobs API (which runs any command) listen there, reachable from the "
+             "network" if include_dashboard else "with runtime.include_dashboard=true the Ray dashboard and its "
+             "Jobs API (which runs any command) would listen there, reachable from the network")
+    guard = ("token authentication is on, so callers need the token" if auth else
+             "and token authentication is OFF (RAY_AUTH_MODE=disabled or a Ray without it): anyone who reaches "
+             "it can run code on this machine")
+    return (f"runtime.dashboard_host={host!r} is not a loopback address: {where}; {guard}. Keep 127.0.0.1 "
+            "unless you mean to expose it")
 
 
 def _connected_dashboard_url() -> str | None:

@@ -23,6 +23,11 @@ class NodeLost(PlacementError):
     actors within ``runtime.node_wait_s``; the run stops, resumable from its checkpoint."""
 
 
+class PhaseTimeout(RuntimeError):
+    """Per-game calls that did not answer within ``runtime.phase_timeout_s`` while the
+    placement group was whole (a hung call); the run stops, resumable from its checkpoint."""
+
+
 @dataclass(frozen=True)
 class ActorResources:
     num_cpus: float

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -19,6 +20,8 @@ from pathlib import Path
 import yaml
 
 from byot_ray.config import Config, ConfigError
+from byot_ray.files import write_atomic
+from byot_ray.runtime.runlock import RunLock
 from byot_ray.models import cpp_compiler, native_bf16
 
 
@@ -49,8 +52,30 @@ def run_base_name(cfg: Config, config_path: str | None) -> str:
     return f"{stem}-{cfg.algo}-seed{cfg.seed}"
 
 
-def open_run_dir(cfg: Config, base: str) -> tuple[Path, bool]:
-    """The run's folder and whether it resumes an unfinished run of that name (one with a checkpoint).
+STAMP = re.compile(r"\d{8}-\d{6}-\d{6}")  # a run folder's name: its start, UTC to the microsecond
+
+
+def current_run(root: Path) -> Path | None:
+    """The run folder ``<root>/CURRENT`` names, if any; a ``CURRENT`` that names anything but
+    a run folder of ``root`` (another path, ``..``, a damaged file) is refused naming it."""
+    current = root / "CURRENT"
+    if not current.exists():
+        return None
+    try:
+        name = current.read_text().strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{current}: cannot be read ({type(exc).__name__}); delete it to start a new run") from None
+    if not STAMP.fullmatch(name):
+        raise ConfigError(f"{current}: names {name[:80]!r}, not a run folder of {root} (a start time such as "
+                          "20250101-120000-000000); delete it to start a new run")
+    return root / name
+
+
+def open_run_dir(cfg: Config, base: str, wait: bool = False, say=print) -> tuple[Path, bool, RunLock]:
+    """The run's folder, whether it resumes an unfinished run of that name (one with a
+    checkpoint), and the lock on ``<output_dir>/<base>`` the run holds until it ends
+    (``runtime.runlock``: another process holding it is an error naming it, or with
+    ``wait`` is waited for).
 
     ``<output_dir>/<base>/CURRENT`` names the active run; a finished run (``DONE``) is
     never resumed, so re-running a command after success starts a new run.
@@ -65,18 +90,20 @@ def open_run_dir(cfg: Config, base: str) -> tuple[Path, bool]:
         probe_file.unlink()
     except OSError as exc:
         raise ConfigError(f"output_dir: cannot write run folders under {str(root)!r} ({exc.strerror or exc})") from None
-    current = root / "CURRENT"
-    if cfg.checkpoint.resume and current.exists():
-        run_dir = root / current.read_text().strip()
-        if run_dir.is_dir() and not (run_dir / "DONE").exists() and find_latest(run_dir) is not None:
-            return run_dir, True
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S-%f")
-    run_dir = root / stamp
-    run_dir.mkdir(parents=True, exist_ok=True)
-    tmp = root / f".CURRENT.{os.getpid()}.tmp"
-    tmp.write_text(stamp)
-    os.replace(tmp, current)
-    return run_dir, False
+    lock = RunLock(root, wait=wait, say=say)
+    try:
+        run_dir = current_run(root) if cfg.checkpoint.resume else None
+        if run_dir is not None and run_dir.is_dir() and not (run_dir / "DONE").exists() \
+                and find_latest(run_dir) is not None:
+            return run_dir, True, lock
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S-%f")
+        run_dir = root / stamp
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_atomic(root / "CURRENT", stamp)
+    except BaseException:
+        lock.release()
+        raise
+    return run_dir, False, lock
 
 
 RELEASE_WAIT_S = 10.0  # how long release() waits for Ray to free the placement group
@@ -85,16 +112,25 @@ RESUMABLE_CHANGES = ("checkpoint.", "runtime.", "env_steps_per_game", "max_itera
                      "offline_pd.prefetch", "mlflow.tracking_uri")  # a moved store is checked to hold the run (require_run)
 
 
-def check_resumed_config(run_dir: Path, config: dict, force: bool) -> None:
+def check_resumed_config(run_dir: Path, config: dict, force: bool) -> dict[str, tuple]:
     """Refuse to continue a run whose saved config differs from ``config`` in a key that
-    changes results (naming the keys), unless ``force``."""
+    changes results (naming the keys), unless ``force``. Returns every key that differs,
+    allowed or forced, as ``{key: (saved, now)}`` (the run's MLflow ``resume/*`` tags)."""
     from byot_ray.config import flatten
     from byot_ray.runtime.tracking import public_config
 
     saved_path = run_dir / "config.yaml"
     if not saved_path.exists():
-        return
-    saved, now = flatten(yaml.safe_load(saved_path.read_text()) or {}), flatten(config)
+        return {}
+    try:
+        saved = yaml.safe_load(saved_path.read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"resume: {saved_path} is damaged ({type(exc).__name__}), so the run's config cannot be "
+                          "compared; start a new run with checkpoint.resume=false") from None
+    if not isinstance(saved, dict):
+        raise ConfigError(f"resume: {saved_path} holds no config (a {type(saved).__name__}); start a new run "
+                          "with checkpoint.resume=false")
+    saved, now = flatten(saved), flatten(config)
     # a key the run's byot_ray did not have yet, now at its default, is not a change: the
     # option did not exist, so the run had its default behaviour (checked by the tests of
     # each option's default)
@@ -113,6 +149,8 @@ def check_resumed_config(run_dir: Path, config: dict, force: bool) -> None:
                           "checkpoint.resume=force")
     if changed:
         print(f"[byot_ray] resume forced despite changed keys: {', '.join(changed)}", flush=True)
+    return {k: (saved.get(k), now.get(k)) for k in sorted(set(saved) | set(now))
+            if saved.get(k) != now.get(k) and k not in added}
 
 
 class RunSession:
@@ -120,8 +158,10 @@ class RunSession:
     the actors ``algorithm`` (a class of ``byot_ray.algorithms``) declares, and
     ``s.finish()`` prints and stores the results."""
 
-    def __init__(self, cfg: Config, config_path: str | None, algorithm):
+    def __init__(self, cfg: Config, config_path: str | None, algorithm, wait: bool = False):
         self.cfg, self.config_path, self.algorithm = cfg, config_path, algorithm
+        self.wait = wait  # for the run folder's lock, if another process holds it
+        self.lock: RunLock | None = None
         self.tracker = None
         self.dashboard = None  # the run's Ray metrics (runtime.dashboard_metrics), once Ray is up
         self.started_ray = False
@@ -143,7 +183,7 @@ class RunSession:
         from byot_ray.runtime.checkpoint import load_latest, set_rng_state
         from byot_ray.runtime.common import ModelShape, make_model
         from byot_ray.runtime.planner import leave_cpus, plan_resources, reserve_plan
-        from byot_ray.runtime.tracking import Tracker, public_config, require_run, tracking_uri
+        from byot_ray.runtime.tracking import Tracker, actor_config, public_config, require_run, tracking_uri
 
         cfg = self.cfg
         try:
@@ -169,21 +209,22 @@ class RunSession:
                               "model.compile=false")
         torch.manual_seed(cfg.seed)
         self.base = run_base_name(cfg, self.config_path)
-        self.run_dir, resuming = open_run_dir(cfg, self.base)
+        self.run_dir, resuming, self.lock = open_run_dir(cfg, self.base, wait=self.wait, say=self.say)
         self.state, self.ckpt = RunState(), None
         public, uri = public_config(cfg), tracking_uri(cfg)
-        if resuming:
-            self.ckpt, ckpt_path = load_latest(self.run_dir)
-            if ckpt_path.name != "latest.pt":
-                self.say(f"resuming from {ckpt_path.name}: latest.pt is missing or unreadable")
-            self.state = RunState(**json.loads(self.ckpt["run_state"]))
-            set_rng_state(self.ckpt["rng"])
-            check_resumed_config(self.run_dir, public, force=cfg.checkpoint.resume == "force")
-        probe(uri, "MLflow tracking server", cfg.runtime.connect_timeout_s, default_port=5000)
-        if self.state.mlflow_run_id is not None:
-            require_run(uri, self.state.mlflow_run_id, self.run_dir)
-        self.started_ray = connect_ray(cfg)
         try:
+            changes = {}
+            if resuming:
+                self.ckpt, ckpt_path = load_latest(self.run_dir)
+                if ckpt_path.name != "latest.pt":
+                    self.say(f"resuming from {ckpt_path.name}: latest.pt is missing or unreadable")
+                self.state = RunState(**json.loads(self.ckpt["run_state"]))
+                set_rng_state(self.ckpt["rng"])
+                changes = check_resumed_config(self.run_dir, public, force=cfg.checkpoint.resume == "force")
+            probe(uri, "MLflow tracking server", cfg.runtime.connect_timeout_s, default_port=5000)
+            if self.state.mlflow_run_id is not None:
+                require_run(uri, self.state.mlflow_run_id, self.run_dir)
+            self.started_ray = connect_ray(cfg)
             self.dashboard = RunMetrics.for_run(self.games)
             outside = self.algorithm.cpus_outside_plan(cfg)  # e.g. Ray Data's read tasks
             self.plan = plan_resources(leave_cpus(alive_nodes(), outside), len(self.games), cfg.runtime)
@@ -209,10 +250,12 @@ class RunSession:
                 if logged > self.state.env_steps_per_game:
                     self.say(f"iterations up to {logged:,} steps/game were logged before the crash but are "
                              "not in the checkpoint: they run again, and MLflow keeps their first values")
-            (self.run_dir / "config.yaml").write_text(yaml.safe_dump(public, sort_keys=False))
+            if changes:  # MLflow params never change: the run's tags say what this resume changed
+                self.tracker.tag_resume(changes, self.state.iteration)
+            write_atomic(self.run_dir / "config.yaml", yaml.safe_dump(public, sort_keys=False))
             self.tracker.set_tags({"run_dir": str(self.run_dir), "games": " ".join(self.games),
                                    "plan": self.plan.describe(), "algo": cfg.algo})
-            self.actors = Actors(cfg, self.games, self.shape, self.plan, self.pg,
+            self.actors = Actors(actor_config(cfg), self.games, self.shape, self.plan, self.pg,
                                  tag=f"byot_ray-{self.run_dir.name}", algorithm=self.algorithm)
             self.actors.wait_ready(cfg.runtime.placement_timeout_s + 120)
             if self.ckpt is not None:
@@ -225,19 +268,22 @@ class RunSession:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        import ray
-
         if self.tracker is not None and exc_type is not None:
             self.tracker.finish(status="FAILED")  # a resume re-opens it
             self.tracker = None
         if self.started_ray:
+            import ray
+
             ray.shutdown()  # the run's actors and placement group go with it
             self.started_ray = False
-        else:
+        elif self.actors is not None or self.pg is not None:
             try:
                 self.release()
             except Exception as e:  # noqa: BLE001 - never hide why the run ended
                 self.say(f"could not give back the run's actors and placement group: {e!r}")
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
 
     def release(self) -> None:
         """Give back what the run holds on a Ray it joined (a notebook's, a test's, a
@@ -259,7 +305,9 @@ class RunSession:
 
     @staticmethod
     def say(text: str) -> None:
-        print(f"[byot_ray] {text}", flush=True)
+        from byot_ray.runtime.connect import redact
+
+        print(f"[byot_ray] {redact(text)}", flush=True)
 
     def observe(self, metrics: dict[str, float], step: int | None = None) -> None:
         """Hand a dict just logged to MLflow to the run's Ray metrics (the dashboard's
@@ -317,18 +365,30 @@ class RunSession:
         killed worker is restarted by Ray in its bundle and its task retried; a lost node's
         bundles are placed again by Ray on a node with room, and their actors restart
         there. While no node has room, say so and wait at most ``runtime.node_wait_s``, then
-        stop (``NodeLost``): the last checkpoint stays, and the same command resumes."""
+        stop (``NodeLost``): the last checkpoint stays, and the same command resumes. Calls
+        not all answered within ``runtime.phase_timeout_s`` while the group is whole (a hung
+        call) stop the run too (``PhaseTimeout``), naming the games whose actors it waited for."""
         import ray
         from ray.util.placement_group import placement_group_table
 
-        from byot_ray.runtime.planner import NodeLost
+        from byot_ray.runtime.planner import NodeLost, PhaseTimeout
 
         wait_s, deadline = self.cfg.runtime.node_wait_s, None
+        phase_s = self.cfg.runtime.phase_timeout_s
+        give_up = time.monotonic() + phase_s
         while True:
-            _, pending = ray.wait(refs, num_returns=len(refs), timeout=min(5.0, wait_s))
+            _, pending = ray.wait(refs, num_returns=len(refs), timeout=min(5.0, wait_s, phase_s))
             if not pending:
                 return ray.get(refs)
             state = placement_group_table(self.pg).get("state")
+            if state == "CREATED" and time.monotonic() > give_up:
+                names = [self.games[i] if len(refs) == len(self.games) else f"call {i}"
+                         for i, ref in enumerate(refs) if ref in pending]
+                raise PhaseTimeout(
+                    f"the per-game actors of {', '.join(names)} did not answer within runtime.phase_timeout_s="
+                    f"{phase_s:g} s while the placement group was whole (a hung call, e.g. a read that never "
+                    f"ends). The run stopped at iteration {self.state.iteration}; its last checkpoint is in "
+                    f"{self.run_dir}: run the same command again to resume it")
             if state == "CREATED":
                 if deadline is not None:
                     self.say("the placement group is whole again: the lost actors were placed on other nodes")
@@ -401,7 +461,8 @@ class RunSession:
         self.state.iteration, self.state.env_steps_per_game = saved["iteration"], saved["env_steps_per_game"]
         self.state.central_restores += 1
         self.say(f"restored the central actor at iteration {self.state.iteration} "
-                 f"(restores so far: {self.state.central_restores})")
+                 f"(restores so far: {self.state.central_restores}); iterations after it run again, and "
+                 "MLflow keeps the values they logged first")
         return self.actors.central.weights.remote()
 
     # ----------------------------------------------------------------- the end
@@ -418,8 +479,7 @@ class RunSession:
         try:
             write_report(self.tracker.uri, [self.tracker.run_id], out)
         except Exception as exc:  # the results are already stored; the figures are extra
-            message = str(exc).replace(self.tracker.uri, redact(self.tracker.uri))  # no password
-            self.say(f"report not written ({type(exc).__name__}: {message}); make it later with {again}")
+            self.say(f"report not written ({type(exc).__name__}: {exc}); make it later with {again}")
             return None
         self.say(f"report: {out} (per_game.md and figures; again with {again})")
         return out
@@ -436,18 +496,19 @@ class RunSession:
         csv_path = write_csv(self.run_dir / "results.csv", rows)
         episodes_path = self.run_dir / "evaluation.json"  # every episode's score of the last evaluation
         if self.last_eval is not None:
-            episodes_path.write_text(json.dumps(self.last_eval, indent=1) + "\n")
+            write_atomic(episodes_path, json.dumps(self.last_eval, indent=1) + "\n")
         for p in (self.run_dir / "config.yaml", csv_path, episodes_path, self.run_dir / "latest.pt"):
             if p.exists():
                 self.tracker.log_artifact(p)
-        (self.run_dir / "DONE").write_text(datetime.now(timezone.utc).isoformat())
         self.tracker.finish()
+        # only now: a run that stops before its MLflow run is ended is resumed and ends it
+        write_atomic(self.run_dir / "DONE", datetime.now(timezone.utc).isoformat())
         self.say(f"run folder {self.run_dir}; MLflow run {self.tracker.run_id} at {redact(self.tracker.uri)}")
         report_dir = self.write_report() if self.cfg.mlflow.report else None
         self.say(ui_hint(self.tracker.uri, self.tracker.run.info.experiment_id))
         out = {"rows": rows, "aggregates": agg, "run_dir": str(self.run_dir),
                "mlflow_run_id": self.tracker.run_id, "iterations": self.state.iteration,
-               "env_steps_per_game": self.state.env_steps_per_game, "tracking_uri": self.tracker.uri,
+               "env_steps_per_game": self.state.env_steps_per_game, "tracking_uri": redact(self.tracker.uri),
                "report_dir": str(report_dir) if report_dir else None}
         self.tracker = None
         return out

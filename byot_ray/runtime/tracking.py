@@ -89,11 +89,10 @@ class Tracker:
         self.view_keys: set[str] = set()  # what the experiment's view holds (placed(keys))
         self.seen_keys: set[str] = set()
         self.update_view(set(), create_only=True)  # so the printed link always opens
-        self.last_steps: dict[str, int] | None = None  # resumed: key -> last step already logged
+        self.last_steps: dict[str, int] = {}  # key -> the last step it was logged at
         if run_id is not None:
             self.run = mlflow.start_run(run_id=run_id)
             self.resumed = True
-            self.last_steps = {}
         else:
             self.run = mlflow.start_run(experiment_id=exp_id, run_name=run_name)
             self.resumed = False
@@ -112,20 +111,22 @@ class Tracker:
             client.set_experiment_tag(exp_id, PRIMARY_METRIC_TAG, key)
 
     def logged_until(self, key: str) -> int:
-        """The last step at which ``key`` was logged before this process (resumed runs)."""
+        """The last step at which ``key`` was logged: by this process, or (resumed runs) by
+        the processes before it, read once from the store; -1 if never."""
         if key not in self.last_steps:
-            history = self.mlflow.tracking.MlflowClient(self.uri).get_metric_history(self.run_id, key)
+            history = self.mlflow.tracking.MlflowClient(self.uri).get_metric_history(self.run_id, key) \
+                if self.resumed else []
             self.last_steps[key] = max((m.step for m in history), default=-1)
         return self.last_steps[key]
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
-        """Log at ``step``; in a resumed run a (key, step) logged before the crash (the run
-        went back to an older checkpoint) keeps its first value instead of a second one."""
+        """Log at ``step``. A (key, step) logged before keeps its first value instead of a
+        second one: the run went back to an older checkpoint and repeats iterations, after a
+        restart (resumed) or in this process (a central actor restored, ``restore_central``)."""
         clean = {k: float(v) for k, v in metrics.items()
                  if v is not None and not (isinstance(v, float) and math.isnan(v))}
-        if self.last_steps is not None:
-            clean = {k: v for k, v in clean.items() if step > self.logged_until(k)}
-            self.last_steps.update({k: int(step) for k in clean})
+        clean = {k: v for k, v in clean.items() if step > self.logged_until(k)}
+        self.last_steps.update({k: int(step) for k in clean})
         if clean:
             self.mlflow.log_metrics(clean, step=int(step))
             new = clean.keys() - self.seen_keys
@@ -156,6 +157,12 @@ class Tracker:
 
     def set_tags(self, tags: dict[str, Any]) -> None:
         self.mlflow.set_tags({k: str(v) for k, v in tags.items()})
+
+    def tag_resume(self, changes: dict[str, tuple], iteration: int) -> None:
+        """What a resume changed, as ``resume/<key>`` tags ("saved -> now"): MLflow params are
+        written once and never change, so they keep the values the run started with."""
+        self.set_tags({f"resume/{k}": _param(f"{old!r} -> {new!r} (resumed at iteration {iteration})")
+                       for k, (old, new) in changes.items()})
 
     def finish(self, status: str = "FINISHED") -> None:
         self.mlflow.end_run(status=status)
@@ -279,19 +286,38 @@ def require_run(uri: str, run_id: str, run_dir) -> None:
                           "started with, or start a new run with checkpoint.resume=false") from None
 
 
-SECRET_KEYS = (("mlflow", "tracking_uri"), ("runtime", "ray_address"))  # URIs may carry a password
+#: The service addresses only the driver connects with: actors get them redacted (:func:`actor_config`)
+SECRET_KEYS = (("mlflow", "tracking_uri"), ("runtime", "ray_address"))
+
+
+def _redacted(value: Any) -> Any:
+    from byot_ray.runtime.connect import redact
+
+    if isinstance(value, str):
+        return redact(value)
+    if isinstance(value, dict):
+        return {k: _redacted(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_redacted(v) for v in value]
+    return value
 
 
 def public_config(cfg: Config) -> dict:
-    """The config as a dict with passwords in its service URIs replaced by ``***``: what
-    goes to MLflow params and the run folder's config.yaml."""
-    from byot_ray.runtime.connect import redact
+    """The config as a dict with every credential in its strings replaced by ``***``
+    (``byot_ray.runtime.connect.redact``): what goes to MLflow params and the run folder's
+    config.yaml."""
+    return _redacted(to_dict(cfg))
 
-    d = to_dict(cfg)
-    for section, key in SECRET_KEYS:
-        if d[section][key]:
-            d[section][key] = redact(d[section][key])
-    return d
+
+def actor_config(cfg: Config) -> Config:
+    """The config the run's actors receive. Only the driver connects to Ray and MLflow, so
+    those addresses reach the actors redacted, and no actor needs a secret from the
+    environment either; what actors do read (e.g. ``offline_pd.dataset``) stays as given."""
+    import dataclasses
+
+    sections = {name: dataclasses.replace(getattr(cfg, name), **{key: _redacted(getattr(getattr(cfg, name), key))})
+                for name, key in SECRET_KEYS}
+    return dataclasses.replace(cfg, **sections)
 
 
 def _param(v: Any) -> str:
