@@ -46,7 +46,9 @@ nav:
       - Parameter centroid (centroid): algorithms/centroid.md
   - 4. Evaluation protocol: evaluation.md
   - 5. Offline distillation and datasets: offline-distillation.md
-  - 6. Cluster and token auth: cluster.md
+  - 6. Cluster and security:
+      - Cluster and token auth: cluster.md
+      - Security: security.md
   - 7. Fault tolerance: fault-tolerance.md
   - 8. Monitoring: monitoring.md
   - 9. Reports: reports.md
