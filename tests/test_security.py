@@ -176,6 +176,16 @@ def test_no_step_is_logged_twice_after_an_in_process_restore(restored_run):
         assert sorted(steps) == [256, 512, 768, 1024], (key, steps)
 
 
+def test_done_is_written_after_the_mlflow_run_ended(restored_run):
+    """A run that stopped between the two is resumed (no DONE) and ends its MLflow run."""
+    from datetime import datetime
+
+    _, store, run_dir, _ = restored_run
+    _, run = _run(store)
+    done = datetime.fromisoformat((run_dir / "DONE").read_text())
+    assert run.info.status == "FINISHED" and done.timestamp() * 1000 >= run.info.end_time
+
+
 def test_credentials_stay_out_of_params_run_folder_messages_actors_and_returned_values(restored_run):
     r, store, run_dir, returned = restored_run
     client, run = _run(store)
