@@ -82,6 +82,9 @@ class RunLock:
                     say(f"waiting for the run folder {self.path.parent}, in use by {who} (--wait)")
                     waiting = True
                 time.sleep(poll_s)
+            except OSError as exc:  # e.g. a filesystem without locks: running unguarded is not an option
+                raise RunLocked(f"run folder {self.path.parent} cannot be locked ({exc.strerror or exc}); choose an "
+                                "output_dir on a filesystem with file locks") from None
 
     def release(self) -> None:
         """Say nobody holds it (an empty file), then unlock."""
