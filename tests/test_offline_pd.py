@@ -140,7 +140,8 @@ def test_student_driven_envs_play_the_students_action_and_keep_the_experts_label
     with pytest.raises(ValueError, match="needs the student's weights"):
         player.next_batch(2)
 
-    expert_only = _cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}", "games=[breakout]")
+    expert_only = _cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={teachers}", "games=[breakout]",
+                       "teachers.allow_code=true")
     a = ExpertPlayer("breakout", 0, to_dict(expert_only), shape, seed=3)
     assert a.driven == 0 and (decode_rows(a.next_batch(0)[1], a.layout).actions == 1).all()
 
