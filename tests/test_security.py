@@ -5,7 +5,9 @@ real MLflow stores, real processes."""
 from __future__ import annotations
 
 import json
+import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -263,6 +265,36 @@ def test_a_second_identical_command_fails_at_once_naming_the_running_one(tmp_pat
     assert "plan:" not in r.stdout and not (tmp_path / "m.db").exists()  # before Ray and MLflow
     assert not (root / "CURRENT").exists()  # and the holder's folder untouched
     assert took < 60  # at once: not after a placement or connect timeout
+
+
+def test_the_command_with_wait_waits_for_the_running_one(tmp_path):
+    """``python -m byot_ray.main --wait``: the same command waits, saying for whom, instead of
+    failing (stopped here before the holder ends, so no Ray is started)."""
+    import signal
+    import subprocess
+
+    root = tmp_path / "runs" / "smoke-byot-seed0"
+    root.mkdir(parents=True)
+    first = _holder(root)
+    try:
+        _lines_until(first, "locked")
+        second = subprocess.Popen([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml", "--wait",
+                                   "--no-progress", f"output_dir={tmp_path / 'runs'}",
+                                   f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}"],
+                                  cwd=ROOT, stdout=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            waiting = f"[byot_ray] waiting for the run folder {root}, in use by PID {first.pid} on host "
+            deadline = time.monotonic() + 90
+            while time.monotonic() < deadline:
+                line = second.stdout.readline()
+                if line.startswith(waiting) or not line:
+                    break
+            assert line.startswith(waiting) and second.poll() is None, line
+        finally:
+            os.killpg(second.pid, signal.SIGKILL)
+            second.wait(timeout=30)
+    finally:
+        first.communicate("\n", timeout=30)
 
 
 def test_wait_waits_for_the_holder_and_a_killed_holders_lock_is_taken_over(tmp_path):
