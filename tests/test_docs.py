@@ -135,7 +135,7 @@ def commands(page: Path) -> list[Command]:
 
 # Pages whose commands predate the command rule: checked by the strict xfail below, so that the
 # day they pass, the test says to take them off this list.
-PENDING = {ROOT / "docs" / "ppo_minatar.md", ROOT / "docs" / "security.md"}
+PENDING = {ROOT / "docs" / "ppo_minatar.md"}
 
 # docs/results/files.md quotes each result file's recorded command as it was run: a record,
 # not an instruction, so its commands are not checked (its paths are).
