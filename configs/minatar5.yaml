@@ -6,6 +6,10 @@
 #   10 x 128 x 64 = 81,920 env steps per game.
 # * MinAtar's standard sticky actions (0.1) in training and evaluation.
 # * Observations: 10x10 grids padded to 10 channels; MinAtar's full 6-action set.
+# * PPO tuned for MinAtar on dev seeds 0-2, not Atari's Table I (lr 2.5e-4, clip 0.1,
+#   gamma 0.99, 4 minibatches): gymnax-blines' MinAtar PPO values (clip 0.2, gamma 0.999,
+#   8 minibatches) with lr 1e-3, which learn every game faster here (docs/ppo_minatar.md).
+#   Every PPO learner uses them: BYOT's teachers, the experts and the baselines.
 algo: byot
 suite: minatar5
 seed: 0
@@ -24,15 +28,15 @@ model:
 ppo:
   horizon: 128
   epochs: 4
-  minibatches: 4
-  clip: 0.1
+  minibatches: 8
+  clip: 0.2
   ent_coef: 0.01
   vf_coef: 0.5
-  gamma: 0.99
+  gamma: 0.999
   gae_lambda: 0.95
 finetune:
   updates: 10
-  lr: 2.5e-4
+  lr: 1.0e-3
   max_grad_norm: 0.5
   buffer_rollouts: 1
 distill:

@@ -63,7 +63,7 @@ STATUS: dict[str, tuple[str, str]] = {
     "components.json": ("current", "env, PPO rollout and update speeds, one process"),
     "runtime.json": ("current", "bytes shipped per transition, loaders, the Ray layer's share of an iteration"),
     "waited_eval.json": ("current", "the waited-for evaluation: Evaluator against per-game actors"),
-    "determinism.json": ("current", "the determinism recording (smoke suite and make run's config)"),
+    "determinism.json": ("current", "the determinism recording (the smoke suite, every algo)"),
     "history/offline_minatar_983k_experts_seed1.json": ("superseded", "offline PD with the 983k seed-1 experts"),
     "history/offline_minatar_983k_experts_seed1.png": ("superseded", "its figure"),
     "history/offline_minatar_983k_pooled.json": ("superseded", "the 983k experts' seeds pooled (the earlier headline)"),

@@ -2,6 +2,7 @@
 run exists (no traceback, no FAILED run left behind)."""
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -70,8 +71,9 @@ def test_resuming_with_a_changed_config_is_refused_naming_the_keys(tmp_path, cap
     same = public_config(load_config(ROOT / "configs/smoke.yaml", ["runtime.num_cpus=2", "env_steps_per_game=1024"]))
     check_resumed_config(tmp_path, same, force=False)  # where/how long it runs may change
     changed = public_config(load_config(ROOT / "configs/smoke.yaml", ["ppo.clip=0.3", "games=[breakout]"]))
+    clip = re.escape(str(started["ppo"]["clip"]))  # smoke's (minatar5's) own value
     with pytest.raises(ConfigError, match=r"resume: .* another config \(games: \[\] -> \['breakout'\], "
-                                          r"ppo\.clip: 0\.1 -> 0\.3\).*checkpoint\.resume=force"):
+                                          rf"ppo\.clip: {clip} -> 0\.3\).*checkpoint\.resume=force"):
         check_resumed_config(tmp_path, changed, force=False)
     check_resumed_config(tmp_path, changed, force=True)
     assert "resume forced despite changed keys: games, ppo.clip" in capsys.readouterr().out

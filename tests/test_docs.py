@@ -133,14 +133,10 @@ def commands(page: Path) -> list[Command]:
     return out
 
 
-# Pages whose commands predate the command rule: checked by the strict xfail below, so that the
-# day they pass, the test says to take them off this list.
-PENDING = {ROOT / "docs" / "ppo_minatar.md"}
-
 # docs/results/files.md quotes each result file's recorded command as it was run: a record,
 # not an instruction, so its commands are not checked (its paths are).
 RECORDS = {ROOT / "docs" / "results" / "files.md"}
-ALL = [c for page in PAGES if page not in RECORDS | PENDING for c in commands(page)]
+ALL = [c for page in PAGES if page not in RECORDS for c in commands(page)]
 
 
 def _tokens(cmd: Command) -> list[str]:
@@ -304,16 +300,6 @@ def test_no_documented_command_overwrites_a_committed_file_unmarked(cmds=None):
                 how = "explicitly" if _given(args, parser, dest) else "by its default"
                 problems.append(f"{c!r}: writes the committed {rel} ({how}) without a '# reproduces: {rel}' line")
     _fail(problems)
-
-
-@pytest.mark.xfail(strict=True, reason="docs/ppo_minatar.md and docs/security.md: inline commands call bare python "
-                   "(and ppo_minatar.md's write the committed learning_minatar.json / greedy_gap.json by their "
-                   "default --out); when they pass, drop them from PENDING")
-def test_pending_pages_follow_the_command_rule():
-    cmds = [c for page in sorted(PENDING) for c in commands(page)]
-    test_commands_run_without_activating_anything(cmds)
-    test_documented_programs_accept_the_flags_shown(cmds)
-    test_no_documented_command_overwrites_a_committed_file_unmarked(cmds)
 
 
 def test_every_seeds_flag_is_a_list():

@@ -244,7 +244,7 @@ def test_ledger_and_tables_known_answer(tmp_path, monkeypatch):
     games = sorted(rnd)
     at = lambda f: {g: rnd[g] + f * (exp[g] - rnd[g]) for g in games}  # noqa: E731  score at normalised f
     a = bench.parse_args(["--budget", "512"])
-    b = bench.parse_args(["--budget", "512", "--set", "ppo.clip=0.2"])
+    b = bench.parse_args(["--budget", "512", "--set", "ppo.clip=0.3"])
     wa, wb = bench.settings(a), bench.settings(b)
     units = [_unit("byot", 0, at(0.5), wa), _unit("byot", 1, at(0.7), wa),
              _unit("byot", 0, at(0.9), wb), _unit("byot", 100, at(2.0), wa)]
@@ -257,7 +257,7 @@ def test_ledger_and_tables_known_answer(tmp_path, monkeypatch):
     by = {r["setting"]: r for r in rows}
     assert by[bench.digest(wa)]["dev_score"]["iqm"] == pytest.approx(0.6)  # mean of 0.5 and 0.7 on every game
     assert by[bench.digest(wb)]["dev_score"]["iqm"] == pytest.approx(0.9)
-    assert by[bench.digest(wb)]["overrides"] == ["ppo.clip=0.2"]
+    assert by[bench.digest(wb)]["overrides"] == ["ppo.clip=0.3"]
     assert by[bench.digest(wa)]["dev_score"]["per_game"] == pytest.approx(
         {g: (at(0.5)[g] + at(0.7)[g]) / 2 for g in games})
     # the dev table sees seeds 0 and 1, the test table only seed 100
@@ -399,7 +399,7 @@ def test_import_joins_a_screens_units_into_the_ledger(tmp_path, monkeypatch):
     base = ["--budget", "512", "--seeds", "0", "--methods", "ppo_experts", "--final-episodes", "0",
             "--work", str(tmp_path / "work"), "--snapshot", str(tmp_path / "snap.json"),
             "--out", str(tmp_path / "out.json"), "--plot", str(tmp_path / "out.png")]
-    mine, screen = bench.parse_args(base), bench.parse_args(base + ["--set", "ppo.clip=0.2"])
+    mine, screen = bench.parse_args(base), bench.parse_args(base + ["--set", "ppo.clip=0.3"])
     unit = lambda want, f: {**_unit("ppo_experts", 0, {g: rnd[g] + f for g in games}, want, tmp_path=tmp_path),  # noqa: E731
                             "final": {g: rnd[g] + f for g in games}, "final_train_return": {}}
     bench.save_cache(tmp_path / "work" / "partial.json", {"version": bench.CACHE_VERSION, "entries": {
@@ -407,7 +407,7 @@ def test_import_joins_a_screens_units_into_the_ledger(tmp_path, monkeypatch):
     old = {k: v for k, v in bench.settings(screen).items() if k != "config_sha1"}  # as version 2 had it
     (tmp_path / "screen.json").write_text(json.dumps({"version": 2, "entries": {"ppo_experts/seed0": unit(old, 2.0)}}))
     data = bench.main(base + ["--from-cache", "--import", str(tmp_path / "screen.json"), "--write-snapshot"])
-    assert {tuple(r["overrides"]) for r in data["ledger"]} == {(), ("ppo.clip=0.2",)}
+    assert {tuple(r["overrides"]) for r in data["ledger"]} == {(), ("ppo.clip=0.3",)}
     assert data["dev"]["methods"]["ppo_experts"]["per_game"] == pytest.approx({g: rnd[g] + 1.0 for g in games})
     assert len(bench.load_cache(tmp_path / "snap.json")["entries"]) == 2
 

@@ -55,7 +55,7 @@ def test_smoke_run_logs_every_key_for_every_game(tmp_path):
         assert key in keys, key
     run = client.get_run(out["mlflow_run_id"])
     assert run.info.status == "FINISHED"
-    assert run.data.params["ppo.clip"] == "0.1" and run.data.params["suite"] == "minatar5"
+    assert run.data.params["ppo.clip"] == "0.2" and run.data.params["suite"] == "minatar5"
     history = client.get_metric_history(out["mlflow_run_id"], "eval/score/breakout")
     assert [m.step for m in history] == [256, 512]  # step = env steps per game
     artifacts = {a.path for a in client.list_artifacts(out["mlflow_run_id"])}
