@@ -2,7 +2,7 @@
 # 2-core laptop (local Ray, local MLflow store under ./mlruns). Its measured time, machine
 # and scores: docs/results/default-run.md (benchmarks/results/default_run.json).
 base: minatar5.yaml
-env_steps_per_game: 983040          # 12 iterations x 81,920 steps per game
+env_steps_per_game: 491520          # 6 iterations x 81,920 steps per game: within 15 min on 2 cores (12 took 25 min with the tuned PPO)
 distill:
   # N_D = 300, not minatar5's (the paper's) 100: with N_F = 10 short phases, 100 steps left
   # 5x more KL after distillation and a third less score; distilling to a KL bound (steps
