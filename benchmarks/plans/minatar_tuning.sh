@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The tuning plan of the MinAtar learning benchmark on the tuned PPO: every family gets
+# the same kind of screens on dev seed 0 at 327,680 steps per game (4 iterations), then its
+# best two are confirmed on dev seeds 0-2 at 983,040 steps. Each line trains only the units
+# the cache lacks, writes its table to /tmp (never the committed JSON) and each finished unit
+# to the committed snapshot, so the plan can be stopped anywhere and run again to go on:
+#
+#     bash benchmarks/plans/minatar_tuning.sh            # from the repository root
+#
+# Then re-render the committed JSON and its ledger with --from-cache (docs/results/learning.md).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+PY=${PY:-.venv/bin/python}
+screen() {  # screen NAME METHODS... [-- OVERRIDES...]
+  local name=$1; shift
+  local methods=() sets=()
+  while [[ $# -gt 0 && $1 != -- ]]; do methods+=("$1"); shift; done
+  [[ $# -gt 0 ]] && shift && sets=("$@")
+  "$PY" benchmarks/learning_minatar.py --methods "${methods[@]}" --seeds 0 --budget 327680 --no-progress \
+    --write-snapshot --out "/tmp/screen_$name.json" --plot "/tmp/screen_$name.png" \
+    ${sets[@]:+--set "${sets[@]}"}
+}
+BASELINES=(multitask_ppo pcgrad)
+# 1. every family's named settings on the tuned PPO (the gradient rule's _sum variants included)
+screen defaults multitask_ppo pcgrad multitask_ppo_sum pcgrad_sum byot byot_stop_kl_keep_adam \
+  byot_nd300_keep_adam byot_nd300 byot_keep_adam byot_nf5 byot_stop_kl
+# 2. what the baselines' authors would tune: step size, entropy, the clipping norm, epochs
+screen lr5e-4 "${BASELINES[@]}" -- finetune.lr=5e-4
+screen lr2e-3 "${BASELINES[@]}" -- finetune.lr=2e-3
+screen ent0.003 "${BASELINES[@]}" -- ppo.ent_coef=0.003
+screen ent0.03 "${BASELINES[@]}" -- ppo.ent_coef=0.03
+screen gradnorm2 "${BASELINES[@]}" -- finetune.max_grad_norm=2.0
+screen epochs8 "${BASELINES[@]}" -- ppo.epochs=8
