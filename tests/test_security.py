@@ -394,15 +394,16 @@ def test_a_resume_that_changes_the_config_tags_the_mlflow_run(tmp_path):
     now = load_config(ROOT / "configs/smoke.yaml", [f"mlflow.tracking_uri={store}", "env_steps_per_game=4096",
                                                     "ppo.clip=0.3", "checkpoint.resume=force"])
     changes = check_resumed_config(tmp_path, public_config(now), force=True)
+    clip = started.ppo.clip  # smoke's (minatar5's) own value
     assert changes == {"checkpoint.resume": (True, "force"), "env_steps_per_game": (512, 4096),
-                       "ppo.clip": (0.1, 0.3)}
+                       "ppo.clip": (clip, 0.3)}
     again = Tracker(now, run_id=first.run_id)
     again.tag_resume(changes, iteration=2)
     again.finish()
     run = mlflow.tracking.MlflowClient(store).get_run(first.run_id)
-    assert run.data.tags["resume/ppo.clip"] == "0.1 -> 0.3 (resumed at iteration 2)"
+    assert run.data.tags["resume/ppo.clip"] == f"{clip} -> 0.3 (resumed at iteration 2)"
     assert run.data.tags["resume/env_steps_per_game"] == "512 -> 4096 (resumed at iteration 2)"
-    assert run.data.params["ppo.clip"] == "0.1"  # the params keep what the run started with
+    assert run.data.params["ppo.clip"] == str(clip)  # the params keep what the run started with
 
 
 # --------------------------------------------------------------------------- datasets from someone else
