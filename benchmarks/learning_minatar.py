@@ -1045,6 +1045,8 @@ def main(argv: list[str] | None = None) -> dict:
                     continue
                 print(f"[learning_minatar] {key}: training ({seed_role(seed)} seed)", flush=True)
                 cache["entries"][key] = run_one(args, method, seed, work)
+                if args.final_episodes:  # played now, so a snapshot never holds a unit that needs this run folder
+                    cache["entries"][key]["final_eval"] = final_evaluation(cache["entries"][key], args.final_episodes)
                 save_cache(cache_path, cache)
                 if args.write_snapshot:
                     save_snapshot(snapshot, cache)
