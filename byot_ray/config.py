@@ -180,7 +180,8 @@ class EnvsConfig:
 class ModelConfig:
     """Actor-critic network. ``kind``: see ``byot_ray.models``."""
 
-    kind: Literal["auto", "nature_cnn", "resnet", "shared_decoder", "minatar_cnn", "minatar_mlp"] = key(
+    kind: Literal["auto", "nature_cnn", "resnet", "shared_decoder", "minatar_cnn", "minatar_mlp",
+                  "minatar_resnet", "minatar_shared_decoder"] = key(
         "auto", "The network (byot_ray.models); auto: nature_cnn for Atari, minatar_cnn for MinAtar.")
     game_conditioning: bool = key(False, "A one-hot game id concatenated after the encoder.")
     precision: Literal["fp32", "bf16"] = key(

@@ -10,21 +10,27 @@ Every variant has the same shape::
     obs [B, C, H, W] --scale--> encoder --flatten--> (++ one-hot game id)
         --> torso: Linear(F [+G], T) + ReLU                        (shared by both heads)
         --> decoder: Linear+ReLU layers, separate for policy and critic
-            (one stack used by both heads for ``shared_decoder``)
+            (one stack used by both heads for ``shared_decoder``, ``minatar_shared_decoder``)
         --> policy head Linear(., A) -> logits [B, A];  value head Linear(., 1) -> value [B]
 
-Layouts (Atari input 4x84x84, 18 actions; see ``docs/models.md`` for how they were
-inferred from the paper's parameter totals):
+Layouts (the Atari kinds on 4x84x84 with 18 actions, the MinAtar kinds on 10x10x10 with 6;
+``docs/models.md`` says how the Atari ones were inferred from the paper's parameter totals):
 
-==============  ===============================  =====  =============  ===========  ===========
-kind            encoder                           T      decoder        params       paper
-==============  ===============================  =====  =============  ===========  ===========
-nature_cnn      Nature CNN -> 3136                1024   2 x (512,512)  4,874,931    4,876,979
-resnet          IMPALA CNN (64,128,64) -> 7744    1024   2 x (512,512)  10,551,315   10,881,891
-shared_decoder  Nature CNN -> 3136                1024   1 x (512,512)  4,087,475    4,087,475
-minatar_cnn     Conv3x3 16 -> 1024 (10x10 grid)   256    2 x (128,)     330,551      (none)
-==============  ===============================  =====  =============  ===========  ===========
+======================  ================================  ====  =============  ==========  ==========
+kind                    encoder                           T     decoder        params      paper
+======================  ================================  ====  =============  ==========  ==========
+nature_cnn              Nature CNN -> 3136                1024  2 x (512,512)  4,874,931   4,876,979
+resnet                  IMPALA CNN (64,128,64) -> 7744    1024  2 x (512,512)  10,551,315  10,881,891
+shared_decoder          Nature CNN -> 3136                1024  1 x (512,512)  4,087,475   4,087,475
+minatar_cnn             Conv3x3 16 -> 1024 (10x10 grid)   256   2 x (128,)     330,551     (none)
+minatar_resnet          Conv3x3 16 pad + 2 res -> 1600    256   2 x (128,)     487,287     (none)
+minatar_shared_decoder  Conv3x3 16 -> 1024                256   1 x (128,)     297,655     (none)
+minatar_mlp             the grid flattened -> 1000        256   2 x (256,)     389,639     (none)
+======================  ================================  ====  =============  ==========  ==========
 
+``minatar_resnet`` and ``minatar_shared_decoder`` make the paper's two architecture
+ablations (Appendix E, Fig. 6) on ``minatar_cnn``: the encoder made residual with the
+decoder kept, or the decoder shared by both heads with the encoder kept.
 ``python -m byot_ray.model_report`` prints the full table, with game conditioning too.
 """
 
@@ -38,7 +44,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-KINDS: tuple[str, ...] = ("nature_cnn", "resnet", "shared_decoder", "minatar_cnn", "minatar_mlp")
+KINDS: tuple[str, ...] = ("nature_cnn", "resnet", "shared_decoder", "minatar_cnn", "minatar_mlp",
+                          "minatar_resnet", "minatar_shared_decoder")
 """The concrete model kinds; ``build_model`` also takes ``"auto"``."""
 
 PAPER_PARAMS: dict[str, int] = {
@@ -109,6 +116,8 @@ NATURE_MIN_HW = 36  # smallest H, W the Nature CNN's valid 8/4, 4/2, 3/1 convs a
 MINATAR_MAX_HW = 32  # beyond this the flatten -> torso layer of minatar_cnn explodes
 RESNET_CHANNELS = (64, 128, 64)
 RESNET_BLOCKS = 2
+MINATAR_CHANNELS = 16  # minatar_cnn's conv width, kept by its residual form
+MINATAR_RESNET_BLOCKS = 2  # as in each IMPALA stack
 
 
 @dataclass(frozen=True)
@@ -128,6 +137,10 @@ LAYOUTS: dict[str, Layout] = {
     # gymnax-blines' MinAtar PPO network in our layout: the flattened grid, then two layers of
     # 256 to each head (the first shared)
     "minatar_mlp": Layout("flat", 256, (256,), False, 1.0),
+    # the paper's two architecture ablations (Appendix E) applied to minatar_cnn: its conv made
+    # residual, decoder unchanged; or its decoder shared by policy and critic, encoder unchanged
+    "minatar_resnet": Layout("minatar_resnet", 256, (128,), False, 1.0),
+    "minatar_shared_decoder": Layout("minatar", 256, (128,), True, 1.0),
 }
 
 
@@ -201,13 +214,31 @@ class ImpalaEncoder(nn.Module):
 class MinAtarEncoder(nn.Module):
     """Young & Tian 2019 MinAtar network's convolution: 16-3x3/1 (valid), ReLU, flatten."""
 
-    def __init__(self, in_channels: int, height: int, width: int, channels: int = 16):
+    def __init__(self, in_channels: int, height: int, width: int, channels: int = MINATAR_CHANNELS):
         super().__init__()
         self.net = nn.Sequential(nn.Conv2d(in_channels, channels, 3), nn.ReLU(), nn.Flatten())
         self.out_features = channels * (height - 2) * (width - 2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
+
+
+class MinAtarResNetEncoder(nn.Module):
+    """minatar_cnn's encoder changed as the paper's ResNet changes the Nature CNN: a padded
+    conv 3x3 to ``channels``, then ``blocks`` residual blocks of the same width (one IMPALA
+    stack), ReLU, flatten. No max-pooling: the 10x10 grid is already smaller than the IMPALA
+    encoder's 11x11 output on Atari, and a MinAtar object is one cell wide. As on Atari, the
+    padded convs keep a larger map (10x10 vs 8x8), so the torso layer widens with it."""
+
+    def __init__(self, in_channels: int, height: int, width: int,
+                 channels: int = MINATAR_CHANNELS, blocks: int = MINATAR_RESNET_BLOCKS):
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, channels, 3, padding=1)
+        self.blocks = nn.Sequential(*(ResidualBlock(channels) for _ in range(blocks)))
+        self.out_features = channels * height * width
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.flatten(F.relu(self.blocks(self.conv(x))), 1)
 
 
 class FlatEncoder(nn.Module):
@@ -222,7 +253,8 @@ class FlatEncoder(nn.Module):
         return self.net(x)
 
 
-_ENCODERS = {"nature": NatureEncoder, "impala": ImpalaEncoder, "minatar": MinAtarEncoder, "flat": FlatEncoder}
+_ENCODERS = {"nature": NatureEncoder, "impala": ImpalaEncoder, "minatar": MinAtarEncoder,
+             "minatar_resnet": MinAtarResNetEncoder, "flat": FlatEncoder}
 
 
 def _check_input_shape(kind: str, obs_shape: tuple[int, int, int]) -> None:
@@ -234,7 +266,8 @@ def _check_input_shape(kind: str, obs_shape: tuple[int, int, int]) -> None:
             f"model kind {kind!r} cannot take obs_shape {obs_shape}: its Nature-CNN encoder "
             f"needs H and W >= {NATURE_MIN_HW} (e.g. Atari 4x84x84); use 'minatar_cnn' "
             f"(or 'auto') for small grids")
-    if enc in ("minatar", "flat") and not (3 <= h <= MINATAR_MAX_HW and 3 <= w <= MINATAR_MAX_HW):
+    if enc in ("minatar", "minatar_resnet", "flat") and not (
+            3 <= h <= MINATAR_MAX_HW and 3 <= w <= MINATAR_MAX_HW):
         raise ValueError(
             f"model kind {kind!r} cannot take obs_shape {obs_shape}: it is built for small "
             f"grids and needs 3 <= H, W <= {MINATAR_MAX_HW} (e.g. MinAtar 10x10x10); use "
