@@ -16,8 +16,8 @@ folder under ``--work``. What is compared, exactly (floats as their repr):
 
 Suites: ``smoke`` (configs/smoke.yaml, every algo, ~3 min on 2 cores), ``minatar5``
 (configs/minatar5.yaml, 2 iterations, every algo, ~20 min) and ``default`` (BYOT on the
-``make run`` config, ~11 min). ``offline`` distils from the experts that the same
-suite's ``ppo_experts`` case exported, so it runs after it.
+``make run`` config, ~11 min). ``offline_pd`` distils from the experts that the same
+suite's ``ppo_experts`` case exported (live, ``expert_checkpoints``), so it runs after it.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-ALGOS = ("byot", "centroid", "multitask_ppo", "pcgrad", "ppo_experts", "offline")
+ALGOS = ("byot", "centroid", "multitask_ppo", "pcgrad", "ppo_experts", "offline_pd")
 SUITES = {  # name: (config, overrides, algos)
     "smoke": ("configs/smoke.yaml", (), ALGOS),
     "minatar5": ("configs/minatar5.yaml", ("max_iterations=2",), ALGOS),
@@ -107,9 +107,9 @@ def run_suite(work: Path, suite: str, algos: list[str]) -> dict:
     out = {}
     for algo in [a for a in algos if a in SUITES[suite][2]]:
         extra = []
-        if algo == "offline":
+        if algo == "offline_pd":
             if "ppo_experts" not in out:
-                raise SystemExit("offline needs the same suite's ppo_experts case first")
+                raise SystemExit("offline_pd needs the same suite's ppo_experts case first")
             experts = Path(out["ppo_experts"]["run_dir"]) / "experts"
             games = sorted(p.name for p in experts.iterdir())
             extra = ["expert_checkpoints={" + ", ".join(f"{g}: {experts / g / 'latest.pt'}" for g in games) + "}"]
@@ -173,8 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(a.work or tempfile.mkdtemp(prefix="byot_determinism_"))
     work.mkdir(parents=True, exist_ok=True)
     algos = [x for x in ALGOS if x in a.algos]
-    if "offline" in algos and "ppo_experts" not in algos:
-        algos.insert(algos.index("offline"), "ppo_experts")
+    if "offline_pd" in algos and "ppo_experts" not in algos:
+        algos.insert(algos.index("offline_pd"), "ppo_experts")
     now = {suite: run_suite(work, suite, algos) for suite in a.suites}
     if a.record:
         path = Path(a.record)

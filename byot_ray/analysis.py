@@ -21,6 +21,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,8 +31,9 @@ from typing import Callable
 
 import numpy as np
 
-from byot_ray import metrics
-from byot_ray.report import norm_name
+from byot_ray import metrics, references
+from byot_ray.runtime.connect import redact
+from byot_ray.scoring import norm_name, normalizer
 
 #: One colour per method, the same in every figure (paper methods as ``paper:<column>``).
 METHOD_COLORS = {
@@ -62,7 +66,7 @@ def method_color(method: str) -> str:
 
 
 def _client(tracking_uri: str):
-    import mlflow
+    import mlflow  # deferred: 4.9 s to import (measured), only where runs are read
 
     return mlflow.tracking.MlflowClient(tracking_uri=tracking_uri)
 
@@ -99,16 +103,12 @@ class RunRecord:
     def setting(self) -> str:
         """What the seeds of one setting share: the run name without its ``-seed<k>`` (and
         ``/<n>``) suffix, so two variants of one algo (e.g. N_D = 100 and 300) stay apart."""
-        import re
-
         return re.sub(r"-seed\d+$", "", self.run_name.split("/")[0])
 
     @property
     def suite(self) -> str:
         """The suite of ``suites.csv`` with exactly these games, else kind + game list."""
-        from byot_ray.references import _suites
-
-        for name, games in _suites().items():
+        for name, games in references._suites().items():
             if sorted(games) == sorted(self.games):
                 return name
         kind = "atari" if self.norm == "hns" else "minatar"
@@ -123,8 +123,6 @@ class RunRecord:
     def normalizer(self) -> Callable[[str, float], float]:
         """The report's normaliser for this run (the stored references unless load_runs set one)."""
         if self.normalize is None:
-            from byot_ray.report import normalizer
-
             self.normalize = normalizer(self.games)
         return self.normalize
 
@@ -176,8 +174,6 @@ def run_games(tracking_uri: str, run_id: str) -> list[str]:
 
 
 def _episodes(client, run_id: str) -> dict[str, list[float]] | None:
-    import os
-
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -189,9 +185,7 @@ def _episodes(client, run_id: str) -> dict[str, list[float]] | None:
 
 
 def load_run(tracking_uri: str, run_id: str, require_eval: bool = True) -> RunRecord:
-    from mlflow.exceptions import MlflowException
-
-    from byot_ray.runtime.connect import redact
+    from mlflow.exceptions import MlflowException  # deferred with mlflow
 
     client = _client(tracking_uri)
     try:
@@ -211,8 +205,6 @@ def load_run(tracking_uri: str, run_id: str, require_eval: bool = True) -> RunRe
 
 def experiment_run_ids(tracking_uri: str, experiment: str) -> list[str]:
     """Every run of an experiment, oldest first (a run without evaluation is skipped)."""
-    from byot_ray.runtime.connect import redact
-
     client = _client(tracking_uri)
     exp = client.get_experiment_by_name(experiment)
     if exp is None:
@@ -257,8 +249,6 @@ def load_runs(tracking_uri: str, run_ids: list[str] | None = None,
     """The runs of a report, refusing runs of different suites (naming them). Every run
     is normalised with one normaliser: the stored references, or for MinAtar the mean
     score of ``expert_run_ids`` as the expert reference."""
-    from byot_ray.report import normalizer
-
     ids = list(run_ids or [])
     if experiment:
         ids += [i for i in experiment_run_ids(tracking_uri, experiment) if i not in ids]
@@ -337,18 +327,16 @@ def aggregate_estimates(runs: list[RunRecord], reps: int = 2000, seed: int = 0) 
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # deferred: 1.6 s with pyplot (measured), only where figures are drawn
 
     if not _in_notebook():  # scripts and the report: files only
         matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred with matplotlib
 
     return plt
 
 
 def _in_notebook() -> bool:
-    import sys
-
     return "ipykernel" in sys.modules
 
 
@@ -391,8 +379,6 @@ def aggregates_figure(runs: list[RunRecord], path: str | Path | None = None, rep
 def per_game_figure(runs: list[RunRecord], path: str | Path | None = None):
     """Paper Fig. 4: the normalised score per game, runs side by side, and the experts
     (Atari: the paper's single-game PPO experts; MinAtar: ours, 100% by definition)."""
-    from byot_ray import references
-
     plt = _plt()
     games, norm = runs[0].games, runs[0].norm
     experts = {}
@@ -462,7 +448,7 @@ def curves_figure(runs: list[RunRecord], path: str | Path | None = None):
     ax.set_ylabel(NORM_LABEL[norm], fontsize=8)
     for extra in flat[panels:]:
         extra.axis("off")
-    from matplotlib.lines import Line2D
+    from matplotlib.lines import Line2D  # deferred with matplotlib
 
     handles = [Line2D([], [], color=method_color(r.algo), ls=_LINESTYLES[r.index_in_method % len(_LINESTYLES)],
                       label=r.label) for r in runs]
@@ -584,11 +570,3 @@ def aggregate_curve(tracking_uri: str, run_id: str, norm: str | None = None, pat
     ax.legend()
     fig.tight_layout()
     return _finish(fig, path)
-
-
-def results_table(tracking_uri: str, run_id: str, column: str = "online_byot") -> str:
-    """Markdown: the per-game table of one run (see ``byot_ray.report.per_game_markdown``)."""
-    from byot_ray.report import per_game_markdown, per_game_table
-
-    runs = load_runs(tracking_uri, [run_id])
-    return per_game_markdown(runs, per_game_table(runs))

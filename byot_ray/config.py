@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import hashlib
+import json
 import math
 import re
 import types
@@ -26,7 +28,9 @@ from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 import yaml
 
-from byot_ray import seeding
+# the registry names each algorithm by import path; its class (imported when a config is
+# checked) builds on this module, so validation imports no Ray and no cycle
+from byot_ray import algorithms, seeding
 
 
 class ConfigError(ValueError):
@@ -514,8 +518,8 @@ def _float_values(node: Any, prefix: str = ""):
 
 
 def _check_ranges(cfg: Config) -> None:
-    from byot_ray import algorithms
-
+    if cfg.algo in algorithms.REMOVED:
+        raise ConfigError(f"algo: {algorithms.REMOVED[cfg.algo]}")
     if cfg.algo not in algorithms.ALGORITHMS:
         raise ConfigError(f"algo: expected one of {', '.join(map(repr, algorithms.ALGORITHMS))}, "
                           f"got {cfg.algo!r}")
@@ -549,7 +553,7 @@ def _check_ranges(cfg: Config) -> None:
         if getattr(cfg.envs.atari_eval, key):
             raise ConfigError(f"envs.atari_eval.{key}: evaluation reports whole-game, unclipped "
                               "scores (paper Table III), so it must be false")
-    algorithms.get(cfg.algo).check_config(cfg)  # what only this algorithm can honour
+    algorithms.check_config(cfg)  # what only this algorithm can honour
 
 
 # --------------------------------------------------------------------------- building
@@ -762,9 +766,6 @@ def setting_digest(cfg: Config) -> str:
     """Short sha1 of everything a run computes with (every key but ``RUN_IDENTITY_KEYS``):
     the file, its bases, the code's defaults and the overrides, resolved. Two spellings of
     one config (an override equal to the default) share it; a changed default does not."""
-    import hashlib
-    import json
-
     values = dataclasses.asdict(cfg)
     for key in RUN_IDENTITY_KEYS:
         values.pop(key, None)

@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from byot_ray.config import key_reference
 from byot_ray.docs_pages import page_cli
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,8 +56,6 @@ def _default(value) -> str:
 
 
 def render() -> str:
-    from byot_ray.config import key_reference
-
     specs = key_reference()
     sections: dict[str, list] = {}
     for s in specs:

@@ -44,6 +44,7 @@ import shutil
 import sys
 import tempfile
 import threading
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,8 +52,15 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import torch
 
+from byot_ray import __version__
+from byot_ray.config import ConfigError, code_source_refusal, load_config
+from byot_ray.envs import UnknownGameError, env_spec, make_vec_env, resolve_games, settings_for
+from byot_ray.evaluation import evaluate_game, score_summary
 from byot_ray.files import fsync, write_atomic
+from byot_ray.seeding import train_seed
+from byot_ray.teachers import TeacherError, load_teacher, source_hash
 
 SCHEMA_VERSION = 1
 META_FILE = "dataset.json"
@@ -244,11 +252,6 @@ def _game_dir(root: Path, game: str) -> Path:
 def dataset_plan(cfg, games: list[str], experts: dict[str, str], transitions_per_game: int,
                  seed: int) -> dict:
     """``dataset.json`` for a collection: everything that fixes its bytes."""
-    from byot_ray import __version__
-    from byot_ray.envs import env_spec
-    from byot_ray.runtime.common import settings_for
-    from byot_ray.teachers import source_hash
-
     T, N = cfg.ppo.horizon, cfg.envs.num_envs
     chunks = math.ceil(transitions_per_game / (T * N))
     out = {"schema_version": SCHEMA_VERSION, "byot_ray_version": __version__, "seed": seed,
@@ -271,10 +274,6 @@ def collect(cfg, games: list[str], experts: dict[str, str], out: str | Path,
     """Write (or finish) the dataset at ``out``. A complete game is kept as it is; a game cut
     short is collected again from its start (the same bytes, as collection is seeded). An
     existing dataset made with other settings or experts is refused, never overwritten."""
-    import torch
-
-    from byot_ray.config import code_source_refusal
-
     missing = [g for g in games if g not in experts]
     if missing:
         raise DatasetError(f"no expert for {missing}: pass --expert GAME=SOURCE for every game")
@@ -320,8 +319,6 @@ class TrajectoryRecorder:
     labelled by the expert); ``actions`` then holds what was played."""
 
     def __init__(self, teacher, env, layout: GameLayout, seed: int, driver=None, driven: int = 0):
-        import torch
-
         if driven and driver is None:
             raise ValueError("TrajectoryRecorder: driven envs need a driver")
         if not 0 <= driven <= env.num_envs:
@@ -338,10 +335,6 @@ class TrajectoryRecorder:
         self.inference_s = 0.0
 
     def record(self, chunk: int) -> pa.Table:
-        import time
-
-        import torch
-
         n, keys = self.env.num_envs, ("obs", "actions", "rewards", "terminated", "truncated",
                                       "logits", "values", "episode_ids")
         buf = {k: [] for k in keys}
@@ -376,18 +369,11 @@ class TrajectoryRecorder:
 def expert_evaluation(cfg, game: str, game_id: int, teacher, seed: int, episodes: int, greedy: bool) -> dict:
     """The expert's score by the evaluation protocol (``byot_ray.evaluation``), on the
     evaluation settings and seeds the student is evaluated with: the recovery's denominator."""
-    from byot_ray.evaluation import evaluate_game, score_summary
-
     played = evaluate_game(cfg, game, game_id, teacher, seed, episodes, greedy)
     return {**score_summary(played.scores), "episodes": len(played)}
 
 
 def _collect_game(cfg, game: str, plan: dict, gdir: Path, say) -> None:
-    from byot_ray.envs import env_spec, make_vec_env
-    from byot_ray.runtime.common import settings_for
-    from byot_ray.seeding import train_seed
-    from byot_ray.teachers import load_teacher
-
     g = plan["games"][game]
     gid, T, N, seed = g["game_id"], plan["horizon"], plan["num_envs"], plan["seed"]
     settings = settings_for(cfg, game, train=True)
@@ -533,9 +519,6 @@ class ExpertDataset:
 
     def check_run(self, cfg, games: list[str]) -> None:
         """Refuse a dataset that does not fit the run, naming the first mismatch."""
-        from byot_ray.envs import env_spec
-        from byot_ray.runtime.common import settings_for
-
         for g in games:
             have = self._game(g)
             settings = settings_for(cfg, g, train=True)
@@ -650,7 +633,7 @@ class DatasetStream:
 
     def _read_table(self, read: int) -> pa.Table:
         """Read ``read``'s files (one Ray Data pipeline, order preserved), shuffled."""
-        import ray.data
+        import ray.data  # deferred: 5.0 s to import (measured), only where a dataset is streamed
 
         ctx = ray.data.DataContext.get_current()
         ctx.execution_options.preserve_order = True
@@ -738,9 +721,6 @@ def _parse_experts(items: list[str]) -> dict[str, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from byot_ray.config import ConfigError, load_config
-    from byot_ray.envs import UnknownGameError, resolve_games
-
     p = argparse.ArgumentParser(prog="python -m byot_ray.dataset", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
     c = sub.add_parser("collect", help="run experts and write their dataset")
@@ -780,7 +760,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - e.g. a TeacherError, named in one line
-        from byot_ray.teachers import TeacherError
 
         if isinstance(exc, TeacherError):
             print(f"error: {exc}", file=sys.stderr)

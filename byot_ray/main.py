@@ -57,6 +57,7 @@ def cli(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"byot_ray: config error: {redact(str(exc))}", file=sys.stderr)
         return 2
+    # deferred: a config error is said before the training stack (Ray 1.1 s, measured) is imported
     from byot_ray.algorithms.loop import train
     from byot_ray.envs import UnknownGameError
     from byot_ray.runtime.checkpoint import CheckpointError

@@ -110,7 +110,7 @@ class Rollout:
 
 @dataclass
 class FinetuneResult:
-    final_batch: FinalBatch
+    final_batch: FinalBatch | None  # None when run(final_batch=False)
     metrics: dict[str, float] = field(default_factory=dict)
 
 
@@ -244,11 +244,13 @@ class PPOFineTuner:
             values.append(v.float().cpu())
         return torch.cat(logits), torch.cat(values)
 
-    def run(self, updates: int | None = None, train: bool = True) -> FinetuneResult:
+    def run(self, updates: int | None = None, train: bool = True, final_batch: bool = True) -> FinetuneResult:
         """N_F PPO updates; the final batch holds the last ``buffer_rollouts`` rollouts.
 
-        ``train=False`` collects ``buffer_rollouts`` rollouts without updating (offline
-        BYOT: the expert only ships data).
+        ``train=False`` collects ``buffer_rollouts`` rollouts without updating (a fixed
+        expert that only labels data). ``final_batch=False`` skips relabelling the kept
+        rollouts (nothing is shipped: the centroid ablation needs only the weights); the
+        result's ``final_batch`` is then None.
         """
         updates = self.cfg.updates if updates is None else updates
         keep = self.cfg.buffer_rollouts
@@ -267,17 +269,7 @@ class PPOFineTuner:
                 stats = self.update(rollout)
                 update_s += time.perf_counter() - t
         t = time.perf_counter()
-        obs = torch.cat([r.obs for r in kept])  # [k*T, N, ...]
-        T, N = obs.shape[:2]
-        logits, values = self.teacher_outputs(obs.flatten(0, 1))
-        final = FinalBatch(
-            game=self.game, game_id=self.game_id, obs=obs.numpy(),
-            actions=torch.cat([r.actions for r in kept]).numpy(),
-            rewards=torch.cat([r.rewards for r in kept]).numpy().astype(np.float32),
-            terminated=torch.cat([r.terminated for r in kept]).numpy(),
-            truncated=torch.cat([r.truncated for r in kept]).numpy(),
-            logits=logits.reshape(T, N, -1).numpy(),
-            values=values.reshape(T, N).numpy())
+        final = self._final_batch(kept) if final_batch else None
         relabel_s = time.perf_counter() - t
         metrics = {f"ppo/{k}": v for k, v in stats.items()}
         metrics.update({
@@ -289,3 +281,17 @@ class PPOFineTuner:
         if self.recent_returns:
             metrics["train_return"] = float(np.mean(self.recent_returns))
         return FinetuneResult(final, metrics)
+
+    def _final_batch(self, kept: deque[Rollout]) -> FinalBatch:
+        """The kept rollouts labelled with the current network's logits and values."""
+        obs = torch.cat([r.obs for r in kept])  # [k*T, N, ...]
+        T, N = obs.shape[:2]
+        logits, values = self.teacher_outputs(obs.flatten(0, 1))
+        return FinalBatch(
+            game=self.game, game_id=self.game_id, obs=obs.numpy(),
+            actions=torch.cat([r.actions for r in kept]).numpy(),
+            rewards=torch.cat([r.rewards for r in kept]).numpy().astype(np.float32),
+            terminated=torch.cat([r.terminated for r in kept]).numpy(),
+            truncated=torch.cat([r.truncated for r in kept]).numpy(),
+            logits=logits.reshape(T, N, -1).numpy(),
+            values=values.reshape(T, N).numpy())

@@ -1,107 +1,29 @@
-"""Normalised scores, the results tables, and the report command.
-
-Atari scores are human-normalised (HNS). MinAtar has no human scores, so its scores are
-expert-normalised (ENS): 0 = the uniform-random policy, 1 = our single-game PPO expert
-at the budget stated in ``byot_ray/data/minatar_reference.json``.
-
-* the end-of-run results table (``results_rows``, ``format_table``, ``write_csv``);
-* the report of one or several MLflow runs (``per_game_table``, ``write_report``)::
+"""The report command and its tables: the per-game table of one or several MLflow runs
+in the layout of the paper's Tables VI/VII, and the figures of ``byot_ray.analysis``::
 
     python -m byot_ray.report --run-id ID [--run-id ID2 ...] [--experiment NAME]
                               [--tracking-uri URI] --out DIR
 
-  (``--expert-run ID``: MinAtar's ENS against those expert runs) writes ``per_game.md``/``per_game.csv`` (paper Tables VI/VII layout) and the figures
-  of ``byot_ray.analysis`` into DIR, and logs them as artifacts (``report/``) of each run.
+(``--expert-run ID``: MinAtar's ENS against those expert runs) writes ``per_game.md``/``per_game.csv``
+(paper Tables VI/VII layout) and the figures into DIR, and logs them as artifacts (``report/``) of
+each run. Normalised scores and the end-of-run results table are ``byot_ray.scoring``'s (its names
+stay importable from here).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
+import os
 import sys
 from pathlib import Path
-from typing import Callable
 
-from byot_ray import metrics, references
-from byot_ray.envs import game_kind
+from byot_ray import analysis, metrics, references
+from byot_ray.analysis import ReportError
+from byot_ray.scoring import format_table, norm_name, normalizer, results_rows, write_csv
 
-
-def norm_name(games: list[str]) -> str:
-    return "hns" if game_kind(games[0]) == "atari" else "ens"
-
-
-def normalizer(games: list[str], expert: dict[str, float] | None = None,
-               random: dict[str, float] | None = None) -> Callable[[str, float], float]:
-    """``(game, score) -> normalised score`` for the suite of ``games``.
-
-    For MinAtar, ``expert``/``random`` default to the stored references; pass the experts
-    of the same run to get the ENS of a learning benchmark.
-    """
-    if norm_name(games) == "hns":
-        return references.human_normalized
-    ref = references.minatar_reference()
-    random = random or references.minatar_reference_scores("random")
-    expert = expert or references.minatar_reference_scores("expert")
-    missing = [g for g in games if g not in random or g not in expert]
-    if missing:
-        raise KeyError(f"no MinAtar random/expert reference for {missing}; run "
-                       f"benchmarks/minatar_random.py and benchmarks/minatar_experts.py "
-                       f"(have: {sorted(ref)})")
-    return lambda game, score: references.expert_normalized(game, score, random, expert)
-
-
-def results_rows(games: list[str], eval_scores: dict[str, float],
-                 train_returns: dict[str, float], eval_ci: dict[str, list[float]] | None = None
-                 ) -> tuple[list[dict], dict[str, float]]:
-    """Per-game rows (score with its 95% interval over episodes, normalised score, teacher
-    training return) and aggregates."""
-    name = norm_name(games)
-    norm = normalizer(games)
-    rows, normed = [], {}
-    for g in games:
-        score = eval_scores.get(g, math.nan)
-        n = norm(g, score) if not math.isnan(score) else math.nan
-        if not math.isnan(n):
-            normed[g] = n
-        low, high = (eval_ci or {}).get(g, (math.nan, math.nan))
-        rows.append({"game": g, "eval_score": score, "ci_low": low, "ci_high": high, name: n,
-                     "train_return": train_returns.get(g, math.nan)})
-    agg = metrics.aggregate(normed) if normed else {}
-    return rows, {f"{name}_{k}": v for k, v in agg.items()}
-
-
-def format_table(rows: list[dict], aggregates: dict[str, float]) -> str:
-    if not rows:
-        return "(no results)"
-    name = [k for k in rows[0] if k in ("hns", "ens")][0]
-    width = 81
-    lines = [f"{'game':<16} {'eval score':>10} {'95% CI over episodes':>20} {name.upper():>9} "
-             f"{'teacher train return':>21}", "-" * width]
-    for r in rows:
-        low, high = r.get("ci_low", math.nan), r.get("ci_high", math.nan)
-        ci = f"[{low:.2f}, {high:.2f}]" if math.isfinite(low) else "-"
-        lines.append(f"{r['game']:<16} {r['eval_score']:>10.2f} {ci:>20} {100 * r[name]:>8.1f}% "
-                     f"{r['train_return']:>21.2f}")
-    lines.append("-" * width)
-    for k, v in aggregates.items():
-        lines.append(f"{k.upper():<16} {100 * v:>41.1f}%")
-    return "\n".join(lines)
-
-
-def write_csv(path: str | Path, rows: list[dict]) -> Path:
-    """``rows`` as CSV at ``path``, written atomically (``byot_ray.files``)."""
-    import io
-
-    from byot_ray.files import write_atomic
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = io.StringIO(newline="")
-    writer = csv.DictWriter(text, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    return write_atomic(path, text.getvalue())
+__all__ = ["format_table", "norm_name", "normalizer", "results_rows", "write_csv", "per_game_table",
+           "per_game_markdown", "results_table", "write_report", "main"]
 
 
 # ----------------------------------------------------------------------------- the report
@@ -214,6 +136,12 @@ def per_game_markdown(runs, rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def results_table(tracking_uri: str, run_id: str) -> str:
+    """Markdown: the per-game table of one run (see :func:`per_game_markdown`)."""
+    runs = analysis.load_runs(tracking_uri, [run_id])
+    return per_game_markdown(runs, per_game_table(runs))
+
+
 def write_report(tracking_uri: str, run_ids: list[str] | None = None, out: str | Path = "report",
                  experiment: str | None = None, log_artifacts: bool = True, reps: int = 2000,
                  expert_run_ids: list[str] | None = None) -> dict[str, Path]:
@@ -221,8 +149,6 @@ def write_report(tracking_uri: str, run_ids: list[str] | None = None, out: str |
     each run. Returns {file name: path}. Bad input raises ``analysis.ReportError``.
     ``expert_run_ids`` (MinAtar): normalise against these runs' mean score, not the stored
     expert reference (e.g. the experts of the same learning benchmark)."""
-    from byot_ray import analysis
-
     runs = analysis.load_runs(tracking_uri, run_ids, experiment, expert_run_ids=expert_run_ids)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -234,13 +160,13 @@ def write_report(tracking_uri: str, run_ids: list[str] | None = None, out: str |
                "curves.png": lambda p: analysis.curves_figure(runs, p),
                "profile.png": lambda p: analysis.time_profile_figure(runs, p),
                "performance_profile.png": lambda p: analysis.performance_profile_figure(runs, p, reps=reps)}
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: 1.6 s to import, only a report draws
 
     for fname, draw in figures.items():
         plt.close(draw(out / fname))
         paths[fname] = out / fname
     if log_artifacts:
-        import mlflow
+        import mlflow  # deferred: 4.9 s to import, only where the report is logged
 
         client = mlflow.tracking.MlflowClient(tracking_uri=tracking_uri)
         for r in runs:
@@ -266,10 +192,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import os
-
-    from byot_ray.analysis import ReportError
-
     args = parse_args(argv)
     uri = args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") \
         or f"sqlite:///{Path('mlruns').resolve() / 'mlflow.db'}"

@@ -24,21 +24,21 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import ray
 import torch
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
-from ray.rllib.core import (COMPONENT_LEARNER, COMPONENT_LEARNER_GROUP, COMPONENT_RL_MODULE,
-                            DEFAULT_MODULE_ID)
+from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_LEARNER_GROUP, COMPONENT_RL_MODULE, DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import ValueFunctionAPI
 from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
 from ray.rllib.utils.checkpoints import Checkpointable
 
 from byot_ray.config import Config, ConfigError, load_config
-from byot_ray.envs import env_spec, make_vec_env
-from byot_ray.runtime.checkpoint import CheckpointError
-from byot_ray.runtime.common import settings_for
+from byot_ray.envs import UnknownGameError, env_spec, make_vec_env, settings_for
 from byot_ray.rllib_module import ActorCriticRLModule
+from byot_ray.runtime.checkpoint import CheckpointError
+from byot_ray.runtime.connect import UnreachableError, connect_ray
 from byot_ray.runtime.planner import PlacementError
 from byot_ray.seeding import train_seed
 
@@ -145,8 +145,6 @@ def rllib_ppo_config(game: str, cfg: Config, seed: int = 0) -> PPOConfig:
 
 def _check_resources(config: PPOConfig) -> None:
     """RLlib builds its actors without waiting for resources: fail first, saying what is short."""
-    import ray
-
     need = sum(b.get("CPU", 0.0) for b in PPO.default_resource_request(config).bundles)
     have = ray.available_resources().get("CPU", 0.0)
     deadline = time.monotonic() + 10.0  # CPUs a job just gave back take a moment to show
@@ -171,10 +169,6 @@ def train_rllib_expert(game: str, cfg: Config, iterations: int, out_dir: str, se
     steps each; 0 saves the initial module), save the whole algorithm under ``out_dir`` and
     return the path of its RLModule checkpoint (what ``RLModule.from_checkpoint`` loads).
     Uses the running Ray, else starts one like ``byot_ray.main`` (and shuts it down)."""
-    import ray
-
-    from byot_ray.runtime.connect import connect_ray
-
     if iterations < 0:
         raise ValueError(f"iterations: expected a value >= 0, got {iterations}")
     config = rllib_ppo_config(game, cfg, seed)
@@ -261,9 +255,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def cli(argv: list[str] | None = None) -> int:
-    from byot_ray.envs import UnknownGameError
-    from byot_ray.runtime.connect import UnreachableError
-
     args = parse_args(argv)
     try:
         cfg = load_config(args.config, args.overrides)

@@ -31,7 +31,10 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
+from byot_ray.config import code_source_refusal
 from byot_ray.envs import EnvSpec
+from byot_ray.models import build_model
+from byot_ray.runtime.checkpoint import CheckpointError, load_checkpoint
 
 
 class TeacherError(ValueError):
@@ -84,13 +87,11 @@ def load_teacher(source: str, game: str, spec: EnvSpec, model_kind: str = "auto"
                  allow_code: bool = False) -> nn.Module:
     """The teacher named by ``source`` (see the module doc), checked against ``spec``. A
     source that runs code when loaded (``rllib:``, ``python:``) is refused unless ``allow_code``."""
-    from byot_ray.config import code_source_refusal
-
     refusal = code_source_refusal(f"expert_checkpoints.{game}", source)
     if refusal and not allow_code:
         raise TeacherError(refusal)
     if source.startswith("rllib:"):
-        from byot_ray.rllib_expert import RLlibTeacher
+        from byot_ray.rllib_expert import RLlibTeacher  # deferred: imports Ray and RLlib
 
         try:
             teacher = RLlibTeacher.from_checkpoint(source[len("rllib:"):])
@@ -118,8 +119,6 @@ def check_teacher(teacher, game: str, spec: EnvSpec, source: str = "the teacher"
 
 
 def _checkpoint_teacher(path: str, game: str, spec: EnvSpec, model_kind: str) -> nn.Module:
-    from byot_ray.runtime.checkpoint import CheckpointError, load_checkpoint
-
     try:
         weights = load_checkpoint(path)["student"]
     except CheckpointError as exc:
@@ -141,8 +140,6 @@ def _checkpoint_teacher(path: str, game: str, spec: EnvSpec, model_kind: str) ->
 def _network_for(weights: dict, spec: EnvSpec, model_kind: str):
     """Our network of ``model_kind`` for the game's shapes that accepts ``weights``, or
     None. A single-game expert has no game conditioning (``algo=ppo_experts`` default)."""
-    from byot_ray.models import build_model
-
     model = build_model(model_kind, tuple(spec.obs_shape), spec.num_actions)
     try:
         model.load_state_dict(weights)

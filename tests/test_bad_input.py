@@ -56,7 +56,7 @@ def test_bad_input_is_refused_before_ray(tmp_path, case):
         assert not (tmp_path / "runs").exists()  # no run folder either
     else:
         (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
-        r = _cli(tmp_path, *out, "algo=offline", "games=[breakout]", f"expert_checkpoints={{breakout: {tmp_path / 'broken.pt'}}}")
+        r = _cli(tmp_path, *out, "algo=offline_pd", "games=[breakout]", f"expert_checkpoints={{breakout: {tmp_path / 'broken.pt'}}}")
         _refused_before_ray(r, tmp_path, "broken.pt' cannot be read")
 
 

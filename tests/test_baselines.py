@@ -47,7 +47,7 @@ def test_shared_network_baselines_run_and_log(tmp_path, algo, module_ray):
         assert "learner/conflict_fraction" in keys
 
 
-def test_ppo_experts_feed_offline_byot(tmp_path, module_ray):
+def test_ppo_experts_feed_offline_distillation(tmp_path, module_ray):
     experts = train(_cfg(tmp_path, "algo=ppo_experts"), progress=False)
     exported = {g: Path(experts["run_dir"]) / "experts" / g / "latest.pt" for g in ("breakout", "space_invaders")}
     assert all(p.exists() for p in exported.values())
@@ -55,10 +55,10 @@ def test_ppo_experts_feed_offline_byot(tmp_path, module_ray):
     evaluation = json.loads((Path(experts["run_dir"]) / "evaluation.json").read_text())
     assert_spread_evaluation_is_the_evaluators(experts["run_dir"], evaluation, "expert")
     ckpts = "{" + ", ".join(f"{g}: {p}" for g, p in exported.items()) + "}"
-    out = train(_cfg(tmp_path, "algo=offline", f"expert_checkpoints={ckpts}"), progress=False)
+    out = train(_cfg(tmp_path, "algo=offline_pd", f"expert_checkpoints={ckpts}"), progress=False)
     keys = _keys(out)
-    assert {"distill/kl/breakout", "eval/score/space_invaders", "eval/ens_iqm"} <= keys
-    # offline teachers only collect: buffer_rollouts x horizon x envs = 1 x 16 x 8 per iteration
+    assert {"distill/kl/breakout", "eval/score/space_invaders", "eval/ens_iqm", "eval/expert_score/breakout"} <= keys
+    # live experts only play: buffer_rollouts x horizon x envs = 1 x 16 x 8 per iteration
     assert out["iterations"] == 4
     # both runs joined this module's Ray, and each gave back its actors and placement group
     import ray

@@ -59,7 +59,7 @@ def test_overrides_are_dotted_and_typed():
     ("ppo.norm_adv=maybe", r"ppo\.norm_adv: expected true/false"),
     ("ppo.minibatches=3", r"ppo\.minibatches: .* not divisible by 3"),
     ("envs.atari_eval.reward_clip=true", r"envs\.atari_eval\.reward_clip: evaluation reports"),
-    ("algo=offline", r"expert_checkpoints: algo=offline needs"),
+    ("algo=offline", r"algo: 'offline' was removed: algo=offline_pd distils from the same experts.*set algo=offline_pd"),
     ("ppo.target_kl=0", r"ppo\.target_kl: expected null \(no early stop\) or a value in \(0, 100\]"),
     ("ppo.target_kl=-0.1", r"ppo\.target_kl: expected null \(no early stop\)"),
     ("ppo.clip=.inf", r"ppo\.clip: expected a finite number, got inf"),
@@ -122,8 +122,8 @@ def test_default_run_distils_longer_than_the_papers_n_d_and_keeps_the_teachers_a
 
 
 @pytest.mark.parametrize("overrides, message", [
-    (["algo=offline", "expert_checkpoints={breakout: x.pt}", "ppo.target_kl=0.02"],
-     r"ppo\.target_kl: algo=offline runs no PPO updates"),
+    (["algo=offline_pd", "expert_checkpoints={breakout: x.pt}", "ppo.target_kl=0.02"],
+     r"ppo\.target_kl: algo=offline_pd runs no PPO updates"),
     (["algo=multitask_ppo", "finetune.keep_optimizer_state=true"],
      r"finetune\.keep_optimizer_state: algo=multitask_ppo spawns no teachers"),
     (["algo=ppo_experts", "finetune.keep_optimizer_state=true"], r"finetune\.keep_optimizer_state"),
@@ -138,14 +138,14 @@ def test_every_registered_algorithm_declares_its_actors_and_steps():
 
     for name in algorithms.ALGORITHMS:
         cls = algorithms.get(name)
-        extra = ["expert_checkpoints={breakout: x.pt}"] if name in ("offline", "offline_pd") else []
+        extra = ["expert_checkpoints={breakout: x.pt}"] if name == "offline_pd" else []
         cfg = load_config(ROOT / "configs/smoke.yaml", [f"algo={name}", *extra])
         assert cls.name == name and cls.game_actor_for(cfg).role and cls.central_actor.role
         per_update = cfg.ppo.horizon * cfg.envs.num_envs  # 16 x 8
-        want = cfg.finetune.buffer_rollouts if name in ("offline", "offline_pd") else cfg.finetune.updates
+        want = cfg.finetune.buffer_rollouts if name == "offline_pd" else cfg.finetune.updates
         assert algorithms.steps_per_iteration(cfg) == want * per_update
     # offline teachers only collect, so they may keep more rollouts than N_F
-    load_config(ROOT / "configs/smoke.yaml", ["algo=offline", "expert_checkpoints={breakout: x.pt}",
+    load_config(ROOT / "configs/smoke.yaml", ["algo=offline_pd", "expert_checkpoints={breakout: x.pt}",
                                               "finetune.buffer_rollouts=3"])
 
 

@@ -589,7 +589,7 @@ def test_a_file_shortened_after_verification_ends_the_stream_with_a_named_error(
 
 
 def test_a_hung_phase_stops_the_run_naming_the_actor_it_waited_for(tmp_path, one_ray):
-    """``RunSession.gather`` on a whole placement group: calls that answer are returned;
+    """``RunPlacement.gather`` on a whole placement group: calls that answer are returned;
     one that never does ends in ``PhaseTimeout`` after ``runtime.phase_timeout_s``, naming its game."""
     import time
 
@@ -597,8 +597,9 @@ def test_a_hung_phase_stops_the_run_naming_the_actor_it_waited_for(tmp_path, one
     from ray.util.placement_group import placement_group
     from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
+    from byot_ray.runtime.checkpoint import RunState
+    from byot_ray.runtime.placement import RunPlacement
     from byot_ray.runtime.planner import PhaseTimeout
-    from byot_ray.runtime.session import RunSession, RunState
 
     @ray.remote(num_cpus=0)
     class Phase:
@@ -609,9 +610,9 @@ def test_a_hung_phase_stops_the_run_naming_the_actor_it_waited_for(tmp_path, one
     pg = placement_group([{"CPU": 1}])
     ray.get(pg.ready(), timeout=60)
     actors = [Phase.options(scheduling_strategy=PlacementGroupSchedulingStrategy(pg)).remote() for _ in range(2)]
-    session = RunSession(load_config(overrides=["runtime.phase_timeout_s=3"]), None, algorithm=None)
-    session.pg, session.games, session.run_dir = pg, ["breakout", "freeway"], tmp_path
-    session.state = RunState(iteration=4)
+    session = RunPlacement(load_config(overrides=["runtime.phase_timeout_s=3"]), ["breakout", "freeway"],
+                           RunState(iteration=4), tmp_path, say=print)
+    session.pg = pg
     assert session.gather([a.run.remote(0.5) for a in actors]) == [{"slept": 0.5}] * 2
     t = time.monotonic()
     with pytest.raises(PhaseTimeout, match=r"^the per-game actors of freeway did not answer within "

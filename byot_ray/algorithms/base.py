@@ -1,16 +1,20 @@
 """The interface between the one training loop and an algorithm.
 
 The loop (``loop.py``) owns the budget, progress, evaluation, checkpoints and resume; an
-algorithm only says which actors it needs and what one iteration does with them.
+algorithm only says which actors it needs and what one iteration does with them, and sees
+its run through a ``RunContext`` (the actors, the counters, how to wait for a phase, where
+to log), never the whole ``runtime.session.RunSession``.
 """
 
 from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import ClassVar
+from pathlib import Path
+from typing import Any, Callable, ClassVar
 
 from byot_ray.config import Config, ConfigError
+from byot_ray.runtime.checkpoint import RunState
 
 
 @dataclass
@@ -22,21 +26,42 @@ class IterationResult:
     summary: str = ""  # a few words for the progress bar
 
 
-def get_outputs(metrics_ref, *other_refs):
-    """``ray.get(metrics_ref)`` of a call with several returns; if it failed, the other
-    returns are fetched too (and their error dropped) so that Ray does not report them later
-    as unhandled errors on stderr. The loop handles the raised error."""
-    import ray
+@dataclass(frozen=True)
+class RunContext:
+    """What an algorithm sees of its run (built by ``runtime.session.RunSession.context``).
 
-    try:
-        return ray.get(metrics_ref)
-    except BaseException:
-        for ref in other_refs:
-            try:
-                ray.get(ref)
-            except BaseException:  # noqa: S110 - the same failure, already being raised
-                pass
-        raise
+    ``state`` is the run's live counters (``iteration``, ``env_steps_per_game``): read
+    them, the loop advances them. ``gather`` waits for a phase's per-game calls while
+    watching the placement group (a lost node, a hung call); ``get`` fetches a central
+    actor's answer. ``last_eval()`` is the last logged evaluation (``{"step", "games"}``)."""
+
+    cfg: Config
+    games: list[str]
+    norm: str  # "hns" (Atari) or "ens" (MinAtar): the normalised score's name
+    run_dir: Path
+    inputs: Any  # what the algorithm's ``load_inputs`` returned
+    per_game: list  # one actor handle per game, in game order
+    central: Any  # the central actor's handle
+    state: RunState
+    gather: Callable[[list], list]
+    get: Callable[[Any], Any]
+    say: Callable[[str], None]
+    log_metrics: Callable[[dict[str, float], int], None]
+    last_eval: Callable[[], dict | None]
+
+    def get_outputs(self, metrics_ref, *other_refs):
+        """``get(metrics_ref)`` of a call with several returns; if it failed, the other
+        returns are fetched too (and their error dropped) so that Ray does not report them
+        later as unhandled errors on stderr. The loop handles the raised error."""
+        try:
+            return self.get(metrics_ref)
+        except BaseException:
+            for ref in other_refs:
+                try:
+                    self.get(ref)
+                except BaseException:  # noqa: S110 - the same failure, already being raised
+                    pass
+            raise
 
 
 class Algorithm(abc.ABC):
@@ -57,12 +82,12 @@ class Algorithm(abc.ABC):
     combines_game_gradients: ClassVar[bool] = False  # one learner steps on every game's gradient
     distills: ClassVar[bool] = False  # runs the distiller (distill.* applies)
 
-    def __init__(self, run):
-        """``run`` is the ``RunSession``: config, games, actors, state, logging."""
+    def __init__(self, run: RunContext):
+        """``run``: what the algorithm sees of its run (config, games, actors, counters, logging)."""
         self.run, self.cfg = run, run.cfg
         self.games = run.games
-        self.per_game = run.actors.per_game
-        self.central = run.actors.central
+        self.per_game = run.per_game
+        self.central = run.central
         self.inputs = run.inputs  # what ``load_inputs`` returned
 
     # ------------------------------------------------------------------ declared by the class
@@ -115,7 +140,8 @@ class Algorithm(abc.ABC):
 
     @abc.abstractmethod
     def iteration(self) -> IterationResult:
-        """One iteration. Errors in ``run.central_lost`` make the loop restore the last
+        """One iteration. An error that means the central actor lost its state
+        (``runtime.run_checkpoints.CENTRAL_LOST``) makes the loop restore the last
         checkpoint, call ``restored()`` and repeat the iteration."""
 
     def restored(self) -> None:

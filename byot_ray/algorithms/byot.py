@@ -15,15 +15,16 @@
 5. **Evaluate, log, checkpoint.** Done by the loop (``loop.py``) for every algorithm: the
    ``Evaluator`` plays the new student beside the next fine-tuning phase.
 
-``offline.py`` and ``centroid.py`` change one step each (fixed experts collect instead
-of fine-tuning; the teachers' parameters are averaged instead of distilled).
+``offline_pd.py`` replaces steps 1-3 (the batch source, ``final_batches``: fixed experts
+hand over B_i, read or played) and ``centroid.py`` replaces step 4 (the fine-tuned
+teachers' parameters are averaged instead of distilled, so no final batch is shipped).
 """
 
 from __future__ import annotations
 
 import time
 
-from byot_ray.algorithms.base import Algorithm, IterationResult, get_outputs
+from byot_ray.algorithms.base import Algorithm, IterationResult
 from byot_ray.distill import annealed_lr
 from byot_ray.runtime.distiller import Distiller
 from byot_ray.runtime.teacher import Teacher
@@ -44,7 +45,7 @@ class BYOT(Algorithm):
 
     def iteration(self) -> IterationResult:
         t = time.perf_counter()
-        teacher_metrics, final_batches = self.fine_tune()  # 1-3: spawn, fine-tune, final batch
+        teacher_metrics, final_batches = self.final_batches()  # 1-3: spawn, fine-tune, final batch
         finetune_s = time.perf_counter() - t
         t = time.perf_counter()
         distill_metrics = self.distill(final_batches)  # 4: distill every B_i into the student
@@ -54,8 +55,9 @@ class BYOT(Algorithm):
             metrics=phase_metrics(teacher_metrics, distill_metrics, finetune_s, distill_s, len(self.games)),
             game_metrics=teacher_metrics, summary=f"fine-tune {finetune_s:.1f}s, distill {distill_s:.1f}s")
 
-    def fine_tune(self) -> tuple[list[dict], list]:
-        """Steps 1-3 on every teacher in parallel: ``(metrics per game, final batch refs)``."""
+    def final_batches(self) -> tuple[list[dict], list]:
+        """Where each game's B_i comes from (steps 1-3: spawn and fine-tune every teacher in
+        parallel, each shipping its final batch): ``(metrics per game, final batch refs)``."""
         calls = [t.finetune.options(num_returns=2).remote(self.weights_ref) for t in self.per_game]
         return self.run.gather([m for m, _ in calls]), [table for _, table in calls]
 
@@ -67,7 +69,7 @@ class BYOT(Algorithm):
         if self.cfg.distill.anneal_lr:
             lr = annealed_lr(self.cfg.distill.lr, self.run.state.env_steps_per_game, self.cfg.env_steps_per_game)
         self.weights_ref, metrics_ref = self.central.distill.options(num_returns=2).remote(final_batches, None, lr)
-        return get_outputs(metrics_ref, self.weights_ref)
+        return self.run.get_outputs(metrics_ref, self.weights_ref)
 
     def eval_targets(self):
         return [(self.weights_ref, None)]
@@ -88,11 +90,12 @@ def phase_metrics(teacher_metrics: list[dict], distill_metrics: dict, finetune_s
         out["distill/steps"] = distill_metrics["steps"]
     if "lr" in distill_metrics:  # the student's learning rate (falling with distill.anneal_lr)
         out["distill/lr"] = distill_metrics["lr"]
+    if all("encode_s" in m for m in teacher_metrics):  # the teachers shipped final batches
+        out["perf/ship_s"] = distill_metrics.get("load_s", 0.0) + max(m["encode_s"] for m in teacher_metrics)
+        out["perf/bytes_per_transition"] = sum(m["bytes_per_transition"] for m in teacher_metrics) / num_games
     out.update({
         "perf/finetune_s": finetune_s,
         "perf/distill_s": distill_s,
-        "perf/ship_s": distill_metrics.get("load_s", 0.0) + max(m["encode_s"] for m in teacher_metrics),
-        "perf/bytes_per_transition": sum(m["bytes_per_transition"] for m in teacher_metrics) / num_games,
         "perf/distill_step_s": distill_metrics.get("step_s", 0.0),
         "perf/distill_measure_s": distill_metrics.get("measure_s", 0.0),
         "perf/teacher_rollout_s": max(m["rollout_s"] for m in teacher_metrics),

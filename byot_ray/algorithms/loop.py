@@ -16,8 +16,13 @@ import math
 import sys
 import time
 
+import ray
+from tqdm import tqdm
+
 from byot_ray import algorithms
 from byot_ray.config import Config
+from byot_ray.runtime.run_checkpoints import CENTRAL_LOST
+from byot_ray.runtime.session import RunSession
 
 MAX_RESTORES_IN_A_ROW = 3  # a central actor that keeps dying is a failure, not a fault
 
@@ -26,15 +31,12 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True, wa
     """Run ``cfg.algo`` to the budget (resuming an unfinished run of the same name);
     returns the final results (per-game rows, aggregates, run folder, MLflow run id).
     ``wait``: if another process is running the same run, wait for it instead of failing."""
-    from tqdm import tqdm
-
-    from byot_ray.runtime.session import RunSession
-
     algorithm_cls = algorithms.get(cfg.algo)
     with RunSession(cfg, config_path, algorithm_cls, wait=wait) as run:
-        algo = algorithm_cls(run)
+        algo = algorithm_cls(run.context())
         algo.start(resumed=run.ckpt is not None)
         state, per_iter = run.state, algorithm_cls.steps_per_iteration(cfg)
+        tracking, checkpoints = run.tracking, run.checkpoints
         evaluation = OverlappedEvaluation(run, algo)
         evaluation.resume()
         bar = tqdm(total=cfg.env_steps_per_game, initial=min(state.env_steps_per_game, cfg.env_steps_per_game),
@@ -44,11 +46,11 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True, wa
             t_iter = time.perf_counter()
             try:
                 result = algo.iteration()
-            except run.central_lost as exc:
+            except CENTRAL_LOST as exc:
                 restores += 1
                 if restores > MAX_RESTORES_IN_A_ROW:
                     raise RuntimeError(f"the central actor failed {restores} times in a row") from exc
-                run.restore_central(exc)
+                checkpoints.restore_central(exc)
                 algo.restored()
                 continue
             restores = 0
@@ -56,13 +58,12 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True, wa
             state.env_steps_per_game += per_iter
             step = state.env_steps_per_game
             iter_s = time.perf_counter() - t_iter
-            logged = run.record_train_returns(result.game_metrics)
-            logged.update(run.record_faults(result.game_metrics))
+            logged = tracking.record_train_returns(result.game_metrics)
+            logged.update(tracking.record_faults(result.game_metrics))
             logged.update(result.metrics)
             logged.update({"perf/env_steps_per_s": per_iter * len(run.games) / iter_s,
                            "perf/iteration_s": iter_s})
-            run.tracker.log_metrics(logged, step)
-            run.observe(logged, step)  # the same dict, to the Ray dashboard's metrics
+            tracking.log(logged, step)  # to MLflow and to the Ray dashboard's metrics
             evaluation.collect(wait=False)
 
             last = state.done(cfg)
@@ -73,18 +74,18 @@ def train(cfg: Config, config_path: str | None = None, progress: bool = True, wa
                     evaluation.collect(wait=True)
             if last or state.iteration % cfg.checkpoint.every_iterations == 0:
                 evaluation.before_checkpoint()
-                run.checkpoint()
+                checkpoints.save()
             bar.update(min(per_iter, cfg.env_steps_per_game - bar.n))
             bar.set_postfix_str(
                 f"it {state.iteration} | {iter_s:.1f}s" + (f" ({result.summary})" if result.summary else "")
                 + f" | train return {_mean(state.train_returns):.2f}"
-                + (f" | eval {run.norm} IQM {100 * run.eval_iqm():.1f}%" if state.eval_scores else ""))
+                + (f" | eval {run.norm} IQM {100 * tracking.eval_iqm():.1f}%" if state.eval_scores else ""))
         bar.close()
         evaluation.collect(wait=True)
         if state.eval_step != state.env_steps_per_game:  # resumed after the last iteration
             evaluation.start(state.env_steps_per_game, spread=True)
             evaluation.collect(wait=True)
-            run.checkpoint()
+            checkpoints.save()
         algo.finish()
         return run.finish()
 
@@ -124,8 +125,6 @@ class OverlappedEvaluation:
         self.pending = (evaluation_calls(self.run.actors, self.algo.eval_targets(), self.run.games, spread), step)
 
     def collect(self, wait: bool) -> None:
-        import ray
-
         if self.pending is None:
             return
         refs, step = self.pending
@@ -133,12 +132,12 @@ class OverlappedEvaluation:
             return
         t = time.perf_counter()
         result = {g: r for part in ray.get(refs) for g, r in part.items()}
-        self.run.log_eval(result, step)
+        self.run.tracking.log_eval(result, step)
         if wait:  # the loop stood still for it: what eval.spread shortens
-            self.run.tracker.log_metrics({"perf/eval_wait_s": time.perf_counter() - t}, step)
+            self.run.tracking.log_metrics({"perf/eval_wait_s": time.perf_counter() - t}, step)
         extra = self.algo.eval_metrics(result)
         if extra:
-            self.run.tracker.log_metrics(extra, step)
+            self.run.tracking.log_metrics(extra, step)
         self.pending = None
         self.run.state.pending_eval_step = None
 

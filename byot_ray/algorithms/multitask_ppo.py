@@ -10,7 +10,7 @@ shared learner's (see ``FinetuneConfig``).
 
 from __future__ import annotations
 
-from byot_ray.algorithms.base import Algorithm, IterationResult, get_outputs
+from byot_ray.algorithms.base import Algorithm, IterationResult
 from byot_ray.runtime.collector import RolloutCollector
 from byot_ray.runtime.learner import MultiGameLearner
 
@@ -34,7 +34,7 @@ class MultiTaskPPO(Algorithm):
             game_metrics = self.run.gather([m for m, _ in calls])
             self.weights_ref, metrics_ref = self.central.update.options(num_returns=2).remote(
                 *[rollout for _, rollout in calls])
-            learner_metrics = get_outputs(metrics_ref, self.weights_ref)
+            learner_metrics = self.run.get_outputs(metrics_ref, self.weights_ref)
             del calls
         return IterationResult(metrics={f"learner/{k}": v for k, v in learner_metrics.items()},
                                game_metrics=game_metrics)

@@ -24,11 +24,15 @@ from __future__ import annotations
 
 import math
 
-import ray
-
 from byot_ray.algorithms.byot import BYOT
 from byot_ray.config import Config, ConfigError
-from byot_ray.runtime.offline_sources import DatasetReader, ExpertPlayer
+from byot_ray.dataset import DatasetError, ExpertDataset
+from byot_ray.envs import env_spec, settings_for
+from byot_ray.runtime.offline_sources import DatasetReader, ExpertPlayer, rows_per_iteration
+from byot_ray.scoring import recovery_metrics
+from byot_ray.teachers import TeacherError, load_teacher
+
+__all__ = ["OfflinePD", "recovery_metrics"]  # recovery_metrics: byot_ray.scoring's, also imported from here
 
 
 class OfflinePD(BYOT):
@@ -52,9 +56,6 @@ class OfflinePD(BYOT):
         """Transitions per game distilled each iteration (played live, or read)."""
         if not cfg.offline_pd.dataset:
             return cfg.finetune.buffer_rollouts * cfg.ppo.horizon * cfg.envs.num_envs
-        from byot_ray.dataset import ExpertDataset
-        from byot_ray.runtime.offline_sources import rows_per_iteration
-
         horizon = ExpertDataset(cfg.offline_pd.dataset).meta["horizon"]
         return rows_per_iteration(cfg, horizon) * horizon
 
@@ -78,8 +79,6 @@ class OfflinePD(BYOT):
         """Check the dataset (its fit to this run, every file's checksum) or load every
         live teacher once, before Ray starts, so a bad input fails in a second."""
         if cfg.offline_pd.dataset:
-            from byot_ray.dataset import DatasetError, ExpertDataset
-
             try:
                 dataset = ExpertDataset(cfg.offline_pd.dataset)
                 dataset.check_run(cfg, games)
@@ -88,10 +87,6 @@ class OfflinePD(BYOT):
             except DatasetError as exc:
                 raise ConfigError(f"offline_pd.dataset: {exc}") from None
             return None
-        from byot_ray.envs import env_spec
-        from byot_ray.runtime.common import settings_for
-        from byot_ray.teachers import TeacherError, load_teacher
-
         missing = [g for g in games if g not in cfg.expert_checkpoints]
         if missing:
             raise ConfigError(f"expert_checkpoints: no teacher for {missing}")
@@ -105,14 +100,15 @@ class OfflinePD(BYOT):
 
     def start(self, resumed: bool) -> None:
         super().start(resumed)
-        evaluations = ray.get([a.expert_evaluation.remote() for a in self.per_game])
+        evaluations = self.run.gather([a.expert_evaluation.remote() for a in self.per_game])
         self.expert_scores = {g: e["score"] for g, e in zip(self.games, evaluations)}
         self.run.say("experts' evaluation scores: " + ", ".join(
             f"{g} {s:.3f}" for g, s in self.expert_scores.items()))
-        self.run.tracker.log_metrics({f"eval/expert_score/{g}": s for g, s in self.expert_scores.items()}, 0)
+        self.run.log_metrics({f"eval/expert_score/{g}": s for g, s in self.expert_scores.items()}, 0)
 
-    def fine_tune(self) -> tuple[list[dict], list]:
-        """Step 1: every game's B_i, from its reader or its expert."""
+    def final_batches(self) -> tuple[list[dict], list]:
+        """Step 1, the batch source: every game's B_i, read by its dataset reader or played by
+        its expert (nothing fine-tunes)."""
         i = self.run.state.iteration
         student = (self.weights_ref,) if self.cfg.offline_pd.student_driven else ()  # it plays beside its experts
         calls = [a.next_batch.options(num_returns=2).remote(i, *student) for a in self.per_game]
@@ -123,7 +119,8 @@ class OfflinePD(BYOT):
                                 self.run.norm, self.games)
 
     def finish(self) -> None:
-        m = self.eval_metrics(self.run.last_eval["games"]) if self.run.last_eval else {}
+        last = self.run.last_eval()
+        m = self.eval_metrics(last["games"]) if last else {}
         norm = self.run.norm
         lines = [f"{g}: {100 * m.get(f'eval/recovery/{g}', math.nan):.1f}% of the expert's score "
                  f"({100 * m.get(f'eval/recovery_{norm}/{g}', math.nan):.1f}% {norm.upper()}-based)"
@@ -131,28 +128,3 @@ class OfflinePD(BYOT):
         self.run.say("recovery of the experts:\n  " + "\n  ".join(lines) +
                      f"\n  mean {100 * m.get('eval/recovery_mean', math.nan):.1f}% "
                      f"({100 * m.get(f'eval/recovery_{norm}_mean', math.nan):.1f}% {norm.upper()}-based)")
-
-
-def recovery_metrics(student: dict[str, float], expert: dict[str, float], norm: str,
-                     games: list[str]) -> dict[str, float]:
-    """Per game and mean: student / expert on raw scores, and on normalised scores.
-    A game whose expert scores 0 (or its normalised score is 0) has no ratio: left out."""
-    from byot_ray.report import normalizer
-
-    normalise = normalizer(games)
-    out, raw, normed = {}, [], []
-    for g in games:
-        if g not in student or g not in expert:
-            continue
-        if expert[g] != 0:
-            out[f"eval/recovery/{g}"] = student[g] / expert[g]
-            raw.append(out[f"eval/recovery/{g}"])
-        e_norm = normalise(g, expert[g])
-        if e_norm != 0:
-            out[f"eval/recovery_{norm}/{g}"] = normalise(g, student[g]) / e_norm
-            normed.append(out[f"eval/recovery_{norm}/{g}"])
-    if raw:
-        out["eval/recovery_mean"] = sum(raw) / len(raw)
-    if normed:
-        out[f"eval/recovery_{norm}_mean"] = sum(normed) / len(normed)
-    return out

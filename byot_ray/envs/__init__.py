@@ -13,9 +13,10 @@ from __future__ import annotations
 from byot_ray.config import AtariSettings, MinAtarSettings
 
 from .base import EnvSpec, VecEnv
+from .settings import settings_for
 from .suites import SUITES, UnknownGameError, game_kind, resolve_games
 
-__all__ = ["make_vec_env", "env_spec", "resolve_games", "game_kind", "SUITES",
+__all__ = ["make_vec_env", "env_spec", "settings_for", "resolve_games", "game_kind", "SUITES",
            "UnknownGameError", "EnvSpec", "VecEnv"]
 
 _SETTINGS = {"atari": AtariSettings, "minatar": MinAtarSettings}
@@ -35,10 +36,10 @@ def make_vec_env(game: str, num_envs: int, settings: AtariSettings | MinAtarSett
                  seed: int = 0, num_threads: int = 1) -> VecEnv:
     """``num_envs`` envs of ``game``; ``num_threads`` is EnvPool's (ignored for MinAtar)."""
     if _check_settings(game, settings) == "atari":
-        from .atari import AtariVecEnv
+        from .atari import AtariVecEnv  # deferred: envpool, only for Atari
 
         return AtariVecEnv(game, num_envs, settings, seed=seed, num_threads=num_threads)
-    from .minatar import MinAtarVecEnv
+    from .minatar import MinAtarVecEnv  # deferred like .atari: only the suite played
 
     return MinAtarVecEnv(game, num_envs, settings, seed=seed)
 
@@ -46,9 +47,9 @@ def make_vec_env(game: str, num_envs: int, settings: AtariSettings | MinAtarSett
 def env_spec(game: str, settings: AtariSettings | MinAtarSettings) -> EnvSpec:
     """The game's :class:`EnvSpec` without starting an environment."""
     if _check_settings(game, settings) == "atari":
-        from .atari import atari_spec
+        from .atari import atari_spec  # deferred: envpool, only for Atari
 
         return atari_spec(game, settings)
-    from .minatar import minatar_spec
+    from .minatar import minatar_spec  # deferred like .atari: only the suite played
 
     return minatar_spec(game, settings)

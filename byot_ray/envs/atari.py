@@ -25,7 +25,7 @@ def _task_id(game: str) -> str:
 
 def atari_spec(game: str, settings: AtariSettings) -> EnvSpec:
     """Built from EnvPool's spec (no emulator is started)."""
-    import envpool
+    import envpool  # deferred: optional (Atari only); MinAtar runs without it
 
     sp = envpool.make_spec(_task_id(game), **asdict(settings))
     c, h, w = sp.observation_space.shape
@@ -43,7 +43,7 @@ class AtariVecEnv(VecEnv):
 
     def __init__(self, game: str, num_envs: int, settings: AtariSettings, seed: int = 0,
                  num_threads: int = 1):
-        import envpool
+        import envpool  # deferred, as in atari_spec
 
         self.spec = atari_spec(game, settings)
         self.num_envs = int(num_envs)

@@ -38,7 +38,7 @@ def atari_games() -> tuple[str, ...]:
     the registry entries whose implementation module is ``envpool.atari`` (one per ALE ROM
     bundled with EnvPool).
     """
-    from envpool.registration import registry
+    from envpool.registration import registry  # deferred: optional (Atari only)
 
     return tuple(sorted(
         task_id[: -len("-v5")] for task_id, (import_path, _, _) in registry.specs.items()

@@ -12,7 +12,11 @@ central actor holds the run's state, so the loop restores it.
 
 from __future__ import annotations
 
+import ray
+from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
+
 from byot_ray.config import Config, to_dict
+from byot_ray.runtime.evaluator import Evaluator
 from byot_ray.seeding import train_seed
 
 MAX_RESTARTS = 3  # per actor; a task waits for the restart (max_task_retries=-1)
@@ -20,11 +24,6 @@ MAX_RESTARTS = 3  # per actor; a task waits for the restart (max_task_retries=-1
 
 class Actors:
     def __init__(self, cfg: Config, games: list[str], shape, plan, pg, tag: str, algorithm):
-        import ray
-        from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
-
-        from byot_ray.runtime.evaluator import Evaluator
-
         self.ray, self.cfg, self.games, self.shape, self.plan = ray, cfg, games, shape, plan
         strategy = lambda i: PlacementGroupSchedulingStrategy(pg, placement_group_bundle_index=i)  # noqa: E731
         cfg_dict = to_dict(cfg)  # small: passed by value, so a restarted actor can rebuild

@@ -13,13 +13,36 @@ import random
 import shutil
 import sys
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from byot_ray.config import Config
 from byot_ray.files import fsync
+
+
+@dataclass
+class RunState:
+    """What survives a crash: counters and the last results (saved in every checkpoint)."""
+
+    iteration: int = 0
+    env_steps_per_game: int = 0
+    mlflow_run_id: str | None = None
+    train_returns: dict[str, float] = field(default_factory=dict)
+    eval_scores: dict[str, float] = field(default_factory=dict)
+    eval_ci: dict[str, list[float]] = field(default_factory=dict)  # 95% interval over episodes
+    eval_step: int = -1
+    pending_eval_step: int | None = None  # an evaluation of the checkpointed weights was in flight
+    teacher_restarts: int = 0  # per-game actors Ray restarted (seen as a new process)
+    central_restores: int = 0  # times the central actor was reloaded from a checkpoint
+
+    def done(self, cfg: Config) -> bool:
+        return (self.env_steps_per_game >= cfg.env_steps_per_game
+                or (cfg.max_iterations is not None and self.iteration >= cfg.max_iterations))
+
 
 class CheckpointError(RuntimeError):
     """A checkpoint that is missing a field or cannot be read; names the file."""

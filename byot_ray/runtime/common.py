@@ -1,6 +1,7 @@
 """What every actor shares: a config object, torch threads, the shared model shape, and
 the two protocols of stateful actors (a restart must not pass silently; the central
-actor's state is what a checkpoint holds)."""
+actor's state is what a checkpoint holds). The env settings of a game are the envs'
+(``byot_ray.envs.settings_for``)."""
 
 from __future__ import annotations
 
@@ -12,18 +13,8 @@ from dataclasses import dataclass
 import torch
 
 from byot_ray.config import Config, config_from_dict
-from byot_ray.envs import EnvSpec, env_spec, game_kind
+from byot_ray.envs import EnvSpec, env_spec, settings_for  # settings_for: also imported from here by benchmarks
 from byot_ray.models import ActorCritic, build_model
-
-
-def settings_for(cfg: Config, game: str, train: bool):
-    """The env settings a game is played with: training or evaluation (paper Table III)."""
-    if game_kind(game) == "atari":
-        return cfg.envs.atari_train if train else cfg.envs.atari_eval
-    if train:
-        return cfg.envs.minatar
-    from dataclasses import replace
-    return replace(cfg.envs.minatar, sticky_action_prob=cfg.envs.minatar_eval_sticky_action_prob)
 
 
 @dataclass(frozen=True)

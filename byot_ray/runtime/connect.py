@@ -7,6 +7,7 @@ address is first probed with a TCP connection within ``runtime.connect_timeout_s
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import re
 import socket
@@ -72,7 +73,7 @@ def connect_ray(cfg: Config) -> bool:
     """Join ``runtime.ray_address`` / ``$RAY_ADDRESS`` if given, else start a local Ray
     (never a stale cluster some earlier ``ray start`` left named in Ray's temp folder).
     Returns True when this process started Ray (and so must shut it down)."""
-    import ray
+    import ray  # deferred, here and below: every command imports this module (redact), Ray takes 1.1 s
 
     if ray.is_initialized():  # e.g. a test, a notebook or a job entrypoint that called ray.init itself
         say_dashboard(_connected_dashboard_url())
@@ -94,8 +95,6 @@ def connect_ray(cfg: Config) -> bool:
 
 def is_loopback(host: str) -> bool:
     """Whether ``host`` is this machine only (``localhost``, 127.0.0.0/8, ``::1``)."""
-    import ipaddress
-
     if host.lower() in ("localhost", "localhost."):
         return True
     try:
@@ -122,11 +121,11 @@ def dashboard_warning(host: str, include_dashboard: bool, auth: bool) -> str | N
 def _connected_dashboard_url() -> str | None:
     """What ``ray.init()``'s context says as ``dashboard_url``, for a driver that is already
     connected (``RayContext`` reads it the same way); None in Ray Client mode."""
-    import ray
+    import ray  # deferred (see connect_ray)
 
     if ray.util.client.ray.is_connected():
         return None
-    from ray._private.worker import get_dashboard_url
+    from ray._private.worker import get_dashboard_url  # deferred (see connect_ray)
 
     try:
         return get_dashboard_url()
@@ -138,7 +137,7 @@ def token_auth_on() -> bool:
     """Whether this driver runs with Ray's token authentication (``RAY_AUTH_MODE``; Ray 2.61
     turns it on unless set to ``disabled``, and a client must match its cluster)."""
     try:
-        from ray._private.authentication.authentication_utils import is_token_auth_enabled
+        from ray._private.authentication.authentication_utils import is_token_auth_enabled  # optional
     except ImportError:  # a Ray without token authentication
         return False
     return is_token_auth_enabled()
@@ -170,6 +169,6 @@ def say_dashboard(url: str | None) -> None:
 
 
 def alive_nodes() -> list[dict[str, float]]:
-    import ray
+    import ray  # deferred (see connect_ray)
 
     return [n["Resources"] for n in ray.nodes() if n.get("Alive")]

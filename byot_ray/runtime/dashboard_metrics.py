@@ -38,7 +38,7 @@ class RunMetrics:
     """The run's Ray gauges, fed from the driver's MLflow dicts (:meth:`record`)."""
 
     def __init__(self, games: list[str]):
-        from ray.util.metrics import Gauge
+        from ray.util.metrics import Gauge  # deferred: Ray (1.1 s) only once a run has it
 
         self.games = list(games)
         self.gauges = {
@@ -56,7 +56,7 @@ class RunMetrics:
     def for_run(cls, games: list[str]) -> "RunMetrics | None":
         """The gauges, or None in Ray Client mode (``ray://``), whose driver has no core
         worker of its own to export them."""
-        import ray
+        import ray  # deferred: see Gauge above
 
         if ray.util.client.ray.is_connected():
             return None

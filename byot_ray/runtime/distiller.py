@@ -13,7 +13,6 @@ from __future__ import annotations
 import time
 
 import pyarrow as pa
-import ray
 import torch
 
 from byot_ray.dataset import decode_rows, is_dataset_table, layout_of
@@ -39,6 +38,10 @@ def decode_any(table: pa.Table) -> GameData:
 def load_arrow(table_refs: list) -> list[GameData]:
     """Final batches straight from the object store: one ``ray.get``, then decode
     (a compressed IPC buffer, see ``distill.ship_compression``, is unpacked first)."""
+    # deferred, as in every actor module: an algorithm's declaration names this class and a
+    # config check imports it, which must not import Ray (1.1 s, measured)
+    import ray
+
     return [decode_any(deserialize_table(t) if isinstance(t, pa.Buffer) else t)
             for t in ray.get(list(table_refs))]
 
@@ -47,7 +50,7 @@ def load_ray_data(table_refs: list) -> list:
     """Final batches through Ray Data: ``from_arrow_refs`` keeps each table as one block,
     and ``iter_batches(batch_size=None)`` yields blocks whole, so each one's stacks
     rebuild like a table (a re-sliced block is refused by the codec, never misread)."""
-    import ray.data
+    import ray.data  # deferred: 5.0 s to import (measured), only with distill.loader=ray_data
 
     ray.data.DataContext.get_current().enable_progress_bars = False
     ds = ray.data.from_arrow_refs(list(table_refs))
@@ -82,6 +85,12 @@ class Distiller(CentralActor):
                 "optimizer": to_cpu(self.core.optimizer.state_dict()),
                 "distill_rng": self.core.generator.get_state()}
 
+    def set_weights(self, weights: dict[str, torch.Tensor]) -> None:
+        """The student becomes ``weights`` (its optimizer state is kept): an algorithm that
+        computes the student elsewhere, e.g. the centroid ablation's mean of the teachers."""
+        self.require_live()
+        self.model.load_state_dict(weights)
+
     def set_state(self, state: dict) -> None:
         self.model.load_state_dict(state["student"])
         self.core.optimizer.load_state_dict(state["optimizer"])
@@ -89,7 +98,7 @@ class Distiller(CentralActor):
             self.core.generator.set_state(state["distill_rng"])
         self.live = True
 
-    # ----------------------------------------------------------------- the two phase-2 variants
+    # ----------------------------------------------------------------- phase 2
 
     def _load(self, table_refs: list) -> tuple[list[GameData], float]:
         t = time.perf_counter()
@@ -116,20 +125,6 @@ class Distiller(CentralActor):
             metrics[f"agree/{game}"] = float(out["agree"][g])
             metrics[f"agree_before/{game}"] = float(out["agree_before"][g])
         return self.weights(), metrics
-
-    def centroid(self, *teacher_weights: dict[str, torch.Tensor]):
-        """Ablation (paper Appendix G): the student becomes the mean of the teachers'
-        parameters instead of being distilled. Returns ``(new_weights, metrics)``."""
-        self.require_live()
-        t = time.perf_counter()
-        mean = {}
-        for k, v in teacher_weights[0].items():
-            if v.is_floating_point():
-                mean[k] = torch.stack([w[k] for w in teacher_weights]).mean(0)
-            else:
-                mean[k] = v.clone()
-        self.model.load_state_dict(mean)
-        return self.weights(), {"distill_s": time.perf_counter() - t}
 
 
 __all__ = ["Distiller", "load_arrow", "load_ray_data"]

@@ -11,9 +11,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import ray
 import torch
 
+from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
 from byot_ray.runtime.common import CentralActor, ModelShape, StatefulActor, actor_setup, to_cpu
 from byot_ray.runtime.game_worker import GameWorker
 
@@ -50,6 +50,8 @@ class ExpertsKeeper(CentralActor):
 
     def keep(self, games: list[str], state_refs: list) -> None:
         """Take every expert's ``get_state()`` (object references, fetched here)."""
+        import ray  # deferred: a config check imports this class's algorithm, and must not import Ray
+
         self.require_live()
         for g, state in zip(games, ray.get(list(state_refs))):
             self.experts[g] = state
@@ -67,9 +69,7 @@ class ExpertsKeeper(CentralActor):
         self.live = True
 
     def export(self, directory: str, env_steps: int) -> list[str]:
-        """One checkpoint per game, in the format offline BYOT's ``expert_checkpoints`` read."""
-        from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
-
+        """One checkpoint per game, in the format ``expert_checkpoints`` read (``algo=offline_pd``)."""
         out = []
         for g, e in self.experts.items():
             p = save_checkpoint(Path(directory) / g, {

@@ -13,9 +13,9 @@ import time
 
 import torch
 
-from byot_ray.envs import make_vec_env
+from byot_ray.envs import make_vec_env, settings_for
 from byot_ray.ppo import PPOFineTuner
-from byot_ray.runtime.common import ModelShape, actor_setup, learner_options, make_model, settings_for, state_dict_cpu
+from byot_ray.runtime.common import ModelShape, actor_setup, learner_options, make_model, state_dict_cpu
 from byot_ray.runtime.evaluator import GameEvaluation
 
 

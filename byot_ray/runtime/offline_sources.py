@@ -21,9 +21,11 @@ import time
 
 import pyarrow as pa
 
-from byot_ray.dataset import DatasetStream, ExpertDataset, GameLayout, TrajectoryRecorder
-from byot_ray.runtime.common import ModelShape, actor_setup, peak_rss_mb
+from byot_ray.dataset import DatasetStream, ExpertDataset, GameLayout, TrajectoryRecorder, expert_evaluation
+from byot_ray.envs import env_spec, make_vec_env, settings_for
+from byot_ray.runtime.common import ModelShape, actor_setup, make_model, peak_rss_mb
 from byot_ray.runtime.evaluator import GameEvaluation
+from byot_ray.teachers import NetworkTeacher, load_teacher
 
 
 def rows_per_iteration(cfg, horizon: int) -> int:
@@ -92,10 +94,6 @@ class ExpertPlayer(OfflineSource):
     role = "expert"
 
     def __init__(self, *args, **kwargs):
-        from byot_ray.envs import env_spec
-        from byot_ray.runtime.common import settings_for
-        from byot_ray.teachers import load_teacher
-
         super().__init__(*args, **kwargs)
         cfg, game = self.cfg, self.game
         self.settings = settings_for(cfg, game, train=True)
@@ -106,8 +104,6 @@ class ExpertPlayer(OfflineSource):
         self.driven = round(cfg.offline_pd.student_driven * cfg.envs.num_envs)
         self.student = None
         if self.driven:  # the student as it plays this game (its game id)
-            from byot_ray.runtime.common import make_model
-            from byot_ray.teachers import NetworkTeacher
 
             self.student = NetworkTeacher(make_model(cfg, self.shape), self.game_id).eval()
         self.env = None
@@ -116,8 +112,6 @@ class ExpertPlayer(OfflineSource):
     def _start_play(self) -> None:
         """The expert's one endless play, from its start: envs made and reset with the
         actor's seed, the action sampler seeded alike."""
-        from byot_ray.envs import make_vec_env
-
         if self.env is not None:
             self.env.close()
         self.env = make_vec_env(self.game, self.cfg.envs.num_envs, self.settings, seed=self.seed,
@@ -128,8 +122,6 @@ class ExpertPlayer(OfflineSource):
 
     def expert_evaluation(self) -> dict:
         """The expert's score by the evaluation protocol, with the student's settings and seeds."""
-        from byot_ray.dataset import expert_evaluation
-
         return expert_evaluation(self.cfg, self.game, self.game_id, self.teacher, self.cfg.seed,
                                  self.cfg.eval.episodes, self.cfg.eval.greedy)
 

@@ -302,7 +302,7 @@ def check_fits(plan: Plan, node_resources: list[dict[str, float]]) -> list[dict[
 
 def reserve(plan: Plan, timeout_s: float):
     """Reserve the plan as a placement group, or raise PlacementError after ``timeout_s``."""
-    import ray
+    import ray  # deferred: planning is pure arithmetic (tested without Ray); only reserving needs it
     from ray.util.placement_group import placement_group, remove_placement_group
 
     pg = placement_group(plan.bundles(), strategy="PACK", name="byot_ray")

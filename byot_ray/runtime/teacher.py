@@ -2,7 +2,9 @@
 
 Each iteration it is handed the student's weights (one object shared by every teacher),
 copies them (spawn), fine-tunes N_F PPO updates and returns its metrics plus the final
-batch as an Arrow table, which Ray keeps in the object store until the distiller reads it.
+batch as an Arrow table, which Ray keeps in the object store until the distiller reads it
+(``finetune``); or only its metrics, its weights staying here for whoever asks for them
+(``train``: the centroid ablation averages weights and ships no batch).
 """
 
 from __future__ import annotations
@@ -26,11 +28,12 @@ class Teacher(GameWorker):
         self.finetuner.load_student(student_state)
         return self._ship(self.finetuner.run(updates, train=True))
 
-    def collect_final_batch(self, expert_state: dict[str, torch.Tensor]):
-        """Offline BYOT: a fixed expert only collects ``finetune.buffer_rollouts`` rollouts,
-        labelled with its logits and values; returns ``(metrics, final_batch_table)``."""
-        self.finetuner.load_student(expert_state)
-        return self._ship(self.finetuner.run(train=False))
+    def train(self, student_state: dict[str, torch.Tensor], updates: int | None = None) -> dict:
+        """Spawn from ``student_state`` and fine-tune N_F (or ``updates``) PPO updates, shipping
+        nothing: returns the metrics; the fine-tuned weights are ``weights()``."""
+        self.finetuner.load_student(student_state)
+        result = self.finetuner.run(updates, train=True, final_batch=False)
+        return dict(result.metrics, game=self.game, instance=self.instance, peak_rss_mb=peak_rss_mb())
 
     def _ship(self, result: FinetuneResult):
         t = time.perf_counter()

@@ -7,6 +7,7 @@ A resumed run re-opens the same MLflow run id, so its curves continue.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -15,7 +16,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from byot_ray.config import Config, flatten, to_dict
+from byot_ray.config import Config, ConfigError, flatten, to_dict
+from byot_ray.runtime.connect import redact
 
 DEFAULT_STORE = Path("mlruns")
 #: MLflow 3 opens an experiment without a kind in its GenAI view ("Evaluations", traces);
@@ -65,7 +67,7 @@ class Tracker:
     """A thin wrapper that keeps MLflow calls in one place (and out of the BYOT loop)."""
 
     def __init__(self, cfg: Config, run_id: str | None = None, run_name: str | None = None):
-        import mlflow
+        import mlflow  # deferred: 4.9 s to import (measured), only where a run is tracked
 
         self.mlflow = mlflow
         self.uri = tracking_uri(cfg)
@@ -262,8 +264,6 @@ def ui_link(base_url: str, experiment_id: str, charts: bool = True) -> str:
 
 def ui_hint(uri: str, experiment_id: str) -> str:
     """How to look at a run's experiment in the MLflow UI, for the end of a run."""
-    from byot_ray.runtime.connect import redact
-
     if uri.startswith(("http://", "https://")):
         return f"MLflow UI: {ui_link(redact(uri), experiment_id)}"
     return (f"MLflow UI: mlflow ui --backend-store-uri {redact(uri)} --host 127.0.0.1, then "
@@ -272,11 +272,8 @@ def ui_hint(uri: str, experiment_id: str) -> str:
 
 def require_run(uri: str, run_id: str, run_dir) -> None:
     """A resumed run continues its MLflow run: refuse (naming both) a store that lacks it."""
-    import mlflow
-    from mlflow.exceptions import MlflowException
-
-    from byot_ray.config import ConfigError
-    from byot_ray.runtime.connect import redact
+    import mlflow  # deferred: 4.9 s to import (measured), only where a run is tracked
+    from mlflow.exceptions import MlflowException  # deferred with mlflow
 
     try:
         mlflow.tracking.MlflowClient(uri).get_run(run_id)
@@ -291,8 +288,6 @@ SECRET_KEYS = (("mlflow", "tracking_uri"), ("runtime", "ray_address"))
 
 
 def _redacted(value: Any) -> Any:
-    from byot_ray.runtime.connect import redact
-
     if isinstance(value, str):
         return redact(value)
     if isinstance(value, dict):
@@ -313,8 +308,6 @@ def actor_config(cfg: Config) -> Config:
     """The config the run's actors receive. Only the driver connects to Ray and MLflow, so
     those addresses reach the actors redacted, and no actor needs a secret from the
     environment either; what actors do read (e.g. ``offline_pd.dataset``) stays as given."""
-    import dataclasses
-
     sections = {name: dataclasses.replace(getattr(cfg, name), **{key: _redacted(getattr(getattr(cfg, name), key))})
                 for name, key in SECRET_KEYS}
     return dataclasses.replace(cfg, **sections)
