@@ -38,7 +38,6 @@ nav:
   - 3. Algorithms:
       - algorithms/index.md
       - BYOT (byot): algorithms/byot.md
-      - Offline BYOT (offline): algorithms/offline.md
       - Offline policy distillation (offline_pd): algorithms/offline_pd.md
       - Single-game PPO experts (ppo_experts): algorithms/ppo_experts.md
       - Multi-task PPO (multitask_ppo): algorithms/multitask_ppo.md

@@ -211,8 +211,8 @@ def test_live_experts_resume_bit_identically(tmp_path):
      r"offline_pd\.student_driven: the student can only play beside live experts"),
     (["algo=offline_pd", "expert_checkpoints={breakout: x.pt}", "offline_pd.student_driven=1.5"],
      r"offline_pd\.student_driven: expected a value in \[0, 1\]"),
-    (["algo=offline", "expert_checkpoints={breakout: 'rllib:x'}", "teachers.allow_code=true"],
-     r"algo=offline replays byot_ray expert checkpoints only"),
+    (["algo=offline", "expert_checkpoints={breakout: x.pt}"],  # an older config: told what replaces it
+     r"algo: 'offline' was removed: algo=offline_pd distils from the same experts"),
 ])
 def test_config_refusals(tmp_path, overrides, message):
     with pytest.raises(ConfigError, match=message):
