@@ -9,14 +9,114 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 
 
+# --------------------------------------------------------------------------- the fast tier
+# ``make test-fast`` runs ``-m "not (ray or subprocess or slow)"``: every test that starts no
+# Ray, runs no child process and trains no more than a few steps. A test that uses a fixture
+# marked with ``starts_ray`` below is marked ``ray`` here; a test that starts a process
+# (Ray's own included) without the ``ray`` or ``subprocess`` mark fails saying which mark
+# it needs, so the fast tier cannot quietly grow a Ray start or a child process.
+
+def starts_ray(fixture_function):
+    """For a fixture that starts Ray or trains through it: every test using it is marked
+    ``ray`` (put it under ``@pytest.fixture``)."""
+    fixture_function.starts_ray = True
+    return fixture_function
+
+
+# programs a library runs for a fact about the machine, answered in milliseconds
+_QUICK_PROGRAMS = {"uname", "git", "fc-list", "ldconfig", "nvidia-smi", "lscpu"}
+
+
+def _uses_a_ray_fixture(item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    for defs in (info.name2fixturedefs.values() if info else ()):
+        for fixturedef in defs:
+            if getattr(fixturedef.func, "starts_ray", False):
+                return True
+    return False
+
+
 def pytest_collection_modifyitems(config, items):
-    """``gpu``-marked tests need a CUDA device: without one they skip, saying "no GPU"."""
+    """Tests using a ``starts_ray`` fixture are marked ``ray``; ``gpu``-marked tests need a
+    CUDA device: without one they skip, saying "no GPU"."""
+    for item in items:
+        if not item.get_closest_marker("ray") and _uses_a_ray_fixture(item):
+            item.add_marker(pytest.mark.ray)
     if torch.cuda.is_available():
         return
     no_gpu = pytest.mark.skip(reason="no GPU")
     for item in items:
         if item.get_closest_marker("gpu"):
             item.add_marker(no_gpu)
+
+
+def _refuse_processes(item):
+    """While ``item`` (marked neither ``ray`` nor ``subprocess``) sets up or runs, starting a
+    process (``subprocess``, ``multiprocessing``) raises, and is remembered, so that a
+    library that swallows the error still fails the test. Returns the undo."""
+    import multiprocessing.process
+    import subprocess
+
+    started = item.stash.setdefault(_STARTED, [])
+    real = subprocess.Popen._execute_child
+
+    def refuse(self, args, executable, *rest, **kw):
+        argv = [args] if isinstance(args, (str, bytes)) else list(args)
+        program = os.path.basename(str(executable or argv[0]))
+        if program in _QUICK_PROGRAMS:
+            return real(self, args, executable, *rest, **kw)
+        joined = " ".join(map(str, argv))
+        mark = "ray" if ("ray" in program or "gcs_server" in joined or "raylet" in joined) else "subprocess"
+        started.append(f"{item.nodeid} started {joined[:200]!r}: mark it {mark!r} (or keep it out of the fast tier)")
+        raise RuntimeError(started[-1])
+
+    def refuse_worker(process, *a, **kw):
+        started.append(f"{item.nodeid} started a multiprocessing worker ({process.name}): mark it 'subprocess'")
+        raise RuntimeError(started[-1])
+
+    subprocess.Popen._execute_child = refuse
+    real_worker, multiprocessing.process.BaseProcess.start = multiprocessing.process.BaseProcess.start, refuse_worker
+
+    def undo():
+        subprocess.Popen._execute_child = real
+        multiprocessing.process.BaseProcess.start = real_worker
+    return undo
+
+
+_STARTED = pytest.StashKey[list]()
+
+
+def _guarded(item):
+    return not (item.get_closest_marker("ray") or item.get_closest_marker("subprocess"))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item):
+    undo = _refuse_processes(item) if _guarded(item) else None
+    try:
+        res = yield
+    finally:
+        if undo:
+            undo()
+    _fail_if_started(item)
+    return res
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    undo = _refuse_processes(item) if _guarded(item) else None
+    try:
+        res = yield
+    finally:
+        if undo:
+            undo()
+    _fail_if_started(item)
+    return res
+
+
+def _fail_if_started(item):
+    if item.stash.get(_STARTED, None):
+        pytest.fail("\n".join(item.stash[_STARTED]), pytrace=False)
 
 
 @pytest.fixture
@@ -98,6 +198,7 @@ def all_cores():
     torch.set_num_threads(before)
 
 
+@starts_ray
 def _one_local_ray(env_vars: dict | None = None):
     import ray
 

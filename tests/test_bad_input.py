@@ -40,6 +40,7 @@ def test_repeated_games_are_refused():
         load_config(ROOT / "configs/smoke.yaml", ["games=[breakout, asterix, breakout]"])
 
 
+@pytest.mark.subprocess
 @pytest.mark.parametrize("case", ["mixed_suites", "unwritable_output_dir", "corrupt_expert", "no_cpp_compiler"])
 def test_bad_input_is_refused_before_ray(tmp_path, case):
     out = [f"output_dir={tmp_path / 'runs'}"]

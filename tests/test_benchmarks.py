@@ -9,7 +9,7 @@ from pathlib import Path
 import mlflow
 import pytest
 import torch
-from conftest import sqlite_store
+from conftest import sqlite_store, starts_ray
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -21,6 +21,7 @@ def _script(name):
     return mod
 
 
+@pytest.mark.ray
 def test_determinism_recording_matches_the_committed_one(tmp_path):
     """Our regression test: BYOT on the smoke config gives, bit for bit, the recorded
     evaluation histories, results and final weights (where the machine is the recording's:
@@ -51,6 +52,7 @@ def test_determinism_recording_matches_the_committed_one(tmp_path):
 
 
 @pytest.fixture(scope="module")
+@starts_ray
 def tiny_experts(tmp_path_factory):
     """Two single-game experts trained by benchmarks/minatar_experts.py at a tiny size."""
     tmp = tmp_path_factory.mktemp("experts")
@@ -152,6 +154,7 @@ def test_offline_benchmark_distils_the_experts_caches_units_and_reevaluates(tiny
         assert unit["student"][g]["sampled"]["episodes"] == unit["expert"][g]["sampled"]["episodes"] == 6
 
 
+@pytest.mark.ray
 def test_runtime_benchmark_runs_tiny(tmp_path):
     bench = _script("runtime")
     out = tmp_path / "runtime.json"
@@ -162,6 +165,7 @@ def test_runtime_benchmark_runs_tiny(tmp_path):
     assert len(data["overhead"]["iteration_s"]) == 1
 
 
+@pytest.mark.slow
 def test_component_and_random_benchmarks_run_tiny(tmp_path):
     out = tmp_path / "components.json"
     _script("components").main(["--seconds", "0.05", "--updates", "1", "--horizon", "16", "--out", str(out)])
@@ -175,6 +179,7 @@ def test_component_and_random_benchmarks_run_tiny(tmp_path):
     assert breakout["episodes"] == 3 and breakout["truncated"] == 0 and breakout["mean_length"] > 1
 
 
+@pytest.mark.ray
 def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
     """benchmarks/throughput.py at a check-it-runs size: every part runs through the
     library (RLlib with exactly our network), and the counts it can know are exact."""
@@ -234,6 +239,7 @@ def test_throughput_interleaved_pairs_known_answer():
     assert bench.parse_args(["--interleave", "4"]).interleave == 4 and bench.parse_args([]).interleave == 0
 
 
+@pytest.mark.subprocess
 def test_throughput_variants_and_their_ratios_known_answer():
     """--bf16 / --variants: which variants run with which overrides (a bad name is refused
     naming it), the CleanRL loop with bf16, fused Adam and a compiled update really has them,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 import pytest
+from conftest import starts_ray
 
 from byot_ray.batch import FinalBatch
 from byot_ray.runtime.codec import (
@@ -249,6 +250,7 @@ def test_errors(atari_resets: FinalBatch) -> None:
 
 
 @pytest.fixture(scope="module")
+@starts_ray
 def local_ray():
     ray = pytest.importorskip("ray")
     started = not ray.is_initialized()

@@ -93,6 +93,7 @@ def test_the_default_connect_deadline_is_at_most_30_s():
     assert 0 < load_config(ROOT / "configs/smoke.yaml").runtime.connect_timeout_s <= 30
 
 
+@pytest.mark.subprocess
 def test_an_unreachable_ray_address_is_an_error_naming_it(tmp_path):
     port = _closed_port()
     t = time.perf_counter()
@@ -103,6 +104,7 @@ def test_an_unreachable_ray_address_is_an_error_naming_it(tmp_path):
     assert time.perf_counter() - t < 60
 
 
+@pytest.mark.subprocess
 def test_an_unreachable_mlflow_server_fails_before_ray_starts(tmp_path):
     port = _closed_port()
     r = _cli(tmp_path, "runtime.connect_timeout_s=3", f"mlflow.tracking_uri=http://bob:pw@127.0.0.1:{port}",
@@ -123,6 +125,7 @@ def test_passwords_stay_out_of_mlflow_params_and_the_run_folder(tmp_path):
     assert cfg.mlflow.tracking_uri.endswith("hunter2@mlflow:5000")  # the run itself still uses it
 
 
+@pytest.mark.ray
 def test_a_stale_ray_session_file_is_not_joined(tmp_path):
     """After a ``ray start --head`` that died without ``ray stop``, Ray's temp folder still
     names its address; the default run starts its own local Ray instead of hanging."""

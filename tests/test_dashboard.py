@@ -32,6 +32,7 @@ def _by_tag(samples, tag: str) -> dict[str, float]:
     return {s.labels[tag]: s.value for s in samples if tag in s.labels}
 
 
+@pytest.mark.ray
 def test_a_run_exports_byot_metrics_and_says_where_the_dashboard_is(tmp_path, capsys, free_ports):
     from ray._raylet import AuthenticationTokenLoader
 

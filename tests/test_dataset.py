@@ -9,6 +9,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
+from conftest import starts_ray
 
 from byot_ray.config import load_config
 from byot_ray.dataset import (DatasetError, DatasetStream, ExpertDataset, GameLayout, collect, decode_rows,
@@ -235,6 +236,7 @@ def test_cli_errors_are_one_line_with_exit_code_2(tmp_path, capsys):
 
 
 @pytest.fixture(scope="module")
+@starts_ray
 def local_ray():
     import ray
 

@@ -122,6 +122,7 @@ def _real_states(game, n, seed):
     return torch.from_numpy(np.concatenate(out)[:n])
 
 
+@pytest.mark.slow
 def test_distilling_a_fixed_teacher_cuts_the_kl_by_90_percent():
     torch.manual_seed(0)
     games = ["breakout", "space_invaders"]

@@ -409,6 +409,7 @@ def test_superseded_results_are_quoted_only_on_the_history_page():
     _fail(problems)
 
 
+@pytest.mark.subprocess
 @pytest.mark.timeout(300)
 def test_the_site_builds_strictly(tmp_path):
     out = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],

@@ -174,6 +174,7 @@ def test_minatar_games_play_exactly_as_minatar_environment_does(game):
         assert ends >= 2, ends
 
 
+@pytest.mark.subprocess
 def test_playing_minatar_imports_no_renderer():
     """``import minatar`` imports matplotlib and seaborn (~1.5 s per process); a process
     that plays a game through byot_ray never does."""

@@ -204,6 +204,7 @@ def test_visited_states_are_every_envs_observation_at_every_step_in_order():
     assert len(sampled) == 150 and len({int(a) for a in np.concatenate(env.actions)}) == 3
 
 
+@pytest.mark.subprocess
 def test_games_played_at_once_in_worker_processes_score_exactly_as_one_after_the_other():
     """``evaluate_games(workers=2)`` (the benchmarks' final evaluations on 2 cores) gives
     the sequential scores to the last digit: a game's are a function of its policy and seeds."""

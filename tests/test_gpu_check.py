@@ -29,6 +29,7 @@ def _check():
     return sys.modules["gpu_check"]
 
 
+@pytest.mark.ray
 def test_the_cpu_fallback_reports_every_part(tmp_path):
     out = tmp_path / "check"
     env = dict(os.environ, PYTHON=sys.executable, MLFLOW_TRACKING_URI=sqlite_store(tmp_path / "mlflow.db"))
@@ -76,6 +77,7 @@ def test_the_cpu_fallback_reports_every_part(tmp_path):
     assert all(line in log for line in res["lines"]) and "[main_run] [byot_ray] results after" in log
 
 
+@pytest.mark.subprocess
 def test_a_part_past_its_limit_ends_with_its_whole_process_group(tmp_path):
     gc = _check()
     with open(tmp_path / "log", "w") as log:
@@ -89,6 +91,7 @@ def test_a_part_past_its_limit_ends_with_its_whole_process_group(tmp_path):
     assert child.error(2).startswith("timed out after 2 s")
 
 
+@pytest.mark.subprocess
 def test_a_cuda_torch_install_that_reaches_no_index_fails_and_says_so(tmp_path, monkeypatch):
     """Where the GPU machine reaches no package index, the install is reported as failed,
     within its limit, naming what failed (the GPU parts are then skipped, not the check)."""
@@ -163,6 +166,7 @@ def test_throughput_summary_known_answer():
     assert partial["bf16_over_fp32"]["cleanrl"] == {"1": 1.25, "4": 1.25} and "bf16" not in partial["rollout_vs_limit"]
 
 
+@pytest.mark.subprocess
 def test_gpu_marked_tests_skip_saying_no_gpu_without_one():
     if torch.cuda.is_available():
         pytest.skip("this machine has a GPU: the gpu tests run")

@@ -107,6 +107,7 @@ def test_the_run_config_reaches_every_learner_and_the_state_round_trips(tiny_fin
         assert math.isclose(float(a["step"]), float(b["step"]))
 
 
+@pytest.mark.subprocess
 def test_compile_wraps_only_the_updates_and_is_reproducible(tiny_finetuner):
     def trained(compile):
         tuner = tiny_finetuner(**({} if compile is None else {"compile": compile}))

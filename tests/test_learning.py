@@ -1,6 +1,7 @@
 """The PPO fine-tuner alone learns a real MinAtar game (the fast version of the learning
 check; benchmarks/minatar_experts.py is the long one, 1M steps per game)."""
 
+import pytest
 import torch
 
 from byot_ray.config import FinetuneConfig, MinAtarSettings, PPOConfig
@@ -11,6 +12,7 @@ from byot_ray.ppo import PPOFineTuner
 from byot_ray.references import minatar_reference_scores
 
 
+@pytest.mark.slow
 def test_ppo_lifts_breakout_clearly_above_random(all_cores):
     torch.manual_seed(0)
     env = make_vec_env("breakout", 64, MinAtarSettings(), seed=0)

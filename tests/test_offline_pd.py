@@ -16,13 +16,14 @@ from byot_ray.envs import env_spec
 from byot_ray.models import build_model
 from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
 from byot_ray.runtime.common import settings_for
-from conftest import sqlite_store
+from conftest import sqlite_store, starts_ray
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = ["breakout", "space_invaders"]
 
 
 @pytest.fixture(scope="module", autouse=True)
+@starts_ray
 def ray_that_imports_this_file():
     """One local Ray for this module's runs (each joins it and gives back what it held);
     its workers can import this file, as a ``python:`` teacher's module must be."""

@@ -101,6 +101,7 @@ def test_bf16_multitask_update_and_distillation_steps_are_bf16_their_measures_fp
     _float32_state(distiller.model, distiller.optimizer)
 
 
+@pytest.mark.slow
 def test_a_bf16_student_learns_its_teacher_as_an_fp32_one_does(all_cores):
     """The distillation known answer of test_distill, under bf16: the KL falls tenfold, in
     half its steps (150: ~70x here; bf16 matmuls on a CPU without bf16 units are ~15x

@@ -13,7 +13,7 @@ import pytest
 from byot_ray import report
 from byot_ray.algorithms.loop import train
 from byot_ray.config import ConfigError, load_config
-from conftest import sqlite_store
+from conftest import sqlite_store, starts_ray
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = ["breakout", "space_invaders"]
@@ -21,6 +21,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
+@starts_ray
 def smoke(tmp_path_factory):
     """One real training run (MinAtar breakout + space_invaders), with its report on."""
     tmp = tmp_path_factory.mktemp("report")

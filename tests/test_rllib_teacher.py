@@ -4,6 +4,7 @@ through its RLModule (``byot_ray.rllib_expert``)."""
 import numpy as np
 import pytest
 import torch
+from conftest import starts_ray
 
 from byot_ray.config import load_config
 from byot_ray.envs import make_vec_env
@@ -23,12 +24,14 @@ def rllib_cfg():
 
 
 @pytest.fixture(scope="module")
+@starts_ray
 def rllib_expert_checkpoint(rllib_cfg, tmp_path_factory):
     """The RLModule checkpoint of a tiny RLlib PPO expert on breakout (3 iterations)."""
     return train_rllib_expert(GAME, rllib_cfg, 3, str(tmp_path_factory.mktemp("rllib_expert")))
 
 
 @pytest.fixture(scope="module")
+@starts_ray
 def rllib_initial_checkpoint(rllib_cfg, tmp_path_factory):
     """The same run before training (RLlib seeds the module's init from debugging(seed))."""
     return train_rllib_expert(GAME, rllib_cfg, 0, str(tmp_path_factory.mktemp("rllib_initial")))

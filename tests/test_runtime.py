@@ -32,6 +32,7 @@ def _metric_keys(uri, run_id):
     return client, set(client.get_run(run_id).data.metrics)
 
 
+@pytest.mark.ray
 def test_smoke_run_logs_every_key_for_every_game(tmp_path):
     out = train(_cfg(tmp_path), progress=False)
     client, keys = _metric_keys(out["tracking_uri"], out["mlflow_run_id"])
@@ -66,6 +67,7 @@ def test_smoke_run_logs_every_key_for_every_game(tmp_path):
     assert not ray.is_initialized()
 
 
+@pytest.mark.ray
 def test_tiny_atari_run_end_to_end(tmp_path):
     cfg = _cfg(tmp_path, "configs/atari40.yaml", "games=[Pong, Breakout]", "env_steps_per_game=128",
                "envs.num_envs=4", "envs.eval_num_envs=2", "ppo.horizon=16", "finetune.updates=2",
@@ -86,6 +88,7 @@ def test_tiny_atari_run_end_to_end(tmp_path):
     assert out["env_steps_per_game"] == 128
 
 
+@pytest.mark.ray
 def test_a_plan_larger_than_the_cluster_fails_fast(tmp_path):
     cfg = _cfg(tmp_path, "configs/smoke.yaml", "runtime.teacher_cpus=4")
     t = time.perf_counter()
@@ -95,6 +98,7 @@ def test_a_plan_larger_than_the_cluster_fails_fast(tmp_path):
     assert not ray.is_initialized()
 
 
+@pytest.mark.subprocess
 def test_cli_reports_a_bad_config_value():
     r = subprocess.run([sys.executable, "-m", "byot_ray.main", "--config", "configs/smoke.yaml",
                         "ppo.clip=-1"], cwd=ROOT, capture_output=True, text=True, timeout=60)
@@ -104,6 +108,7 @@ def test_cli_reports_a_bad_config_value():
     assert r.returncode == 2 and "breakout" in r.stderr
 
 
+@pytest.mark.ray
 def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
     from byot_ray.algorithms.byot import BYOT
     from byot_ray.models import build_model
@@ -169,6 +174,7 @@ sys.exit(main.cli(sys.argv[1:]))
 """
 
 
+@pytest.mark.ray
 def test_a_crashed_distiller_is_restored_counted_and_said(tmp_path):
     """Killed after the first checkpoint: the distiller is reloaded from it; the run
     finishes, and the fault is counted in MLflow (``fault/distiller_restores``) and said,
@@ -216,6 +222,7 @@ def _kill_at_checkpoint(proc, runs: Path, iteration: int) -> Path:
     raise AssertionError(f"no iteration-{iteration} checkpoint appeared")
 
 
+@pytest.mark.ray
 def test_a_killed_driver_resumes_twice_and_no_step_or_evaluation_is_lost_or_logged_twice(tmp_path):
     """The same command resumes a killed run (SIGKILL to the driver's process group) into
     the same run folder and MLflow run, twice: (1) killed right after the iteration-2

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import starts_ray
 
 from byot_ray.config import ConfigError, load_config
 
@@ -140,6 +141,7 @@ print("[test] returned " + json.dumps({k: v for k, v in out.items() if k not in 
 
 
 @pytest.fixture(scope="module")
+@starts_ray
 def restored_run(tmp_path_factory):
     """The run above, once for the tests that read it: (process, store URI, run folder, returned)."""
     import subprocess
@@ -240,6 +242,7 @@ def _lines_until(proc, want: str, timeout_s: float = 60) -> list[str]:
     raise AssertionError(f"no {want!r} from process {proc.pid} within {timeout_s} s: {lines}")
 
 
+@pytest.mark.subprocess
 def test_a_second_identical_command_fails_at_once_naming_the_running_one(tmp_path):
     """A real process holds the run folder; the same command in another process is refused
     before Ray starts, naming the holder's PID and host."""
@@ -267,6 +270,7 @@ def test_a_second_identical_command_fails_at_once_naming_the_running_one(tmp_pat
     assert took < 60  # at once: not after a placement or connect timeout
 
 
+@pytest.mark.subprocess
 def test_the_command_with_wait_waits_for_the_running_one(tmp_path):
     """``python -m byot_ray.main --wait``: the same command waits, saying for whom, instead of
     failing (stopped here before the holder ends, so no Ray is started)."""
@@ -297,6 +301,7 @@ def test_the_command_with_wait_waits_for_the_running_one(tmp_path):
         first.communicate("\n", timeout=30)
 
 
+@pytest.mark.subprocess
 def test_wait_waits_for_the_holder_and_a_killed_holders_lock_is_taken_over(tmp_path):
     import signal
     import socket
