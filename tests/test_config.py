@@ -7,14 +7,98 @@ import pytest
 
 from byot_ray.config import (Config, ConfigError, flatten, get_dotted, key_reference, load_config, parse_override,
                              to_dict)
+from byot_ray.envs.suites import resolve_games
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.parametrize("name", ["default", "smoke", "minatar5", "atari40", "atari18"])
+# The paper's suites as the shared reference lists them (beside the repository); a clean
+# clone without it reads the package's copy, which must then agree where both exist.
+SHARED_SUITES = ROOT.parent / "shared" / "reference" / "suites.csv"
+PACKAGE_SUITES = ROOT / "byot_ray" / "data" / "reference" / "suites.csv"
+MINATAR5 = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
+
+
+def _reference_suite(name: str) -> list[str]:
+    rows = {}
+    for path in (SHARED_SUITES, PACKAGE_SUITES):
+        if path.exists():
+            rows[path] = dict(line.split(",", 1) for line in path.read_text().splitlines()[1:] if line)
+    assert len({tuple(sorted(r.items())) for r in rows.values()}) == 1, "the package's suites.csv differs from shared/"
+    return next(iter(rows.values()))[name].split()
+
+
+def _iteration_steps(c) -> int:
+    """Env steps per game in one BYOT iteration: N_F updates x horizon x envs."""
+    return c.finetune.updates * c.ppo.horizon * c.envs.num_envs
+
+
+def _is_smoke(c):
+    """The tests' run: MinAtar, tiny sizes, two iterations end to end, its own experiment."""
+    assert (c.suite, c.model.kind) == ("minatar5", "minatar_cnn") and resolve_games(c.suite, c.games) == MINATAR5
+    assert (c.envs.num_envs, c.envs.eval_num_envs, c.ppo.horizon, c.finetune.updates) == (8, 4, 16, 2)
+    assert (c.distill.steps, c.distill.minibatches, c.eval.episodes, c.eval.every_iterations) == (4, 4, 4, 1)
+    assert c.env_steps_per_game == 2 * _iteration_steps(c) == 512  # two iterations
+    assert c.envs.minatar.max_episode_steps == 24 and c.mlflow.experiment == "byot_ray_smoke"
+
+
+def _is_minatar5(c):
+    """BYOT on the 5 MinAtar games with the PPO tuned for MinAtar (docs/ppo_minatar.md), not Table I's."""
+    assert (c.suite, c.model.kind, c.env_steps_per_game) == ("minatar5", "minatar_cnn", 2_000_000)
+    assert resolve_games(c.suite, c.games) == _reference_suite("minatar5") == MINATAR5
+    assert (c.ppo.clip, c.ppo.gamma, c.ppo.minibatches, c.finetune.lr) == (0.2, 0.999, 8, 1e-3)  # tuned
+    assert (c.ppo.horizon, c.ppo.epochs, c.ppo.ent_coef, c.ppo.vf_coef, c.ppo.gae_lambda) == (128, 4, 0.01, 0.5, 0.95)
+    assert (c.envs.num_envs, c.envs.eval_num_envs, c.finetune.updates) == (64, 16, 10)
+    assert _iteration_steps(c) == 81_920
+    assert (c.distill.steps, c.distill.minibatches, c.distill.lr) == (100, 64, 5e-4)  # Table I's N_D
+    assert c.envs.minatar.sticky_action_prob == c.envs.minatar_eval_sticky_action_prob == 0.1
+    assert c.envs.minatar.channels == 10 and not c.finetune.keep_optimizer_state
+
+
+def _is_default(c):
+    """What ``make run`` trains: minatar5 for 6 iterations, N_D 300, Adam kept across spawns."""
+    assert (c.suite, c.model.kind) == ("minatar5", "minatar_cnn") and resolve_games(c.suite, c.games) == MINATAR5
+    assert (c.ppo.clip, c.ppo.gamma, c.ppo.minibatches, c.finetune.lr) == (0.2, 0.999, 8, 1e-3)  # minatar5's PPO
+    assert c.env_steps_per_game == 6 * _iteration_steps(c) == 491_520
+    assert c.distill.steps == 300 and c.finetune.keep_optimizer_state
+    assert (c.eval.every_iterations, c.eval.episodes) == (3, 32)
+    makefile = (ROOT / "Makefile").read_text()
+    assert "\t.venv/bin/python -m byot_ray.main $(ARGS)\n" in makefile  # no --config: this file
+    from byot_ray.main import find_config
+
+    assert Path(find_config(None)).parts[-2:] == ("configs", "default.yaml")
+
+
+def _is_atari40(c):
+    """The paper's online BYOT: its 40 games (Sec. V), Table I's hyperparameters (the next test: every value)."""
+    assert (c.suite, c.games, c.model.kind) == ("atari40", [], "nature_cnn")
+    assert len(_reference_suite("atari40")) == 40 and resolve_games(c.suite, c.games) == _reference_suite("atari40")
+    assert (c.env_steps_per_game, c.envs.num_envs, c.ppo.horizon, c.finetune.updates) == (200_000_000, 128, 128, 100)
+    assert (c.ppo.clip, c.ppo.gamma, c.finetune.lr, c.distill.steps, c.distill.minibatches) == (0.1, 0.99, 2.5e-4, 100, 64)
+
+
+def _is_atari18(c):
+    """The ablations' 18 games (Table IV) with Table V's budget, envs and horizon."""
+    assert (c.suite, c.games, c.model.kind) == ("atari18", [], "nature_cnn")
+    assert len(_reference_suite("atari18")) == 18 and resolve_games(c.suite, c.games) == _reference_suite("atari18")
+    assert (c.env_steps_per_game, c.envs.num_envs, c.envs.eval_num_envs, c.ppo.horizon) == (50_000_000, 64, 32, 64)
+    assert (c.ppo.clip, c.ppo.gamma, c.finetune.updates, c.finetune.lr, c.distill.steps) == (0.1, 0.99, 100, 2.5e-4, 100)
+
+
+PURPOSE = {"default": _is_default, "smoke": _is_smoke, "minatar5": _is_minatar5, "atari40": _is_atari40,
+           "atari18": _is_atari18}
+
+
+def test_every_shipped_config_has_its_purpose_checked():
+    assert sorted(p.stem for p in (ROOT / "configs").glob("*.yaml")) == sorted(PURPOSE)
+
+
+@pytest.mark.parametrize("name", sorted(PURPOSE))
 def test_every_shipped_config_loads(name):
+    """Each shipped config loads, is BYOT, and holds what it is for (its docstring)."""
     cfg = load_config(ROOT / "configs" / f"{name}.yaml")
     assert cfg.algo == "byot"
+    PURPOSE[name](cfg)
 
 
 def test_atari40_is_the_papers_table_i_and_iii():

@@ -1,7 +1,6 @@
 """Tests for byot_ray.metrics, references, paper_tables (SPEC.md section 2). Fast: numpy/scipy."""
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -199,11 +198,24 @@ def test_bootstrap_callable_statistic_and_confidence():
     assert lo95 <= lo50 <= hi50 <= hi95
 
 
-def test_bootstrap_fast_enough():
+def test_bootstrap_evaluates_the_statistic_once_per_chunk_of_replicates(monkeypatch):
+    """What keeps a 2000-replicate interval cheap: the named statistic runs on all the
+    replicates at once ([reps, runs, games]), one call per memory-bounded chunk, never once
+    per replicate. Counted, not timed (a wall-clock bound fails on a busy machine)."""
     x = np.random.default_rng(0).normal(1.0, 1.0, size=(5, 40))
-    t0 = time.perf_counter()
-    M.stratified_bootstrap_ci(x, "iqm", reps=2000)
-    assert time.perf_counter() - t0 < 1.0
+    expected = M.stratified_bootstrap_ci(x, "iqm", reps=2000)
+    real, shapes = M.STATISTICS["iqm"], []
+
+    def counted(m):
+        shapes.append(np.shape(m))
+        return real(m)
+
+    monkeypatch.setitem(M.STATISTICS, "iqm", counted)
+    assert M.stratified_bootstrap_ci(x, "iqm", reps=2000) == expected
+    assert shapes == [(5, 40), (2000, 5, 40)]  # the point estimate, then every replicate in one call
+    shapes.clear()
+    M.bootstrap_distribution(x, "iqm", reps=50_000)  # 20,000 replicates of 5 x 40 fill a chunk
+    assert shapes == [(20_000, 5, 40), (20_000, 5, 40), (10_000, 5, 40)]
 
 
 def test_aggregate_with_ci():
