@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 GAMES = ["breakout", "space_invaders"]
 
 
-@pytest.fixture(scope="module", autouse=True)
+@pytest.fixture(scope="module")
 @starts_ray
 def ray_that_imports_this_file():
     """One local Ray for this module's runs (each joins it and gives back what it held);
@@ -54,7 +54,7 @@ def _metrics(out):
     return client, client.get_run(out["mlflow_run_id"]).data.metrics
 
 
-def test_expert_dataset_student(tmp_path):
+def test_expert_dataset_student(tmp_path, ray_that_imports_this_file):
     cfg = _cfg(tmp_path)
     experts = {g: _expert(tmp_path, cfg, g, i) for i, g in enumerate(GAMES)}
     root = collect(cfg, GAMES, experts, tmp_path / "ds", 8 * 16 * 3, say=lambda s: None)  # 3 files of 8 rows
@@ -147,7 +147,7 @@ def test_student_driven_envs_play_the_students_action_and_keep_the_experts_label
     assert a.driven == 0 and (decode_rows(a.next_batch(0)[1], a.layout).actions == 1).all()
 
 
-def test_student_driven_live_run_and_resume(tmp_path):
+def test_student_driven_live_run_and_resume(tmp_path, ray_that_imports_this_file):
     """End to end on Ray: live experts with half the envs played by the student, stopped
     after iteration 2 and resumed: it finishes the budget (a fresh play from the resumed
     iteration; not bit-identical by design, the earlier students being gone)."""
@@ -163,7 +163,7 @@ def test_student_driven_live_run_and_resume(tmp_path):
     assert {"distill/kl/breakout", "eval/recovery_mean"} <= set(m)
 
 
-def test_live_teachers_rllib_and_a_users_function(tmp_path):
+def test_live_teachers_rllib_and_a_users_function(tmp_path, ray_that_imports_this_file):
     from byot_ray.rllib_expert import train_rllib_expert
 
     # a python: teacher's module must be importable where the actors run: this module's Ray
@@ -182,7 +182,7 @@ def test_live_teachers_rllib_and_a_users_function(tmp_path):
     assert any(k.startswith("eval/recovery") for k in m)
 
 
-def test_live_experts_resume_bit_identically(tmp_path):
+def test_live_experts_resume_bit_identically(tmp_path, ray_that_imports_this_file):
     """A live run stopped after its iteration-2 checkpoint and resumed distils exactly what an
     uninterrupted run does (its players replay their first 2 iterations, unshipped): the
     same final student, bit for bit, and the same scores."""
@@ -228,7 +228,7 @@ def test_bad_teacher_or_dataset_fails_before_ray(tmp_path):
                                                 f"space_invaders: {tmp_path / 'no.pt'}}}"), progress=False)
 
 
-def test_annealed_lr_falls_by_the_budget_and_resumes_bit_identically(tmp_path):
+def test_annealed_lr_falls_by_the_budget_and_resumes_bit_identically(tmp_path, ray_that_imports_this_file):
     """distill.anneal_lr on a live run of 4 iterations: the student distils at lr x 1, 3/4,
     1/2, 1/4 (known answer, logged as distill/lr), and a run cut after iteration 2 and
     resumed ends with the uninterrupted run's student, bit for bit."""
