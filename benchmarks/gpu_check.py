@@ -89,7 +89,7 @@ SIZES = {
         "budget_s": 840.0,
         "limits": {"environment": 60, "install_torch": 300, "gpu_tests": 90, "main_run": 300},
         "main": ["envs.num_envs=4", "ppo.horizon=16", "finetune.updates=1", "distill.steps=2", "eval.episodes=2",
-                 "envs.eval_num_envs=2"],
+                 "envs.eval_num_envs=2", "ppo.epochs=1", "ppo.minibatches=1", "envs.atari_eval.max_episode_steps=50"],
         "throughput": ["--tiny", "--atari-games", "1"],
         "throughput_runs": (("fp32", "fp32", ("limit", "cleanrl", "byot"), 300),
                             ("bf16", "bf16", ("cleanrl", "byot"), 300)),

@@ -640,8 +640,9 @@ def sizes(args) -> dict:
     if args.tiny:
         return {"env_steps": 8, "repeats": 2, "cleanrl_updates": 1, "num_envs": 4, "horizon": 16,
                 "byot_iterations": 2, "atari_overrides": ["envs.num_envs=4", "ppo.horizon=16", "finetune.updates=1",
-                                                         "distill.steps=2", "eval.episodes=4", "envs.eval_num_envs=4",
-                                                         "eval.greedy=false"],
+                                                         "ppo.epochs=1", "ppo.minibatches=1", "distill.steps=2",
+                                                         "eval.episodes=4", "envs.eval_num_envs=4", "eval.greedy=false",
+                                                         "envs.atari_eval.max_episode_steps=50"],
                 "minatar_overrides": ["envs.num_envs=4", "ppo.horizon=16", "finetune.updates=1", "distill.steps=2",
                                       "eval.episodes=4", "envs.eval_num_envs=4"], "minatar_num_envs": 4,
                 "minatar_horizon": 16}

@@ -16,15 +16,35 @@ from pathlib import Path
 
 import mlflow
 import pytest
-from conftest import sqlite_store
+from conftest import sqlite_store, starts_ray
 
 ROOT = Path(__file__).resolve().parent.parent
 RAY = str(Path(sys.executable).parent / "ray")
+pytestmark = pytest.mark.ray  # every test here starts a Ray cluster
+
+
+def _submit_args(dashboard, *entrypoint):
+    return [RAY, "job", "submit", "--address", f"http://127.0.0.1:{dashboard}", "--working-dir", ".", "--", *entrypoint]
 
 
 def _submit(env, dashboard, *entrypoint, timeout=300):
-    return subprocess.run([RAY, "job", "submit", "--address", f"http://127.0.0.1:{dashboard}", "--working-dir", ".",
-                           "--", *entrypoint], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(_submit_args(dashboard, *entrypoint), cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _submit_at_once(envs: dict, dashboard, *entrypoint, timeout=60) -> dict:
+    """One submission per environment, all started together (each is a ``ray`` CLI start of
+    a few seconds): {name: (exit code, stdout, stderr)}."""
+    procs = {name: subprocess.Popen(_submit_args(dashboard, *entrypoint), cwd=ROOT, env=env, text=True,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE) for name, env in envs.items()}
+    out = {}
+    for name, proc in procs.items():
+        try:
+            stdout, stderr = proc.communicate(timeout=timeout)
+        finally:
+            proc.kill()
+        out[name] = (proc.returncode, stdout, stderr)
+    return out
 
 
 # A job entrypoint that joins the cluster as byot_ray does ($RAY_ADDRESS, set by Ray for a job's driver).
@@ -69,13 +89,14 @@ def test_ray_job_submit_runs_the_smoke_config(tmp_path, auth, free_ports):
         deadline = time.time() + 240  # the Jobs API comes up slowly on a loaded 2-core machine
         while _submit(client, dashboard, "true", timeout=60).returncode != 0:
             assert time.time() < deadline and head.poll() is None, (tmp / "head.log").read_text()[-3000:]
-            time.sleep(2)
+            time.sleep(0.5)  # each try is a CLI start of a few seconds already
         if auth == "token":
-            for name, env in [("no token", base), ("a wrong token", dict(base, RAY_AUTH_TOKEN=secrets.token_hex(32))),
-                              ("auth off on the client", dict(base, RAY_AUTH_MODE="disabled"))]:
-                r = _submit(env, dashboard, "python", "-c", "print('should not run')", timeout=60)
-                assert r.returncode != 0, f"a submission with {name} was accepted"
-                assert "should not run" not in r.stdout and "AuthenticationError" in r.stderr, (name, r.stderr[-1500:])
+            refused = _submit_at_once({"no token": base, "a wrong token": dict(base, RAY_AUTH_TOKEN=secrets.token_hex(32)),
+                                       "auth off on the client": dict(base, RAY_AUTH_MODE="disabled")},
+                                      dashboard, "python", "-c", "print('should not run')")
+            for name, (code, stdout, stderr) in refused.items():
+                assert code != 0, f"a submission with {name} was accepted"
+                assert "should not run" not in stdout and "AuthenticationError" in stderr, (name, stderr[-1500:])
         if auth == "default":  # a job's driver joins the cluster under Ray's default auth (the run: below)
             r = _submit(client, dashboard, "python", "-c", _JOIN_AND_SAY)
             assert r.returncode == 0 and "joined the cluster: 2 CPUs" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
@@ -203,6 +224,7 @@ def _steps(client, run_id, key):
 
 
 @pytest.fixture
+@starts_ray
 def worker_nodes():
     """A head with no CPU (it holds no actor, so any teacher's node can go) and 1-CPU
     workers added by the test; the test process is connected (for the state API)."""
