@@ -732,12 +732,40 @@ def read_yaml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
     return data
 
 
+def read_overlay(path: str | Path) -> dict:
+    """An overlay file: a few keys laid over whichever config it is given with (e.g. a
+    method variant, ``configs/methods/<name>.yaml``). It names no ``base:``, so that it
+    changes the same keys over any config and nothing else."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config overlay {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config overlay {str(path)!r} is not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config overlay {str(path)!r}: expected a mapping at the top level")
+    if "base" in data:
+        raise ConfigError(f"config overlay {str(path)!r}: an overlay cannot name a base: (it is laid over "
+                          "the config it is given with); give that config first instead")
+    try:
+        _build(Config, data)  # unknown keys and wrong types, named with the file they are in
+    except ConfigError as exc:
+        raise ConfigError(f"config overlay {str(path)!r}: {exc}") from None
+    return data
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
-                data: dict | None = None) -> Config:
-    """Defaults <- YAML file <- ``data`` <- ``key=value`` overrides, then validate."""
+                data: dict | None = None, overlays: list[str | Path] | tuple[str | Path, ...] = ()) -> Config:
+    """Defaults <- YAML file <- overlay files (:func:`read_overlay`, in order) <- ``data``
+    <- ``key=value`` overrides, then validate."""
     merged: dict = {}
     if path is not None:
         merged = _merge(merged, read_yaml(path))
+    for overlay in overlays:
+        merged = _merge(merged, read_overlay(overlay))
     if data:
         merged = _merge(merged, data)
     for text in overrides:

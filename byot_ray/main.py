@@ -1,6 +1,7 @@
-"""``python -m byot_ray.main [--config FILE] [key=value ...]``: the command line.
+"""``python -m byot_ray.main [--config FILE] [--overlay FILE ...] [key=value ...]``: the command line.
 
-It reads and checks the config, then runs ``cfg.algo`` on the one training loop
+It reads and checks the config (the file, each overlay laid over it in order, e.g. a method
+variant of ``configs/methods/``, then the overrides), then runs ``cfg.algo`` on the one training loop
 (``byot_ray.algorithms.loop.train``). The BYOT iteration itself, as the paper's
 Algorithm 1, reads top to bottom in ``byot_ray/algorithms/byot.py``; every other
 algorithm is one file beside it.
@@ -41,6 +42,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         description="Bootstrap Your Own Teacher on Ray. Without arguments: configs/default.yaml "
                     "(BYOT on MinAtar-5, local Ray, local MLflow store).")
     p.add_argument("--config", help=f"YAML config (default: {DEFAULT_CONFIG})")
+    p.add_argument("--overlay", action="append", default=[], metavar="FILE",
+                   help="a YAML overlay laid over the config, before the overrides (repeatable, in order), "
+                        "e.g. a method variant: --overlay configs/methods/byot_nd300.yaml")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--wait", action="store_true",
                    help="if the same run is going in another process, wait for it to end instead of failing")
@@ -49,11 +53,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def run_config_name(path: str, overlays: list[str]) -> str:
+    """The config's name in the run's name: ``minatar5+byot_nd300.yaml`` for an overlay on
+    ``minatar5.yaml``, so a variant never resumes (or overwrites) the run of its base."""
+    base = Path(path)
+    return str(base.with_name("+".join([base.stem, *(Path(o).stem for o in overlays)]) + base.suffix))
+
+
 def cli(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     path = find_config(args.config)
     try:
-        cfg = load_config(path, args.overrides)
+        cfg = load_config(path, args.overrides, overlays=args.overlay)
     except ConfigError as exc:
         print(f"byot_ray: config error: {redact(str(exc))}", file=sys.stderr)
         return 2
@@ -65,7 +76,7 @@ def cli(argv: list[str] | None = None) -> int:
     from byot_ray.runtime.runlock import RunLocked
 
     try:
-        train(cfg, path, progress=not args.no_progress, wait=args.wait)
+        train(cfg, run_config_name(path, args.overlay), progress=not args.no_progress, wait=args.wait)
     except (NodeLost, PhaseTimeout) as exc:  # the run is checkpointed: the same command resumes it
         print(f"byot_ray: {type(exc).__name__}: {redact(str(exc))}", file=sys.stderr)
         return 3

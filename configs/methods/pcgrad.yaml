@@ -1,0 +1,2 @@
+# PCGrad: multi-task PPO with gradient surgery (per-game clipping).
+algo: pcgrad
