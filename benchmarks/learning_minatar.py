@@ -2,7 +2,9 @@
 experts and the parameter-centroid ablation, all at the same env-step budget per game.
 
 Every (method, seed) is one ``byot_ray.algorithms.loop.train`` run of ``--config`` (default
-configs/minatar5.yaml), one after the other. Scores are expert-normalised (ENS) against
+configs/minatar5.yaml) with the method's overlay ``configs/methods/<method>.yaml`` laid over it
+(the config ``python -m byot_ray.main --config <config> --overlay configs/methods/<method>.yaml`` runs),
+one after the other. Scores are expert-normalised (ENS) against
 the single-game experts *of the same benchmark* (mean over seeds of ``ppo_experts``'
 final per-game evaluation score; 0 = the stored uniform-random reference), aggregated
 over games and seeds as IQM / median / mean / capped mean with stratified-bootstrap 95%
@@ -50,7 +52,6 @@ import argparse
 import hashlib
 import json
 import math
-import os
 import shlex
 import sys
 import time
@@ -60,57 +61,72 @@ from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from byot_ray import analysis  # noqa: E402
+from byot_ray.config import ConfigError, flatten, read_overlay  # noqa: E402
+from byot_ray.files import write_json  # noqa: E402
 from byot_ray.hostinfo import machine_summary as machine  # noqa: E402
 from byot_ray.seeding import DEV_SEEDS, TEST_SEEDS  # noqa: E402
 from byot_ray.seeding import seed_role as _any_seed_role  # noqa: E402
 
+#: One overlay per method (``configs/methods/<method>.yaml``): its ``algo`` and the keys it
+#: changes, each file saying why the variant is measured.
+METHODS_DIR = ROOT / "configs" / "methods"
+
 
 class Method(NamedTuple):
-    """A benchmark method: a byot_ray ``algo`` plus config overrides, and how it is drawn."""
+    """A benchmark method: its overlay (a byot_ray ``algo`` plus the keys it changes, as the
+    ledger lists them), and how it is drawn."""
     algo: str
     overrides: tuple[str, ...]
     label: str
     color: str
+    overlay: Path
 
 
-# "byot" is the paper's setting (N_D = 100 gradient steps, the first reading of "distillation
-# steps 100, minibatches 64"); byot_nd300 is the best N_D found so far (3x the steps);
-# byot_epochs is the second reading (100 passes over the 64 minibatches = 6,400 steps);
-# byot_stop_kl stops distilling once the KL to every teacher is below 0.002 (<= 1,000 steps).
-# byot_keep_adam is the option SPEC.md asks us to measure beside the paper's
-# fresh-Adam-per-spawn BYOT (each game's teacher keeps its Adam state across phases);
-# byot_nd300_keep_adam: the same on the best N_D (do teachers that fall behind the experts,
-# ``training_vs_experts``, lose their progress with the fresh Adam of every spawn?);
-# byot_stop_kl_keep_adam: the best setting distilled harder, up to 1,000 steps until the KL to
-# every teacher is below 0.0005 (does the student's greedy play lose what the teachers learned
-# to near-ties of the argmax? ``distill/agree/<game>`` says how often their argmaxes agree);
-# byot_nf5 halves the fine-tuning updates per phase (so twice the distillation rounds).
-# byot_bf16 / byot_nd300_bf16: the same with model.precision=bf16 (bf16 autocast in the
-# learners' forward/backward): does the faster arithmetic learn as well?
-# multitask_ppo_sum / pcgrad_sum: the old gradient rule (the summed gradient's norm clipped)
-# beside the default per-game clipping.
-METHOD_SPECS = {
-    "byot": Method("byot", (), "BYOT (paper: N_D = 100 steps)", "tab:blue"),
-    "byot_nd300": Method("byot", ("distill.steps=300",), "BYOT, N_D = 300 steps", "tab:brown"),
-    "byot_epochs": Method("byot", ("distill.steps=null", "distill.epochs=100"), "BYOT, N_D = 100 passes", "tab:pink"),
-    "byot_stop_kl": Method("byot", ("distill.steps=1000", "distill.stop_kl=0.002"), "BYOT, KL < 0.002 (<= 1000 steps)", "tab:red"),
-    "byot_keep_adam": Method("byot", ("finetune.keep_optimizer_state=true",), "BYOT, teacher Adam kept", "tab:cyan"),
-    "byot_nd300_keep_adam": Method("byot", ("distill.steps=300", "finetune.keep_optimizer_state=true"),
-                                   "BYOT, N_D = 300, teacher Adam kept", "darkcyan"),
-    "byot_stop_kl_keep_adam": Method("byot", ("distill.steps=1000", "distill.stop_kl=0.0005",
-                                              "finetune.keep_optimizer_state=true"),
-                                     "BYOT, KL < 0.0005 (<= 1000 steps), teacher Adam kept", "crimson"),
-    "byot_nf5": Method("byot", ("finetune.updates=5",), "BYOT, N_F = 5", "tab:olive"),
-    "byot_bf16": Method("byot", ("model.precision=bf16",), "BYOT (paper), bf16 learners", "darkblue"),
-    "byot_nd300_bf16": Method("byot", ("distill.steps=300", "model.precision=bf16"), "BYOT, N_D = 300, bf16 learners",
-                              "saddlebrown"),
-    "multitask_ppo": Method("multitask_ppo", (), "multi-task PPO", "tab:orange"),
-    "multitask_ppo_sum": Method("multitask_ppo", ("finetune.multigame_clip=sum",), "multi-task PPO, sum clipped", "navajowhite"),
-    "pcgrad": Method("pcgrad", (), "PCGrad", "tab:green"),
-    "pcgrad_sum": Method("pcgrad", ("finetune.multigame_clip=sum",), "PCGrad, sum clipped", "palegreen"),
-    "centroid": Method("centroid", (), "centroid (ablation)", "tab:purple"),
-    "ppo_experts": Method("ppo_experts", (), "PPO experts", "tab:gray"),
+#: How each method is drawn and listed (in this order; an overlay not named here comes after,
+#: drawn with its name and ``byot_ray.analysis.method_color``).
+METHOD_STYLE = {
+    "byot": ("BYOT (paper: N_D = 100 steps)", "tab:blue"),
+    "byot_nd300": ("BYOT, N_D = 300 steps", "tab:brown"),
+    "byot_epochs": ("BYOT, N_D = 100 passes", "tab:pink"),
+    "byot_stop_kl": ("BYOT, KL < 0.002 (<= 1000 steps)", "tab:red"),
+    "byot_keep_adam": ("BYOT, teacher Adam kept", "tab:cyan"),
+    "byot_nd300_keep_adam": ("BYOT, N_D = 300, teacher Adam kept", "darkcyan"),
+    "byot_stop_kl_keep_adam": ("BYOT, KL < 0.0005 (<= 1000 steps), teacher Adam kept", "crimson"),
+    "byot_nf5": ("BYOT, N_F = 5", "tab:olive"),
+    "byot_bf16": ("BYOT (paper), bf16 learners", "darkblue"),
+    "byot_nd300_bf16": ("BYOT, N_D = 300, bf16 learners", "saddlebrown"),
+    "multitask_ppo": ("multi-task PPO", "tab:orange"),
+    "multitask_ppo_sum": ("multi-task PPO, sum clipped", "navajowhite"),
+    "pcgrad": ("PCGrad", "tab:green"),
+    "pcgrad_sum": ("PCGrad, sum clipped", "palegreen"),
+    "centroid": ("centroid (ablation)", "tab:purple"),
+    "ppo_experts": ("PPO experts", "tab:gray"),
 }
+
+
+def _override_text(key: str, value) -> str:
+    """``key=value`` as a command line would write it (YAML scalars: null, true, 0.0005)."""
+    return f"{key}={value if isinstance(value, str) else json.dumps(value)}"
+
+
+def load_methods(folder: Path = METHODS_DIR) -> dict[str, Method]:
+    """Every method overlay in ``folder``, in ``METHOD_STYLE``'s order then by name; an overlay
+    must name its ``algo`` (``byot_ray.config.read_overlay`` checks its keys)."""
+    names = sorted(p.stem for p in folder.glob("*.yaml"))
+    out = {}
+    for name in [n for n in METHOD_STYLE if n in names] + [n for n in names if n not in METHOD_STYLE]:
+        path = folder / f"{name}.yaml"
+        data = read_overlay(path)
+        algo = data.pop("algo", None)
+        if not isinstance(algo, str):
+            raise ConfigError(f"config overlay {str(path)!r}: a method names its algo (algo: byot, ...)")
+        label, color = METHOD_STYLE.get(name, (name, analysis.method_color(name)))
+        out[name] = Method(algo, tuple(_override_text(k, v) for k, v in flatten(data).items()), label, color, path)
+    return out
+
+
+METHOD_SPECS = load_methods()
 METHODS = tuple(METHOD_SPECS)
 
 # Choose on dev seeds, report on test seeds (byot_ray.seeding's DEV_SEEDS and TEST_SEEDS).
@@ -304,10 +320,7 @@ def with_settings(cache: dict, want: dict) -> dict:
 
 
 def save_cache(path: Path, cache: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(cache, indent=1) + "\n")
-    os.replace(tmp, path)  # atomic: an interrupt never leaves a half-written cache
+    write_json(path, cache, indent=1)  # atomic: an interrupt never leaves a half-written cache
 
 
 def save_snapshot(path: Path, cache: dict) -> None:
@@ -337,13 +350,21 @@ def run_name(method: str, seed: int, want: dict) -> str:
 
 
 def overrides(args: argparse.Namespace, method: str, seed: int, work: Path, want: dict | None = None) -> list[str]:
-    spec = METHOD_SPECS[method]
+    """The unit's overrides, laid over its config and its method's overlay (``method_config``)."""
     want = settings(args) if want is None else want
-    return [f"algo={spec.algo}", *spec.overrides, f"seed={seed}", f"env_steps_per_game={args.budget}",
+    return [f"seed={seed}", f"env_steps_per_game={args.budget}",
             f"eval.every_iterations={args.eval_every}", f"eval.episodes={args.eval_episodes}",
             f"output_dir={work / 'runs'}", f"mlflow.tracking_uri=sqlite:///{work / 'mlflow.db'}",
             "mlflow.experiment=learning_minatar", f"mlflow.run_name={run_name(method, seed, want)}",
             *args.extra]
+
+
+def method_config(args: argparse.Namespace, method: str, seed: int, work: Path, want: dict | None = None):
+    """The config a unit runs: ``--config``, the method's overlay, then the unit's overrides."""
+    from byot_ray.config import load_config
+
+    return load_config(_config_path(args.config), overrides(args, method, seed, work, want),
+                       overlays=[METHOD_SPECS[method].overlay])
 
 
 def _resuming(run_root: Path) -> bool:
@@ -355,38 +376,20 @@ def _resuming(run_root: Path) -> bool:
     return run_dir.is_dir() and not (run_dir / "DONE").exists() and any(run_dir.glob("*.pt"))
 
 
-def mlflow_histories(tracking_uri: str, run_id: str) -> dict[str, list[list[float]]]:
-    """{key: [[step, value], ...]} for the curves the benchmark keeps. A resumed run may
-    have logged a step twice (iterations after the last checkpoint are redone): the later
-    value wins."""
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient(tracking_uri=tracking_uri)
-    keys = [k for k in client.get_run(run_id).data.metrics
-            if k.startswith(HISTORY_PREFIXES) or k in HISTORY_KEYS]
-    out = {}
-    for k in sorted(keys):
-        by_step: dict[int, float] = {}
-        for m in sorted(client.get_metric_history(run_id, k), key=lambda m: m.timestamp):
-            by_step[int(m.step)] = float(m.value)
-        out[k] = [[s, by_step[s]] for s in sorted(by_step)]
-    return out
-
-
 def run_one(args: argparse.Namespace, method: str, seed: int, work: Path) -> dict:
     from byot_ray.algorithms import steps_per_iteration
     from byot_ray.algorithms.loop import train
-    from byot_ray.config import load_config
 
     config = _config_path(args.config)
     want = settings(args)
-    cfg = load_config(config, overrides(args, method, seed, work, want))
+    cfg = method_config(args, method, seed, work, want)
     per_iter = steps_per_iteration(cfg)  # a variant may change N_F
     resumed = _resuming(work / "runs" / run_name(method, seed, want))
     t0 = time.perf_counter()
     out = train(cfg, str(config), progress=not args.no_progress)
     wall = time.perf_counter() - t0
-    hist = mlflow_histories(out["tracking_uri"], out["mlflow_run_id"])
+    # a resumed run may have logged a step twice (iterations after the last checkpoint are redone): the later wins
+    hist = analysis.metric_histories(out["tracking_uri"], out["mlflow_run_id"], HISTORY_PREFIXES, HISTORY_KEYS)
     games = [r["game"] for r in out["rows"]]
     return {
         "method": method, "seed": seed, "settings": want, "games": games,
@@ -430,27 +433,14 @@ def expert_scores(entries: dict, methods_seeds: dict[str, list[int]], games: lis
             raise SystemExit(f"no ppo_experts results and no stored expert reference for {missing}: "
                              "add ppo_experts to --methods")
         return {g: stored[g] for g in games}, "stored", [], {}
-    same = {g: _mean(entries[_key("ppo_experts", s)]["final"][g] for s in seeds) for g in games}
-    expert, fallback = {}, []
-    for g in games:
-        if same[g] > random[g] or g not in stored:
-            expert[g] = same[g]
-        else:
-            expert[g], fallback = stored[g], fallback + [g]
-    if len(fallback) == len(games):  # no game usable: the run's experts are not experts yet
-        return expert, "stored", fallback, same
-    return expert, "same_run", fallback, same
+    same = analysis.mean_over_runs((entries[_key("ppo_experts", s)]["final"] for s in seeds), games)
+    expert, kind, fallback = analysis.expert_reference(same, random, stored)  # "stored": not experts yet
+    return expert, kind, fallback, same
 
 
 def _curve(entries: list[dict], key: str) -> dict:
     """Mean / min / max across seeds at the steps every seed logged."""
-    series = [dict((int(s), v) for s, v in e["history"].get(key, [])) for e in entries]
-    if not series or not all(series):
-        return {"steps": [], "mean": [], "min": [], "max": []}
-    steps = sorted(set.intersection(*(set(s) for s in series)))
-    vals = [[s[t] for s in series] for t in steps]
-    return {"steps": steps, "mean": [_mean(v) for v in vals], "min": [min(v) for v in vals],
-            "max": [max(v) for v in vals]}
+    return analysis.seed_band([e["history"].get(key, []) for e in entries])
 
 
 def _aggregates(per_seed_ens: dict[str, list[float]]) -> dict:
@@ -755,59 +745,19 @@ def _scored(entries: dict, final_episodes: int) -> tuple[dict, list[str]]:
 
 
 def plot(summary: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
+    """The results figure (``byot_ray.analysis.bars_and_curves_figure``): each method's IQM ENS
+    with its 95% interval, and every game's evaluation curves."""
     import matplotlib.pyplot as plt
-    from matplotlib.gridspec import GridSpec
 
-    games, methods = summary["games"], summary["methods"]
-    ncols = max(2, math.ceil(len(games) / 2))
-    fig = plt.figure(figsize=(4.2 + 3.6 * ncols, 7.2), constrained_layout=True)
-    gs = GridSpec(2, ncols + 1, figure=fig, width_ratios=[1.3] + [1] * ncols)
-
-    ax = fig.add_subplot(gs[:, 0])
-    names = list(methods)
-    x = range(len(names))
-    iqm = [methods[m]["iqm"] for m in names]
-    lo = [methods[m]["iqm"] - methods[m]["iqm_ci"][0] for m in names]
-    hi = [methods[m]["iqm_ci"][1] - methods[m]["iqm"] for m in names]
-    ax.bar(x, iqm, yerr=[lo, hi], capsize=5, color=[METHOD_SPECS[m].color for m in names], alpha=0.85)
-    ax.axhline(1.0, color="k", ls="--", lw=0.8)
-    ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_xticks(list(x), [METHOD_SPECS[m].label for m in names], rotation=35, ha="right")
-    ax.set_ylabel("IQM expert-normalised score (95% CI)")
+    methods = [analysis.MethodBars(METHOD_SPECS[m].label, METHOD_SPECS[m].color, r["iqm"], tuple(r["iqm_ci"]),
+                                   r["curves"]["eval_score"]) for m, r in summary["methods"].items()]
     ref = "same-run experts" if summary["expert_reference"] == "same_run" else "stored experts"
-    ax.set_title(f"MinAtar-{len(games)}, {summary['env_steps_per_game']:,} steps/game\n"
-                 f"{summary['seed_role']} seeds {summary['seeds']}, ENS vs {ref}\n"
-                 f"final policies over {summary.get('final_eval_episodes', summary['eval_episodes'])} games per game",
-                 fontsize=10)
-
-    for i, g in enumerate(games):
-        a = fig.add_subplot(gs[i // ncols, 1 + i % ncols])
-        for m in names:
-            c = methods[m]["curves"]["eval_score"][g]
-            if not c["steps"]:
-                continue
-            a.plot(c["steps"], c["mean"], color=METHOD_SPECS[m].color, label=METHOD_SPECS[m].label, marker="." if len(c["steps"]) < 3 else None)
-            a.fill_between(c["steps"], c["min"], c["max"], color=METHOD_SPECS[m].color, alpha=0.2, lw=0)
-        a.axhline(summary["random_scores"][g], color="k", ls=":", lw=0.8)
-        a.axhline(summary["expert_scores"][g], color="k", ls="--", lw=0.8)
-        a.set_title(g, fontsize=10)
-        a.set_xlabel("env steps per game")
-        a.set_ylabel("eval score")
-        a.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-    if len(games) < 2 * ncols:  # a free slot: the legend
-        leg = fig.add_subplot(gs[1, ncols])
-        leg.axis("off")
-        handles = [plt.Line2D([], [], color=METHOD_SPECS[m].color, label=METHOD_SPECS[m].label) for m in names]
-        handles.append(plt.Line2D([], [], color="k", ls=":", label="random"))
-        handles.append(plt.Line2D([], [], color="k", ls="--", label="expert reference"))
-        leg.legend(handles=handles, loc="center", frameon=False,
-                   title="mean over seeds,\nshaded: min-max")
-    else:
-        fig.axes[1].legend(fontsize=7)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    title = (f"MinAtar-{len(summary['games'])}, {summary['env_steps_per_game']:,} steps/game\n"
+             f"{summary['seed_role']} seeds {summary['seeds']}, ENS vs {ref}\n"
+             f"final policies over {summary.get('final_eval_episodes', summary['eval_episodes'])} games per game")
+    fig = analysis.bars_and_curves_figure(methods, summary["games"], summary["random_scores"],
+                                          summary["expert_scores"], title,
+                                          "IQM expert-normalised score (95% CI)", path)
     plt.close(fig)
 
 
@@ -908,9 +858,7 @@ def results(cache: dict, args: argparse.Namespace, command: str) -> dict:
 
 def render(cache: dict, args: argparse.Namespace, command: str) -> dict:
     data = results(cache, args, command)
-    out = _path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(data, indent=2) + "\n")
+    write_json(_path(args.out), data, indent=2)
     plot(data[data["reported"]], _path(args.plot))
     return data
 
@@ -927,19 +875,17 @@ def markdown_table(summary: dict) -> str:
     games = summary["games"]
     pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
     role = summary["seed_role"]
-    lines = [f"| method ({role} seeds {', '.join(map(str, summary['seeds']))}) | IQM ENS [95% CI] | median | mean | "
-             + " | ".join(games) + " | wall (all seeds) |",
-             "|---" * (5 + len(games)) + "|"]
+    header = [f"method ({role} seeds {', '.join(map(str, summary['seeds']))})", "IQM ENS [95% CI]", "median", "mean",
+              *games, "wall (all seeds)"]
+    rows = []
     for m, r in summary["methods"].items():
         lo, hi = r["iqm_ci"]
         seeds = f" ({len(r['seeds_done'])} seeds)" if len(r["seeds_done"]) != len(summary["seeds"]) else ""
-        lines.append(f"| {METHOD_SPECS[m].label}{seeds} | {pct(r['iqm'])} [{pct(lo)}, {pct(hi)}] | "
-                     f"{pct(r['median'])} | {pct(r['mean'])} | "
-                     + " | ".join(f"{r['per_game'][g]:.2f}" for g in games)
-                     + f" | {r['wall_s'] / 60:.1f} min |")
-    lines.append("| random (stored reference) | 0% | 0% | 0% | "
-                 + " | ".join(f"{summary['random_scores'][g]:.2f}" for g in games) + " | |")
-    return "\n".join(lines)
+        rows.append([f"{METHOD_SPECS[m].label}{seeds}", f"{pct(r['iqm'])} [{pct(lo)}, {pct(hi)}]", pct(r["median"]),
+                     pct(r["mean"]), *(f"{r['per_game'][g]:.2f}" for g in games), f"{r['wall_s'] / 60:.1f} min"])
+    rows.append(["random (stored reference)", "0%", "0%", "0%",
+                 *(f"{summary['random_scores'][g]:.2f}" for g in games), ""])
+    return analysis.markdown_table(header, rows)
 
 
 def training_table(summary: dict) -> str:
@@ -950,9 +896,8 @@ def training_table(summary: dict) -> str:
         return ""
     games, methods = summary["games"], tv["methods"]
     first = next(iter(methods.values()), {})
-    lines = ["| game | experts' training return | " + " | ".join(
-                 f"{METHOD_SPECS[m].label}: training return (ENS)" for m in methods) + " |",
-             "|---" * (2 + len(methods)) + "|"]
+    header = ["game", "experts' training return", *(f"{METHOD_SPECS[m].label}: training return (ENS)" for m in methods)]
+    table = []
     for g in games:
         cells = []
         for m, rows in methods.items():
@@ -960,8 +905,8 @@ def training_table(summary: dict) -> str:
             kl = f", KL {r['distill_kl']:.4f}" if "distill_kl" in r else ""
             ens = "n/a" if r["train_ens"] is None else f"{100 * r['train_ens']:.0f}%"
             cells.append(f"{r['train_return']:.2f} ({ens}{kl})")
-        lines.append(f"| {g} | {first[g]['expert_train_return']:.2f} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        table.append([g, f"{first[g]['expert_train_return']:.2f}", *cells])
+    return analysis.markdown_table(header, table)
 
 
 # --------------------------------------------------------------------------- main
@@ -1024,8 +969,8 @@ def main(argv: list[str] | None = None) -> dict:
             save_snapshot(snapshot, cache)
 
     if not args.from_cache:
-        from byot_ray.config import load_config
         from byot_ray.algorithms import steps_per_iteration
+        from byot_ray.config import load_config
 
         want = settings(args)
         cfg = load_config(_config_path(args.config), [f"env_steps_per_game={args.budget}", *args.extra])

@@ -12,7 +12,15 @@ byot_ray.report`` command that writes them all are in ``byot_ray.report``, and
   evaluation score on two y-axes, and the aggregate curve (Fig. 9/10);
 * :func:`time_profile_figure`: time per iteration by phase;
 * :func:`performance_profile_figure`: fraction of games above each normalised score
-  (rliable's performance profile).
+  (rliable's performance profile);
+* :func:`bars_and_curves_figure`: from plain numbers (a benchmark's results, no MLflow
+  store needed): one aggregate per method as bars with intervals beside each game's
+  evaluation curves with their spread over seeds (:func:`seed_band`).
+
+Plain helpers for results kept outside MLflow (a benchmark's cache): :func:`metric_histories`
+(a run's curves, one value per step), :func:`seed_band`, :func:`mean_over_runs`,
+:func:`expert_reference` (same-budget experts with the stored expert where they are not
+above random) and :func:`markdown_table`.
 
 Every figure gives a method (``algo``) the same colour (:func:`method_color`).
 """
@@ -170,6 +178,26 @@ def history(tracking_uri: str, run_id: str, key: str) -> tuple[list[int], list[f
     return [m.step for m in ms], [m.value for m in ms]
 
 
+def last_value_per_step(points) -> list[list]:
+    """``[[step, value], ...]`` in step order from ``(step, value, timestamp)`` points, the
+    latest-logged value of each step: a resumed run logs again the iterations after its last
+    checkpoint, and the redone value is the one the run went on from."""
+    by_step: dict[int, float] = {}
+    for step, value, _ in sorted(points, key=lambda p: p[2]):
+        by_step[int(step)] = float(value)
+    return [[s, by_step[s]] for s in sorted(by_step)]
+
+
+def metric_histories(tracking_uri: str, run_id: str, prefixes: tuple[str, ...] = (),
+                     keys: tuple[str, ...] = ()) -> dict[str, list[list]]:
+    """``{key: [[step, value], ...]}`` (:func:`last_value_per_step`) of every metric of the
+    run named in ``keys`` or starting with one of ``prefixes``, in key order."""
+    client = _client(tracking_uri)
+    names = [k for k in client.get_run(run_id).data.metrics if k.startswith(tuple(prefixes)) or k in keys]
+    return {k: last_value_per_step((m.step, m.value, m.timestamp) for m in client.get_metric_history(run_id, k))
+            for k in sorted(names)}
+
+
 def run_games(tracking_uri: str, run_id: str) -> list[str]:
     tags = _client(tracking_uri).get_run(run_id).data.tags
     return tags.get("games", "").split()
@@ -293,6 +321,53 @@ def load_runs(tracking_uri: str, run_ids: list[str] | None = None,
 
 
 # ----------------------------------------------------------------------------- statistics
+
+
+def _mean(xs) -> float:
+    xs = list(xs)
+    return float(sum(xs) / len(xs)) if xs else math.nan
+
+
+def seed_band(histories) -> dict[str, list]:
+    """Mean, min and max across runs (a method's seeds) of one curve, at the steps every run
+    logged: ``{"steps", "mean", "min", "max"}``, all empty where a run has no point.
+    ``histories``: per run ``[[step, value], ...]``."""
+    series = [{int(s): v for s, v in h} for h in histories]
+    if not series or not all(series):
+        return {"steps": [], "mean": [], "min": [], "max": []}
+    steps = sorted(set.intersection(*(set(s) for s in series)))
+    vals = [[s[t] for s in series] for t in steps]
+    return {"steps": steps, "mean": [_mean(v) for v in vals], "min": [min(v) for v in vals],
+            "max": [max(v) for v in vals]}
+
+
+def mean_over_runs(scores, games) -> dict[str, float]:
+    """{game: mean over runs of its score}; ``scores``: per run {game: score}."""
+    scores = list(scores)
+    return {g: _mean(s[g] for s in scores) for g in games}
+
+
+def expert_reference(same_run, random, stored) -> tuple[dict[str, float], str, list[str]]:
+    """The expert of an expert-normalised score per game, from same-budget experts
+    (``same_run``: {game: their mean score}): theirs where it is above ``random``, else the
+    ``stored`` expert's (an ENS whose denominator is <= 0 means nothing; tiny budgets). ->
+    (expert per game, ``"same_run"``, or ``"stored"`` where every game fell back, the games
+    that fell back). A game without a stored expert keeps the same-budget one."""
+    expert, fallback = {}, []
+    for g, score in same_run.items():
+        if score > random[g] or g not in stored:
+            expert[g] = score
+        else:
+            expert[g], fallback = stored[g], fallback + [g]
+    return expert, ("stored" if len(fallback) == len(same_run) else "same_run"), fallback
+
+
+def markdown_table(header, rows) -> str:
+    """A markdown table of cells already formatted (an empty cell stays empty)."""
+    def line(cells) -> str:
+        return "|" + "|".join(f" {c} " if c else " " for c in cells) + "|"
+
+    return "\n".join([line(header), "|---" * len(header) + "|", *(line(r) for r in rows)])
 
 
 
@@ -559,6 +634,70 @@ def performance_profile_figure(runs: list[RunRecord], path: str | Path | None = 
     ax.legend(fontsize=8)
     fig.tight_layout()
     return _finish(fig, path)
+
+
+@dataclass
+class MethodBars:
+    """One method in :func:`bars_and_curves_figure`: its bar (an aggregate with its 95%
+    interval) and per game its evaluation curve (:func:`seed_band`)."""
+
+    label: str
+    color: str
+    point: float
+    ci: tuple[float, float]
+    curves: dict[str, dict] = field(default_factory=dict)
+
+
+def bars_and_curves_figure(methods: list[MethodBars], games: list[str], random: dict[str, float],
+                           expert: dict[str, float], title: str, ylabel: str,
+                           path: str | Path | None = None):
+    """Left: each method's aggregate as a bar with its 95% interval (1 = the experts, 0 =
+    random). Right: each game's evaluation score over env steps, per method the mean over
+    seeds shaded from min to max, with the random and expert scores as lines."""
+    from matplotlib.gridspec import GridSpec
+
+    plt = _plt()
+    ncols = max(2, math.ceil(len(games) / 2))
+    fig = plt.figure(figsize=(4.2 + 3.6 * ncols, 7.2), constrained_layout=True)
+    gs = GridSpec(2, ncols + 1, figure=fig, width_ratios=[1.3] + [1] * ncols)
+
+    ax = fig.add_subplot(gs[:, 0])
+    x = range(len(methods))
+    ax.bar(x, [m.point for m in methods], capsize=5, color=[m.color for m in methods], alpha=0.85,
+           yerr=[[m.point - m.ci[0] for m in methods], [m.ci[1] - m.point for m in methods]])
+    ax.axhline(1.0, color="k", ls="--", lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xticks(list(x), [m.label for m in methods], rotation=35, ha="right")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+
+    for i, g in enumerate(games):
+        a = fig.add_subplot(gs[i // ncols, 1 + i % ncols])
+        for m in methods:
+            c = m.curves.get(g) or {"steps": []}
+            if not c["steps"]:
+                continue
+            a.plot(c["steps"], c["mean"], color=m.color, label=m.label, marker="." if len(c["steps"]) < 3 else None)
+            a.fill_between(c["steps"], c["min"], c["max"], color=m.color, alpha=0.2, lw=0)
+        a.axhline(random[g], color="k", ls=":", lw=0.8)
+        a.axhline(expert[g], color="k", ls="--", lw=0.8)
+        a.set_title(g, fontsize=10)
+        a.set_xlabel("env steps per game")
+        a.set_ylabel("eval score")
+        a.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+    if len(games) < 2 * ncols:  # a free slot: the legend
+        leg = fig.add_subplot(gs[1, ncols])
+        leg.axis("off")
+        handles = [plt.Line2D([], [], color=m.color, label=m.label) for m in methods]
+        handles.append(plt.Line2D([], [], color="k", ls=":", label="random"))
+        handles.append(plt.Line2D([], [], color="k", ls="--", label="expert reference"))
+        leg.legend(handles=handles, loc="center", frameon=False, title="mean over seeds,\nshaded: min-max")
+    else:
+        fig.axes[1].legend(fontsize=7)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)  # as laid out: the constrained layout already fits the figure
+    return fig
 
 
 # ----------------------------------------------------------------------------- one run (notebook)

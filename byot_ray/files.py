@@ -40,3 +40,14 @@ def write_atomic(path: str | Path, data: str | bytes) -> Path:
         raise
     fsync(path.parent)
     return path
+
+
+def write_json(path: str | Path, data, indent: int | None = 1, sort_keys: bool = False) -> Path:
+    """``data`` as JSON text (and a final newline) at ``path``, written atomically
+    (:func:`write_atomic`), its folder made first: a results file or a cache that an interrupt
+    never leaves half-written."""
+    import json
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_atomic(path, json.dumps(data, indent=indent, sort_keys=sort_keys) + "\n")

@@ -165,28 +165,65 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
 def test_variant_is_its_algo_plus_its_overrides(tmp_path):
     """byot_keep_adam runs BYOT with each teacher's Adam kept across spawns; nothing else differs.
     The other variants are valid configs of their algo."""
-    from byot_ray.config import load_config
-
     bench = _load_script()
     args = bench.parse_args(["--config", "configs/smoke.yaml", "--budget", "512"])
-    base = load_config(ROOT / "configs/smoke.yaml", bench.overrides(args, "byot", 0, tmp_path))
-    variant = load_config(ROOT / "configs/smoke.yaml", bench.overrides(args, "byot_keep_adam", 0, tmp_path))
+    base = bench.method_config(args, "byot", 0, tmp_path)
+    variant = bench.method_config(args, "byot_keep_adam", 0, tmp_path)
     assert variant.algo == "byot" and variant.finetune.keep_optimizer_state
     assert not base.finetune.keep_optimizer_state
     variant.finetune.keep_optimizer_state = False
     variant.mlflow.run_name = base.mlflow.run_name
     assert variant == base
     for name in bench.METHODS:
-        cfg = load_config(ROOT / "configs/smoke.yaml", bench.overrides(args, name, 0, tmp_path))
+        cfg = bench.method_config(args, name, 0, tmp_path)
         assert cfg.algo == bench.METHOD_SPECS[name].algo
-    epochs = load_config(ROOT / "configs/smoke.yaml", bench.overrides(args, "byot_epochs", 0, tmp_path))
+    epochs = bench.method_config(args, "byot_epochs", 0, tmp_path)
     assert (epochs.distill.steps, epochs.distill.epochs) == (None, 100)
     # the N_F probe halves the steps of an iteration: twice the distillation rounds per budget
     from byot_ray.algorithms import steps_per_iteration
 
-    nf5 = load_config(ROOT / "configs/minatar5.yaml", bench.overrides(args, "byot_nf5", 0, tmp_path))
-    full = load_config(ROOT / "configs/minatar5.yaml", bench.overrides(args, "byot", 0, tmp_path))
+    full_args = bench.parse_args(["--budget", "512"])  # configs/minatar5.yaml
+    nf5 = bench.method_config(full_args, "byot_nf5", 0, tmp_path)
+    full = bench.method_config(full_args, "byot", 0, tmp_path)
     assert nf5.finetune.updates == 5 and steps_per_iteration(nf5) * 2 == steps_per_iteration(full)
+
+
+#: What each method ran as before its overlay file existed (algo and overrides, as the ledger
+#: of the committed results lists them): the committed units ran these, so the overlays must
+#: say the same.
+RAN_AS = {
+    "byot": ("byot", ()), "byot_nd300": ("byot", ("distill.steps=300",)),
+    "byot_epochs": ("byot", ("distill.steps=null", "distill.epochs=100")),
+    "byot_stop_kl": ("byot", ("distill.steps=1000", "distill.stop_kl=0.002")),
+    "byot_keep_adam": ("byot", ("finetune.keep_optimizer_state=true",)),
+    "byot_nd300_keep_adam": ("byot", ("distill.steps=300", "finetune.keep_optimizer_state=true")),
+    "byot_stop_kl_keep_adam": ("byot", ("distill.steps=1000", "distill.stop_kl=0.0005",
+                                        "finetune.keep_optimizer_state=true")),
+    "byot_nf5": ("byot", ("finetune.updates=5",)), "byot_bf16": ("byot", ("model.precision=bf16",)),
+    "byot_nd300_bf16": ("byot", ("distill.steps=300", "model.precision=bf16")),
+    "multitask_ppo": ("multitask_ppo", ()), "multitask_ppo_sum": ("multitask_ppo", ("finetune.multigame_clip=sum",)),
+    "pcgrad": ("pcgrad", ()), "pcgrad_sum": ("pcgrad", ("finetune.multigame_clip=sum",)),
+    "centroid": ("centroid", ()), "ppo_experts": ("ppo_experts", ()),
+}
+
+
+def test_method_overlays_are_what_the_committed_units_ran_with(tmp_path):
+    """Every method's overlay (configs/methods/<method>.yaml) lists the overrides its units ran
+    with, and gives the same config as those overrides on the command line; every method of
+    the committed snapshot has its overlay."""
+    from byot_ray.config import load_config
+
+    bench = _load_script()
+    assert set(bench.METHODS) == set(RAN_AS) and list(bench.METHODS) == list(bench.METHOD_STYLE)
+    args = bench.parse_args(["--budget", "512"])
+    for name, (algo, overrides) in RAN_AS.items():
+        spec = bench.METHOD_SPECS[name]
+        assert (spec.algo, spec.overrides) == (algo, overrides), name
+        old = load_config(ROOT / "configs/minatar5.yaml", [f"algo={algo}", *overrides,
+                                                           *bench.overrides(args, name, 0, tmp_path)])
+        assert bench.method_config(args, name, 0, tmp_path) == old, name
+    snapshot = json.loads((ROOT / "benchmarks/results/learning_minatar.cache.json").read_text())
+    assert {e["method"] for e in snapshot["entries"].values()} <= set(bench.METHODS)
 
 
 def test_training_vs_experts_known_answer():
