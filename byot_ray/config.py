@@ -709,21 +709,28 @@ def _nest(key: str, value: Any) -> dict:
     return out
 
 
+def _read_mapping(path: Path, what: str) -> dict:
+    """The YAML mapping in ``path`` (``yaml.safe_load``; empty file: {}), refused naming the
+    file (``what``: "config file", "config overlay") where it is missing or not a mapping."""
+    if not path.is_file():
+        raise ConfigError(f"{what} {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{what} {str(path)!r} is not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{what} {str(path)!r}: expected a mapping at the top level")
+    return data
+
+
 def read_yaml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
     path = Path(path)
     if path.resolve() in _seen:
         chain = " -> ".join(str(p) for p in (*_seen, path.resolve()))
         raise ConfigError(f"config file {str(path)!r}: base: includes itself ({chain})")
-    if not path.is_file():
-        raise ConfigError(f"config file {str(path)!r} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {exc}") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(path)!r}: expected a mapping at the top level")
+    data = _read_mapping(path, "config file")
     base = data.pop("base", None)  # a config may extend another one, relative to itself
     if base is not None:
         if not isinstance(base, str):
@@ -737,19 +744,10 @@ def read_overlay(path: str | Path) -> dict:
     method variant, ``configs/methods/<name>.yaml``). It names no ``base:``, so that it
     changes the same keys over any config and nothing else."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config overlay {str(path)!r} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config overlay {str(path)!r} is not valid YAML: {exc}") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"config overlay {str(path)!r}: expected a mapping at the top level")
+    data = _read_mapping(path, "config overlay")
     if "base" in data:
         raise ConfigError(f"config overlay {str(path)!r}: an overlay cannot name a base: (it is laid over "
-                          "the config it is given with); give that config first instead")
+                          "the config it is given with); give that config with --config instead")
     try:
         _build(Config, data)  # unknown keys and wrong types, named with the file they are in
     except ConfigError as exc:
