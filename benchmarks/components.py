@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib.metadata
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -26,6 +23,8 @@ import numpy as np
 from byot_ray.config import AtariSettings, MinAtarSettings
 from byot_ray.envs import make_vec_env
 from byot_ray.envs.suites import MINATAR_GAMES
+from byot_ray.files import write_json
+from byot_ray.hostinfo import machine_info
 
 RESULTS = Path(__file__).resolve().parent / "results" / "components.json"
 
@@ -97,25 +96,6 @@ def bench_ppo(updates: int = 3, horizon: int = 128) -> dict:
     return out
 
 
-def machine_info() -> dict:
-    cpu = platform.processor() or "unknown"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-
-    def version(pkg: str) -> str | None:
-        try:
-            return importlib.metadata.version(pkg)
-        except importlib.metadata.PackageNotFoundError:
-            return None
-
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "torch": version("torch"), "envpool": version("envpool"),
-            "minatar": version("minatar"), "numpy": version("numpy")}
-
-
 def write_results(section: str, results: dict, path: Path = RESULTS) -> None:
     """Merge ``{section: results}`` (plus command/machine/date) into the JSON file."""
     data = json.loads(path.read_text()) if path.exists() else {}
@@ -123,8 +103,7 @@ def write_results(section: str, results: dict, path: Path = RESULTS) -> None:
     data.setdefault("commands", {})[section] = " ".join(["python"] + sys.argv)
     data.setdefault("machines", {})[section] = machine_info()
     data.setdefault("dates", {})[section] = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2) + "\n")
+    write_json(path, data, indent=2)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -26,7 +26,6 @@ import argparse
 import csv
 import hashlib
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -35,6 +34,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from byot_ray.files import write_json  # noqa: E402
+from byot_ray.hostinfo import machine_info  # noqa: E402
 
 ALGOS = ("byot", "centroid", "multitask_ppo", "pcgrad", "ppo_experts", "offline")
 SUITES = {  # name: (config, overrides, algos)
@@ -122,16 +123,7 @@ def run_suite(work: Path, suite: str, algos: list[str]) -> dict:
 
 def machine() -> dict:
     """What bit-identical floats depend on besides the code: the CPU and the numeric stack."""
-    import numpy
-    import torch
-
-    cpu = "unknown"
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "numpy": numpy.__version__,
-            "python": sys.version.split()[0]}
+    return machine_info(("torch", "numpy"))
 
 
 NORMALISED = ("ens", "hns")  # from the stored references (data, not computation)
@@ -184,8 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         old["machine"] = machine()
         old["git_head"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
                                          text=True).stdout.strip()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(old, indent=1) + "\n")
+        write_json(path, old, indent=1)
         print(f"[determinism] recorded {', '.join(a.suites)} in {path}")
         return 0
     recorded = json.loads(Path(a.check).read_text())

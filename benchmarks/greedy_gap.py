@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-import os
 import shlex
 import sys
 import time
@@ -37,6 +36,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from byot_ray.files import write_json  # noqa: E402
+from byot_ray.hostinfo import machine_summary as machine  # noqa: E402
 MODES = ("greedy", "sampled")
 
 
@@ -228,8 +229,6 @@ def offline_part(args, previous: dict) -> dict:
 def main(argv=None) -> dict:
     import torch
 
-    from benchmarks.offline_minatar import machine
-
     args = parse_args(argv)
     torch.set_num_threads(1)
     t = time.perf_counter()
@@ -243,9 +242,7 @@ def main(argv=None) -> dict:
     earlier = [*previous.get("earlier_commands", []), *([previous["command"]] if previous.get("command") else [])]
     result.update({"command": command, "earlier_commands": [c for c in earlier if c != command],
                    "machine": machine(), "wall_s": round(time.perf_counter() - t, 1)})
-    tmp = Path(args.out).with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    os.replace(tmp, args.out)
+    write_json(args.out, result, indent=1)
     for mode, s in result.get("learning", {}).get("summary", {}).items():
         for m, r in s["methods"].items():
             if "iqm_ens" in r:

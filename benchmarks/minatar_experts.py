@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -26,6 +25,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from byot_ray.files import write_json  # noqa: E402
+from byot_ray.hostinfo import machine_info  # noqa: E402
 REFERENCE = ROOT / "byot_ray" / "data" / "minatar_reference.json"
 GAMES = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
 
@@ -120,12 +121,10 @@ def main(argv: list[str] | None = None) -> dict:
     ref.setdefault("commands", {})["expert"] = "python benchmarks/minatar_experts.py " + " ".join(
         sys.argv[1:] if argv is None else argv)
     ref.setdefault("machine", {})["expert"] = {
-        "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-        "python": platform.python_version(), "date": datetime.now(timezone.utc).isoformat(),
+        **machine_info(()), "date": datetime.now(timezone.utc).isoformat(),
         "wall_s": round(time.perf_counter() - t0, 1), "budget_per_game": a.budget,
         "config": Path(a.config).name}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(ref, indent=2) + "\n")
+    write_json(path, ref, indent=2)
     print(f"wrote the expert section of {path}")
     return results
 

@@ -20,8 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
-import platform
 import shlex
 import sys
 import time
@@ -31,20 +29,11 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+from byot_ray.files import write_json  # noqa: E402
+from byot_ray.hostinfo import machine_info  # noqa: E402
+
 DEFAULT_OUT = REPO / "byot_ray" / "data" / "minatar_reference.json"
 GAMES = ("asterix", "breakout", "freeway", "seaquest", "space_invaders")
-
-
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    from importlib.metadata import version
-    return (f"{cpu} | {os.cpu_count()} cpus | {platform.system()} {platform.release()} | "
-            f"python {platform.python_version()} | numpy {np.__version__} | minatar {version('minatar')}")
 
 
 def uniform_policy(num_actions: int):
@@ -116,15 +105,12 @@ def main(argv=None) -> int:
     data = json.loads(args.out.read_text()) if args.out.exists() else {}
     data.setdefault("random", {}).update(results)
     data.setdefault("commands", {})["random"] = command
-    data.setdefault("machine", {})["random"] = _machine()
+    data.setdefault("machine", {})["random"] = machine_info(("numpy", "minatar"))
     data.setdefault("notes", {})["random"] = (
         "uniform-random policy through byot_ray's MinAtar env and evaluation protocol (whole games, "
         "each env its even share, capped only by envs.minatar.max_episode_steps), evaluation settings "
         f"of {Path(args.config).name}; measured {time.strftime('%Y-%m-%d')}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, args.out)
+    write_json(args.out, data, indent=2)
     print(f"wrote {args.out}")
     return 0
 

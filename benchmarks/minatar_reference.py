@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import shlex
 import sys
 import time
@@ -33,6 +32,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from byot_ray.files import write_json  # noqa: E402
 from byot_ray.hostinfo import machine_summary as machine  # noqa: E402
 from byot_ray.seeding import REFERENCE_SEEDS, seed_role  # noqa: E402
 
@@ -93,10 +93,7 @@ def load_cache(path: Path) -> dict:
 
 
 def save_cache(path: Path, cache: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(cache, indent=1) + "\n")
-    os.replace(tmp, path)  # atomic
+    write_json(path, cache, indent=1)  # atomic
 
 
 def train_seed(a: argparse.Namespace, seed: int, work: Path, name: str) -> dict:
@@ -191,10 +188,7 @@ def main(argv: list[str] | None = None) -> dict | None:
     entries = [cache["entries"][f"seed{s}@{digest}"] for s in a.seeds]
     ref = table(entries, command)
     out = _path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({"version": VERSION, **ref}, indent=2) + "\n")
-    os.replace(tmp, out)  # atomic: the table the library reads is never half-written
+    write_json(out, {"version": VERSION, **ref}, indent=2)  # atomic: the table the library reads is never half-written
     print(f"[minatar_reference] wrote {out}", flush=True)
     return ref
 

@@ -50,6 +50,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from byot_ray.files import write_json  # noqa: E402
+from byot_ray.hostinfo import machine_summary as machine  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -93,25 +95,12 @@ def find_experts(args) -> Path:
     return done[-1]
 
 
-def machine() -> str:
-    import platform
-
-    cpu = "unknown"
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
-    except (OSError, StopIteration):
-        cpu = platform.processor() or platform.machine() or cpu
-    return f"{cpu}, {os.cpu_count()} cores"
-
-
 def _load(path: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
 def _save(path: Path, obj: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    write_json(path, obj, indent=1, sort_keys=True)
 
 
 def dataset_for(args, cfg, games, experts_dir: Path, size: int, work: Path) -> Path:
@@ -512,7 +501,7 @@ def main(argv=None) -> dict:
     command = "python benchmarks/offline_minatar.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     if args.budget_study:
         study = budget_study([Path(p) for p in args.budget_study], command.strip())
-        Path(args.out).write_text(json.dumps(study, indent=1) + "\n")
+        write_json(args.out, study, indent=1)
         plot_budget_study(study, Path(args.plot))
         for name, rows in study["recipes"].items():
             print(f"[offline_minatar] {name}: " + ", ".join(
@@ -525,7 +514,7 @@ def main(argv=None) -> dict:
             study = json.loads(Path(args.size_study).read_text())
             pooled["size_study"] = size_study(study, Path(args.size_study))
             plot(study, Path(args.plot))
-        Path(args.out).write_text(json.dumps(pooled, indent=1) + "\n")
+        write_json(args.out, pooled, indent=1)
         print(f"[offline_minatar] pooled over experts' seeds {pooled['seeds']['experts']}: mean recovery "
               f"{_pct(pooled['mean_recovery'])}, {pooled['games_over_100pct']}/5 games >= 100%, "
               + ", ".join(f"{g} {_pct(v)}" for g, v in pooled["per_game_recovery"].items())
@@ -579,7 +568,7 @@ def main(argv=None) -> dict:
     units = [v["result"] for k, v in cache.items() if v["setting"] == setting
              and v["result"]["size"] in args.sizes and v["result"]["seed"] in args.seeds]
     summary = summarize(units, args, command.strip(), experts_dir)
-    Path(args.out).write_text(json.dumps(summary, indent=1) + "\n")
+    write_json(args.out, summary, indent=1)
     plot(summary, Path(args.plot))
     for size, s in summary["by_size"].items():
         print(f"[offline_minatar] n={int(size):,}: mean recovery {_pct(s['mean_recovery'])} "

@@ -29,7 +29,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "runtime.json"
 
-from benchmarks.components import machine_info  # noqa: E402
+from byot_ray.files import write_json  # noqa: E402
+from byot_ray.hostinfo import machine_info  # noqa: E402
 
 
 TINY = ["envs.num_envs=8", "ppo.horizon=16"]  # --tiny: every part at a check-it-runs size
@@ -182,8 +183,7 @@ def main(argv: list[str] | None = None) -> dict:
             data.setdefault("commands", {})[part] = "python benchmarks/runtime.py " + " ".join(
                 sys.argv[1:] if argv is None else argv)
             data.setdefault("machine", machine_info())
-            out_path.parent.mkdir(parents=True, exist_ok=True)
-            out_path.write_text(json.dumps(data, indent=2) + "\n")
+            write_json(out_path, data, indent=2)
     finally:
         if ray.is_initialized():
             ray.shutdown()

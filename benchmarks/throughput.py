@@ -1032,16 +1032,15 @@ def main(argv=None) -> dict:
             case, params = json.loads(line)
             print("RESULT " + json.dumps(CASES[case](params)), flush=True)
         return {}
-    from benchmarks.components import machine_info
+    from byot_ray.files import write_json
+    from byot_ray.hostinfo import machine_info
 
     start = time.time()
     res = measure(args)
     res["machine"] = machine_info()
     res["command"] = "python benchmarks/throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])
     res["wall_s"] = round(time.time() - start, 1)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=1) + "\n")
+    write_json(args.out, res, indent=1)
     plot(res, Path(args.plot))
     if not args.quiet:
         print(json.dumps(res["ratios"], indent=1))

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import statistics
 import sys
 import time
@@ -25,7 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "waited_eval.json"
 
-from benchmarks.components import machine_info  # noqa: E402
+from byot_ray.files import write_json  # noqa: E402
+from byot_ray.hostinfo import machine_info  # noqa: E402
 
 
 def abba(label: str, sides: tuple[str, str], play, pairs: int) -> tuple[dict, dict]:
@@ -128,8 +128,7 @@ def main(argv: list[str] | None = None) -> dict:
     result.update({"command": " ".join(["python", "benchmarks/waited_eval.py", *(argv or sys.argv[1:])]),
                    "machine": machine_info(),
                    "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds")})
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(result, indent=1) + "\n")
+    write_json(a.out, result, indent=1)
     for e, r in result["by_episodes"].items():
         print(f"[waited_eval] {e} episodes per game: one after another {r['median_s']['one_after_another']:.1f} s, "
               f"at once {r['median_s']['at_once']:.1f} s ({r['speedup']:.2f}x, scores identical)")
