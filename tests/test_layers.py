@@ -8,10 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "byot_ray"
 
 
+@pytest.mark.subprocess
 def test_loading_every_shipped_config_imports_no_ray():
     # a fresh interpreter: another test's imports would hide one made by loading a config
     code = ("import sys\n"
