@@ -1,3 +1,4 @@
+import contextlib
 import os
 
 import pytest
@@ -90,28 +91,28 @@ def _guarded(item):
     return not (item.get_closest_marker("ray") or item.get_closest_marker("subprocess"))
 
 
-@pytest.hookimpl(wrapper=True)
-def pytest_runtest_setup(item):
+@contextlib.contextmanager
+def _processes_refused(item):
+    """Around one phase of a test: refuse starting processes unless it is marked for them."""
     undo = _refuse_processes(item) if _guarded(item) else None
     try:
-        res = yield
+        yield
     finally:
         if undo:
             undo()
     _fail_if_started(item)
-    return res
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item):
+    with _processes_refused(item):
+        return (yield)
 
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_call(item):
-    undo = _refuse_processes(item) if _guarded(item) else None
-    try:
-        res = yield
-    finally:
-        if undo:
-            undo()
-    _fail_if_started(item)
-    return res
+    with _processes_refused(item):
+        return (yield)
 
 
 def _fail_if_started(item):
@@ -150,7 +151,6 @@ def free_ports():
     open together while the ports are read, so the OS cannot hand the same port out twice
     (two ``bind(0)`` calls one after the other can, and did: Ray refused a head whose GCS
     and dashboard were given the same port)."""
-    import contextlib
     import socket
 
     def take(n: int) -> list[int]:
