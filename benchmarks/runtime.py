@@ -60,7 +60,8 @@ def _teacher_tables(config: str, game: str, overrides: list[str], copies: int = 
 def part_ship() -> dict:
     import ray
 
-    from byot_ray.runtime.codec import bytes_per_transition, serialize_table
+    from byot_ray.batches.schema import layout_of, num_transitions
+    from byot_ray.batches.wire import bytes_per_transition, serialize_table
 
     res = {}
     for name, config, game, extra in [
@@ -68,17 +69,17 @@ def part_ship() -> dict:
             ("minatar", "configs/minatar5.yaml", "breakout", [])]:
         cfg, [(m, ref)] = _teacher_tables(config, game, extra)
         table = ray.get(ref)
-        obs_shape = json.loads(table.schema.metadata[b"obs_shape"])
+        obs_shape = layout_of(table).obs_shape
         state_bytes = 1
         for d in obs_shape:
             state_bytes *= d
         entry = {"game": game, "num_envs": cfg.envs.num_envs, "horizon": cfg.ppo.horizon,
-                 "transitions": table.num_rows, "bytes_per_transition": round(bytes_per_transition(table), 1),
+                 "transitions": num_transitions(table), "bytes_per_transition": round(bytes_per_transition(table), 1),
                  "naive_stacked_state_bytes": state_bytes, "encode_s": round(m["encode_s"], 3)}
         for codec in ("lz4", "zstd"):
             t = time.perf_counter()
             buf = serialize_table(table, compression=codec)
-            entry[f"ipc_{codec}_bytes_per_transition"] = round(buf.size / table.num_rows, 1)
+            entry[f"ipc_{codec}_bytes_per_transition"] = round(buf.size / num_transitions(table), 1)
             entry[f"ipc_{codec}_encode_s"] = round(time.perf_counter() - t, 3)
         res[name] = entry
         print(name, entry, flush=True)

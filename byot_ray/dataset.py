@@ -16,12 +16,10 @@ the expert's evaluation score) and one folder per game, ``game=<name>/``, holdin
 ``_manifest.json`` (every file's rows and sha256). A game without its manifest was cut
 short (the collector was killed): ``collect`` collects it again, readers refuse it.
 
-One **row is one env's run of T consecutive steps** (T = ``ppo.horizon``), so each row is
-readable alone whatever way a reader slices or merges them (Ray Data does both): its
-``frames`` column holds the newest frame of each step, each frame once, and ``heads`` holds
-the older frames of a stack only at steps whose stack does not continue from the previous
-step of the row (the first step and after resets), as the Arrow codec does. MinAtar
-stacks one frame, so it has no heads at all.
+Rows are those of ``byot_ray.batches.schema``, the schema teachers ship final batches in:
+one row is one env's run of T consecutive steps (T = ``ppo.horizon``), each frame stored
+once, readable alone whatever way a reader slices or merges rows (Ray Data does both).
+Datasets of schema version 1 (older frames stored uncoded) still read.
 
 The same seed and experts give the same files, byte for byte (no timestamps; seeded envs
 and action sampling; the expert runs on CPU). Distillation streams a dataset through Ray
@@ -55,6 +53,8 @@ import pyarrow.parquet as pq
 import torch
 
 from byot_ray import __version__
+from byot_ray.batches.schema import (DEFAULT_HEAD_CODEC, RAW_HEADS, GameLayout, SchemaError, Trajectories,
+                                     decode_rows, encode_rows, layout_of)
 from byot_ray.config import ConfigError, code_source_refusal, load_config
 from byot_ray.envs import UnknownGameError, env_spec, make_vec_env, resolve_games, settings_for
 from byot_ray.evaluation import evaluate_game, score_summary
@@ -62,10 +62,10 @@ from byot_ray.files import fsync, write_atomic
 from byot_ray.seeding import train_seed
 from byot_ray.teachers import TeacherError, load_teacher, source_hash
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # of dataset.json and the rows (byot_ray.batches.schema); version 1's datasets still read
+READS_VERSIONS = (1, 2)
 META_FILE = "dataset.json"
 MANIFEST = "_manifest.json"
-META_KEY = b"byot_dataset"
 PART_NAME = re.compile(r"part-\d{5}\.parquet")  # the writer's part files; nothing else is read
 SHA256 = re.compile(r"[0-9a-f]{64}")
 
@@ -73,147 +73,6 @@ SHA256 = re.compile(r"[0-9a-f]{64}")
 class DatasetError(ValueError):
     """A dataset that does not exist, is incomplete or corrupt, or does not fit the run."""
 
-
-# ----------------------------------------------------------------------------- layout
-
-
-@dataclass(frozen=True)
-class GameLayout:
-    """What a reader needs to rebuild one game's rows."""
-
-    game: str
-    game_id: int
-    horizon: int  # T: steps per row
-    obs_shape: tuple[int, int, int]  # (C, H, W) of a stacked state
-    frame_stack: int  # k: frames per state
-    num_actions: int
-
-    @classmethod
-    def of(cls, spec, game_id: int, horizon: int) -> "GameLayout":
-        """The layout of a game's rows of ``horizon`` steps (``spec``: its ``EnvSpec``)."""
-        return cls(spec.game, game_id, horizon, tuple(spec.obs_shape), spec.frame_stack, spec.num_actions)
-
-    @property
-    def frame_shape(self) -> tuple[int, int, int]:
-        c, h, w = self.obs_shape
-        return (c // self.frame_stack, h, w)
-
-    @property
-    def frame_bytes(self) -> int:
-        return int(np.prod(self.frame_shape))
-
-    def schema(self) -> pa.Schema:
-        T, A = self.horizon, self.num_actions
-        fields = [
-            ("game_id", pa.int16()), ("env", pa.int32()), ("chunk", pa.int32()),
-            ("frames", pa.binary(T * self.frame_bytes)),
-            ("heads", pa.list_(pa.binary(), T)),  # null where the stack continues
-            ("episode_id", pa.list_(pa.int64(), T)),
-            ("action", pa.list_(pa.uint8(), T)),
-            ("reward", pa.list_(pa.float32(), T)),
-            ("terminated", pa.list_(pa.bool_(), T)),
-            ("truncated", pa.list_(pa.bool_(), T)),
-            ("logits", pa.list_(pa.float32(), T * A)),
-            ("value", pa.list_(pa.float32(), T)),
-        ]
-        meta = {"schema_version": SCHEMA_VERSION, **dataclasses.asdict(self)}
-        return pa.schema(fields, metadata={META_KEY: json.dumps(meta, sort_keys=True).encode()})
-
-
-@dataclass
-class Trajectories:
-    """Decoded rows, flattened row-major (transition ``r * T + t``)."""
-
-    obs: np.ndarray  # uint8 [R*T, C, H, W], full stacks
-    actions: np.ndarray  # uint8 [R*T]
-    rewards: np.ndarray  # float32 [R*T]
-    terminated: np.ndarray  # bool [R*T]
-    truncated: np.ndarray  # bool [R*T]
-    logits: np.ndarray  # float32 [R*T, A]
-    values: np.ndarray  # float32 [R*T]
-    episode_ids: np.ndarray  # int64 [R*T]
-
-
-def encode_rows(layout: GameLayout, chunk: int, obs: np.ndarray, actions: np.ndarray,
-                rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
-                logits: np.ndarray, values: np.ndarray, episode_ids: np.ndarray) -> pa.Table:
-    """One chunk (time-major ``[T, N, ...]`` arrays) as N rows, each frame stored once."""
-    T, N = obs.shape[:2]
-    if T != layout.horizon or tuple(obs.shape[2:]) != layout.obs_shape:
-        raise ValueError(f"chunk of shape {obs.shape} does not match the layout "
-                         f"(T={layout.horizon}, obs {layout.obs_shape})")
-    c = layout.frame_shape[0]
-    k = layout.frame_stack
-    env_major = lambda a: np.ascontiguousarray(np.swapaxes(a, 0, 1))  # noqa: E731 - [N, T, ...]
-    o = env_major(obs)
-    frames = [o[n, :, -c:].tobytes() for n in range(N)]
-    heads = []
-    for n in range(N):
-        row = [None] * T
-        for t in range(T):
-            continues = k > 1 and t > 0 and np.array_equal(o[n, t, :-c], o[n, t - 1, c:])
-            if k > 1 and not continues:
-                row[t] = o[n, t, :-c].tobytes()
-        heads.append(row)
-    cols = {
-        "game_id": pa.array(np.full(N, layout.game_id, np.int16)),
-        "env": pa.array(np.arange(N, dtype=np.int32)),
-        "chunk": pa.array(np.full(N, chunk, np.int32)),
-        "frames": pa.array(frames, pa.binary(T * layout.frame_bytes)),
-        "heads": pa.array(heads, pa.list_(pa.binary(), T)),
-    }
-    for name, arr, typ in (("episode_id", episode_ids, pa.int64()), ("action", actions, pa.uint8()),
-                           ("reward", rewards, pa.float32()), ("terminated", terminated, pa.bool_()),
-                           ("truncated", truncated, pa.bool_()), ("logits", logits, pa.float32()),
-                           ("value", values, pa.float32())):
-        flat = env_major(np.asarray(arr).astype(typ.to_pandas_dtype(), copy=False)).reshape(N, -1)
-        cols[name] = pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1), typ), flat.shape[1])
-    return pa.table(cols, schema=layout.schema())
-
-
-def decode_rows(table: pa.Table, layout: GameLayout) -> Trajectories:
-    """Rows (any subset, in any order) back to full stacked states and labels."""
-    R, T, k = table.num_rows, layout.horizon, layout.frame_stack
-    c, h, w = layout.frame_shape
-    frames = np.frombuffer(b"".join(table.column("frames").to_pylist()), np.uint8).reshape(R, T, c, h, w) \
-        if R else np.zeros((0, T, c, h, w), np.uint8)
-    obs = np.empty((R, T, k * c, h, w), np.uint8)
-    obs[:, :, -c:] = frames
-    if k > 1:
-        for r, row in enumerate(table.column("heads").to_pylist()):
-            for t in range(T):
-                if row[t] is not None:
-                    obs[r, t, :-c] = np.frombuffer(row[t], np.uint8).reshape((k - 1) * c, h, w)
-                elif t == 0:
-                    raise DatasetError("a row's first step has no stack head: not a byot_ray dataset row")
-                else:
-                    obs[r, t, :-c] = obs[r, t - 1, c:]
-
-    def flat(name: str, dtype) -> np.ndarray:
-        col = table.column(name).combine_chunks()
-        return np.array(col.flatten().to_numpy(zero_copy_only=False), dtype=dtype)  # a writable copy
-
-    return Trajectories(obs=obs.reshape(R * T, k * c, h, w), actions=flat("action", np.uint8),
-                        rewards=flat("reward", np.float32), terminated=flat("terminated", bool),
-                        truncated=flat("truncated", bool),
-                        logits=flat("logits", np.float32).reshape(R * T, layout.num_actions),
-                        values=flat("value", np.float32), episode_ids=flat("episode_id", np.int64))
-
-
-def layout_of(table_or_schema) -> GameLayout:
-    """The layout a dataset file or table carries in its schema metadata."""
-    schema = table_or_schema if isinstance(table_or_schema, pa.Schema) else table_or_schema.schema
-    meta = json.loads((schema.metadata or {}).get(META_KEY, b"{}"))
-    if meta.get("schema_version") != SCHEMA_VERSION:
-        raise DatasetError(f"schema version {meta.get('schema_version')!r}; this byot_ray reads "
-                           f"version {SCHEMA_VERSION}")
-    meta.pop("schema_version")
-    meta["obs_shape"] = tuple(meta["obs_shape"])
-    return GameLayout(**meta)
-
-
-def is_dataset_table(table: pa.Table) -> bool:
-    return META_KEY in (table.schema.metadata or {})
 
 
 # ----------------------------------------------------------------------------- collecting
@@ -255,7 +114,7 @@ def dataset_plan(cfg, games: list[str], experts: dict[str, str], transitions_per
     T, N = cfg.ppo.horizon, cfg.envs.num_envs
     chunks = math.ceil(transitions_per_game / (T * N))
     out = {"schema_version": SCHEMA_VERSION, "byot_ray_version": __version__, "seed": seed,
-           "horizon": T, "num_envs": N, "chunks_per_game": chunks,
+           "head_codec": DEFAULT_HEAD_CODEC, "horizon": T, "num_envs": N, "chunks_per_game": chunks,
            "transitions_per_game": chunks * T * N, "eval_episodes": cfg.eval.episodes,
            "eval_greedy": cfg.eval.greedy, "model_kind": cfg.model.kind, "games": {}}
     for gid, g in enumerate(games):
@@ -418,9 +277,10 @@ def _read_meta(root: Path) -> dict:
         meta = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise DatasetError(f"{path} cannot be read ({type(exc).__name__}: {exc})") from None
-    if not isinstance(meta, dict) or meta.get("schema_version") != SCHEMA_VERSION:
+    if not isinstance(meta, dict) or meta.get("schema_version") not in READS_VERSIONS:
         version = meta.get("schema_version") if isinstance(meta, dict) else None
-        raise DatasetError(f"{path}: schema version {version!r}; this byot_ray reads version {SCHEMA_VERSION}")
+        raise DatasetError(f"{path}: schema version {version!r}; this byot_ray reads versions "
+                           f"{', '.join(map(str, READS_VERSIONS))}")
     _check_meta(path, meta)
     return meta
 
@@ -433,6 +293,10 @@ def _check_meta(path: Path, meta: dict) -> None:
     """Refuse a ``dataset.json`` without the fields a reader relies on, naming the field."""
     if not _count(meta.get("horizon")):
         raise DatasetError(f"{path}: horizon {meta.get('horizon')!r}: expected a whole number of steps >= 1")
+    if meta["schema_version"] != 1 and not (isinstance(meta.get("head_codec"), str)
+                                            and pa.Codec.is_available(meta["head_codec"])):
+        raise DatasetError(f"{path}: head_codec {meta.get('head_codec')!r}: expected a codec of this pyarrow "
+                           "(lz4, zstd, ...)")
     games = meta.get("games")
     if not isinstance(games, dict) or not games:
         raise DatasetError(f"{path}: games: expected a mapping of at least one game, got {games!r:.80}")
@@ -486,8 +350,9 @@ class ExpertDataset:
 
     def layout(self, game: str) -> GameLayout:
         g = self._game(game)
+        head_codec = RAW_HEADS if self.meta["schema_version"] == 1 else self.meta.get("head_codec")
         return GameLayout(game, g["game_id"], self.meta["horizon"], tuple(g["obs_shape"]),
-                          g["frame_stack"], g["num_actions"])
+                          g["frame_stack"], g["num_actions"], head_codec)
 
     def _game(self, game: str) -> dict:
         if game not in self.meta["games"]:
@@ -553,7 +418,7 @@ class ExpertDataset:
             try:
                 pf = pq.ParquetFile(path)
                 have_layout = layout_of(pf.schema_arrow)
-            except DatasetError as exc:
+            except SchemaError as exc:
                 raise DatasetError(f"{path}: {exc}") from None
             except Exception as exc:  # noqa: BLE001 - not Parquet, or not ours
                 raise DatasetError(f"{path}: not a dataset file ({type(exc).__name__}: {str(exc)[:200]})") from None

@@ -18,8 +18,8 @@
 # cluster starts whole (min_workers = max_workers) because byot_ray plans its placement
 # once, from the nodes alive when the job starts. On 10 x 32-CPU teacher nodes + this GPU
 # node, plan_resources gives each of the 40 teachers 8 CPUs (4 a node) and the distiller
-# the GPU; every game's final batch (~117 MB, ~4.7 GB per iteration in the Arrow codec of
-# byot_ray/runtime/codec.py) lands in the GPU node's object store (8 GB, see
+# the GPU; every game's final batch (~117 MB, ~4.7 GB per iteration in the Arrow schema of
+# byot_ray/batches/schema.py) lands in the GPU node's object store (8 GB, see
 # worker_start_ray_commands). tests/test_cluster_files.py checks these numbers.
 #
 # Submit (cluster/README.md): ray job submit --address http://127.0.0.1:8265 --working-dir . \

@@ -20,10 +20,11 @@ from packaging.requirements import Requirement
 from packaging.version import Version
 
 from byot_ray import algorithms
-from byot_ray.batch import FinalBatch
+from byot_ray.batches.final_batch import FinalBatch
 from byot_ray.config import load_config
 from byot_ray.envs.suites import resolve_games
-from byot_ray.runtime.codec import bytes_per_transition, encode_final_batch
+from byot_ray.batches.schema import encode_final_batch
+from byot_ray.batches.wire import bytes_per_transition
 from byot_ray.runtime.planner import check_fits, leave_cpus, plan_resources
 
 ROOT = Path(__file__).resolve().parents[1]

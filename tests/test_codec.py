@@ -1,4 +1,4 @@
-"""The final-batch Arrow codec (byot_ray.runtime.codec) on real EnvPool and MinAtar frames."""
+"""The one batch schema (byot_ray.batches) for final batches on real EnvPool and MinAtar frames."""
 
 from __future__ import annotations
 
@@ -7,17 +7,10 @@ import pyarrow as pa
 import pytest
 from conftest import starts_ray
 
-from byot_ray.batch import FinalBatch
-from byot_ray.runtime.codec import (
-    COLUMNS,
-    bytes_per_transition,
-    decode_final_batch,
-    decode_states,
-    deserialize_table,
-    encode_final_batch,
-    ipc_bytes_per_transition,
-    serialize_table,
-)
+from byot_ray.batches.final_batch import FinalBatch
+from byot_ray.batches.schema import (COLUMNS, SchemaError, decode_final_batch, decode_rows, encode_final_batch,
+                                     layout_of)
+from byot_ray.batches.wire import bytes_per_transition, deserialize_table, ipc_nbytes, serialize_table
 
 ATARI_ACTIONS = 18
 
@@ -89,8 +82,14 @@ def _env_major(obs: np.ndarray) -> np.ndarray:
     return obs.transpose(1, 0, 2, 3, 4).reshape(T * N, *obs.shape[2:])
 
 
+def _heads(table: pa.Table) -> np.ndarray:
+    """bool [N, T]: which steps carry a stack head."""
+    col = table.column("heads").combine_chunks().flatten()
+    return ~np.asarray(col.is_null()).reshape(table.num_rows, -1)
+
+
 def _num_heads(table: pa.Table) -> int:
-    return table.num_rows - table.column("stack_head").null_count
+    return int(_heads(table).sum())
 
 
 @pytest.fixture(scope="module")
@@ -118,10 +117,10 @@ def test_atari_round_trip_with_resets(atari_resets: FinalBatch) -> None:
     assert b.truncated.any(), "the batch should contain resets"
     table = encode_final_batch(b, frame_stack=4)
     assert table.column_names == list(COLUMNS)
-    assert table.num_rows == T * N
+    assert table.num_rows == N  # one row per env's T steps
     # Heads at t == 0 plus one after each reset (EnvPool refills the stack on reset).
     assert _num_heads(table) > N
-    heads = ~np.asarray(table.column("stack_head").is_null()).reshape(N, T)
+    heads = _heads(table)
     assert heads[:, 0].all()
     # The codec's continuation test agrees with the data: no head where the stack goes on.
     cont = (b.obs[1:, :, :-1] == b.obs[:-1, :, 1:]).reshape(T - 1, N, -1).all(-1)
@@ -131,15 +130,21 @@ def test_atari_round_trip_with_resets(atari_resets: FinalBatch) -> None:
     assert out.equals(b)
     assert out.obs.flags.c_contiguous and out.obs.flags.writeable
 
-    states = decode_states(table)
+    states = decode_rows(table)
     assert np.array_equal(states.obs, _env_major(b.obs))
     assert np.array_equal(states.logits, b.logits.transpose(1, 0, 2).reshape(T * N, -1))
     assert np.array_equal(states.values, b.values.T.reshape(-1))
     assert np.array_equal(states.actions, b.actions.T.reshape(-1))
-    assert (states.game, states.game_id) == (b.game, b.game_id)
-    buf = np.empty(b.obs.size, np.uint8)
-    assert np.array_equal(decode_states(table, out=buf).obs, states.obs)
-    assert np.array_equal(buf.reshape(states.obs.shape), states.obs)
+    layout = layout_of(table)
+    assert (layout.game, layout.game_id, layout.horizon, layout.frame_stack) == (b.game, b.game_id, T, 4)
+    # episode ids count each env's games: one more after every end
+    ep = states.episode_ids.reshape(N, T)
+    assert (ep >> 32 == np.arange(N)[:, None]).all()
+    done = (b.terminated | b.truncated).T
+    assert np.array_equal(np.diff(ep & 0xFFFFFFFF, axis=1), done[:, :-1].astype(np.int64))
+    # each row decodes alone, in any order: a reader may slice and reorder rows
+    picked = decode_rows(table.take([5, 2]))
+    assert np.array_equal(picked.obs, np.concatenate([b.obs[:, 5], b.obs[:, 2]]))
 
 
 def test_atari_bytes_per_transition(atari_big: FinalBatch) -> None:
@@ -148,9 +153,9 @@ def test_atari_bytes_per_transition(atari_big: FinalBatch) -> None:
     assert decode_final_batch(table).equals(b)
     bpt = bytes_per_transition(table)
     assert bpt <= 7200, bpt
-    assert ipc_bytes_per_transition(table) <= 7200
+    assert ipc_nbytes(table) / b.num_transitions <= 7200
     assert bpt < b.obs[0, 0].nbytes / 3  # vs 28,224 B for a stacked state alone
-    assert table.schema.field("action").type == pa.uint8()
+    assert table.schema.field("action").type == pa.list_(pa.uint8(), b.obs.shape[0])
     # Optional wire compression: much smaller and still lossless.
     for comp in ("zstd", "lz4", None):
         buf = serialize_table(table, compression=comp)
@@ -164,7 +169,7 @@ def test_atari_bytes_per_transition(atari_big: FinalBatch) -> None:
 
 def test_zstd_heads(atari_resets: FinalBatch) -> None:
     table = encode_final_batch(atari_resets, frame_stack=4, head_codec="zstd")
-    assert table.schema.metadata[b"head_codec"] == b"zstd"
+    assert layout_of(table).head_codec == "zstd"
     assert decode_final_batch(table).equals(atari_resets)
 
 
@@ -174,8 +179,8 @@ def test_minatar_frame_stack_1(minatar_batch: FinalBatch) -> None:
     table = encode_final_batch(b, frame_stack=1)
     assert _num_heads(table) == 0
     assert decode_final_batch(table).equals(b)
-    assert np.array_equal(decode_states(table).obs, _env_major(b.obs))
-    # 1,000 B of frame + 6 logits + value + reward + action + dones + null head offsets.
+    assert np.array_equal(decode_rows(table).obs, _env_major(b.obs))
+    # 1,000 B of frame + 6 logits + value + reward + action + episode id + dones + null head offsets.
     assert bytes_per_transition(table) < 1100
 
 
@@ -201,7 +206,7 @@ def test_multichannel_frames_stacked_with_resets() -> None:
     table = encode_final_batch(b, frame_stack=k)
     assert _num_heads(table) == N + int(term[:-1].sum())
     assert decode_final_batch(table).equals(b)
-    assert np.array_equal(decode_states(table).obs, _env_major(obs))
+    assert np.array_equal(decode_rows(table).obs, _env_major(obs))
 
 
 def test_random_obs_never_continue(atari_resets: FinalBatch) -> None:
@@ -213,7 +218,7 @@ def test_random_obs_never_continue(atari_resets: FinalBatch) -> None:
                     b.terminated[:8, :4], b.truncated[:8, :4], b.logits[:8, :4],
                     b.values[:8, :4])
     table = encode_final_batch(rb, frame_stack=4)
-    assert _num_heads(table) == table.num_rows
+    assert _num_heads(table) == rb.num_transitions
     assert decode_final_batch(table).equals(rb)
 
 
@@ -225,25 +230,31 @@ def test_edge_shapes(atari_resets: FinalBatch) -> None:
                         b.rewards[:T, :N], b.terminated[:T, :N], b.truncated[:T, :N],
                         b.logits[:T, :N], b.values[:T, :N])
         assert decode_final_batch(encode_final_batch(sb, 4)).equals(sb)
-    # Actions that do not fit uint8 keep their dtype.
+    # An action outside the action set is refused, naming the field.
     odd = b.actions[:4, :2].copy()
     odd[0, 0] = -1
     wide = FinalBatch(b.game, b.game_id, b.obs[:4, :2], odd,
                       b.rewards[:4, :2], b.terminated[:4, :2], b.truncated[:4, :2],
                       b.logits[:4, :2], b.values[:4, :2])
-    table = encode_final_batch(wide, 4)
-    assert table.schema.field("action").type == pa.int64()
-    assert decode_final_batch(table).equals(wide)
+    with pytest.raises(ValueError, match="actions must be integers in"):
+        encode_final_batch(wide, 4)
 
 
 def test_errors(atari_resets: FinalBatch) -> None:
     with pytest.raises(ValueError, match="frame_stack"):
         encode_final_batch(atari_resets, frame_stack=3)
     table = encode_final_batch(atari_resets, frame_stack=4)
-    with pytest.raises(ValueError, match="metadata"):
+    with pytest.raises(SchemaError, match="byot_batch"):
         decode_final_batch(table.replace_schema_metadata(None))
-    with pytest.raises(ValueError, match="rows"):
-        decode_final_batch(table.slice(0, 10))
+    with pytest.raises(SchemaError, match="one whole final batch"):
+        decode_final_batch(table.slice(1, 3))
+    other = table.replace_schema_metadata({b"byot_batch": b'{"schema_version": 3}'})
+    with pytest.raises(SchemaError, match="schema version 3"):
+        decode_rows(other)
+    # rows of two games under one layout are refused, never decoded as one game
+    mixed = pa.concat_tables([table, table.set_column(0, "game_id", pa.array(np.full(8, 9, np.int16)))])
+    with pytest.raises(SchemaError, match="one game per table"):
+        decode_rows(mixed)
 
 
 # ----------------------------------------------------------------------------- Ray
@@ -291,18 +302,13 @@ def test_ray_object_store_and_ray_data(local_ray, atari_resets: FinalBatch) -> N
     other = _minatar_batch(2, 8)
     ds2 = ray.data.from_arrow_refs([ref, ray.put(encode_final_batch(other, 1))])
     blocks = list(ds2.iter_batches(batch_size=None, batch_format="pyarrow"))
-    assert [blk.num_rows for blk in blocks] == [table.num_rows, 16]
-    assert np.array_equal(decode_states(blocks[0]).obs, _env_major(b.obs))
-    assert np.array_equal(decode_states(blocks[1]).obs, _env_major(other.obs))
-    with pytest.raises(ValueError):
-        decode_states(pa.concat_tables([blocks[0].slice(0, 8)]))
-    # Tensor columns read as tensors; the nullable binary stack_head cannot become a
-    # tensor, so select columns first.
-    # Drain the iterator: an abandoned one leaves Ray Data's executor thread running, and
-    # its next call into Ray after the fixture's ray.shutdown() exits the whole process.
-    batch = list(ds.select_columns(["frame", "logits", "value"]).iter_torch_batches(batch_size=32))[0]
-    assert tuple(batch["frame"].shape) == (32, 1, 84, 84)
-    assert tuple(batch["logits"].shape) == (32, ATARI_ACTIONS)
-    assert tuple(batch["value"].shape) == (32,)
-    # Rows are env-major: the first 32 rows are env 0 at t = 0..31 (newest frames only).
-    assert np.array_equal(batch["frame"].numpy()[:, 0], b.obs[:32, 0, -1])
+    assert [blk.num_rows for blk in blocks] == [table.num_rows, 2]
+    assert np.array_equal(decode_rows(blocks[0]).obs, _env_major(b.obs))
+    assert np.array_equal(decode_rows(blocks[1]).obs, _env_major(other.obs))
+    # Rows are self-contained: Ray Data's re-sliced batches decode each on its own.
+    # (Drain the iterator: an abandoned one leaves Ray Data's executor thread running, and
+    # its next call into Ray after the fixture's ray.shutdown() exits the whole process.)
+    sliced = list(ds.iter_batches(batch_size=3, batch_format="pyarrow"))
+    assert [blk.num_rows for blk in sliced] == [3, 3, 2]
+    layout = layout_of(table)  # passed in case a transform dropped the metadata
+    assert np.array_equal(np.concatenate([decode_rows(blk, layout).obs for blk in sliced]), _env_major(b.obs))

@@ -12,8 +12,8 @@ import torch
 from conftest import starts_ray
 
 from byot_ray.config import load_config
-from byot_ray.dataset import (DatasetError, DatasetStream, ExpertDataset, GameLayout, collect, decode_rows,
-                              encode_rows, main)
+from byot_ray.batches.schema import GameLayout, decode_rows, encode_rows
+from byot_ray.dataset import DatasetError, DatasetStream, ExpertDataset, collect, main
 from byot_ray.teachers import TeacherError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -196,10 +196,34 @@ def test_dataset_that_does_not_fit_the_run_is_refused(tmp_path):
         ExpertDataset(root).check_run(_cfg(), ["freeway"])
     meta["schema_version"] = 99
     (root / "dataset.json").write_text(json.dumps(meta))
-    with pytest.raises(DatasetError, match="schema version 99; this byot_ray reads version 1"):
+    with pytest.raises(DatasetError, match="schema version 99; this byot_ray reads versions 1, 2"):
         ExpertDataset(root)
     with pytest.raises(DatasetError, match="no dataset.json"):
         ExpertDataset(tmp_path)
+
+
+def test_a_dataset_of_schema_version_1_still_reads(tmp_path):
+    """tests/data/dataset_v1: an Atari dataset (Pong, 2 envs x 8 steps x 2 chunks, 4-frame stacks)
+    written by the first schema (heads stored uncoded), with the sha256 of every decoded array as
+    that code read it. Today's reader gives the same arrays, and a part file of version 1 read
+    straight goes to the distiller's decoder too."""
+    import hashlib
+
+    from byot_ray.batches.schema import layout_of
+    from byot_ray.runtime.distiller import game_data
+
+    root = shutil.copytree(ROOT / "tests/data/dataset_v1", tmp_path / "v1")
+    want = json.loads((ROOT / "tests/data/dataset_v1.decoded_sha256.json").read_text())
+    ds = ExpertDataset(root)
+    assert ds.meta["schema_version"] == 1 and ds.layout("Pong").head_codec == "raw"
+    ds.verify("Pong")
+    d = ds.read_game("Pong")
+    got = {k: hashlib.sha256(getattr(d, k).tobytes()).hexdigest() for k in want["Pong"] if k != "transitions"}
+    assert got == {k: v for k, v in want["Pong"].items() if k != "transitions"}
+    assert d.obs.shape == (want["Pong"]["transitions"], 4, 84, 84)
+    part = pq.read_table(ds.files("Pong")[0])
+    assert layout_of(part).head_codec == "raw"
+    assert game_data(part).obs.numpy().tobytes() == d.obs[:16].tobytes()
 
 
 def test_corrupt_or_truncated_files_are_named_with_the_row_group(tmp_path):

@@ -116,7 +116,7 @@ def test_student_driven_envs_play_the_students_action_and_keep_the_experts_label
     state, the student's included, carries the expert's logits and value. The player is
     the plain class Ray runs; 0 driven envs is the expert's play as before."""
     from byot_ray.config import to_dict
-    from byot_ray.dataset import decode_rows
+    from byot_ray.batches.schema import decode_rows
     from byot_ray.runtime.common import ModelShape, make_model
     from byot_ray.runtime.offline_sources import ExpertPlayer
 

@@ -15,23 +15,19 @@ import time
 import pyarrow as pa
 import torch
 
-from byot_ray.dataset import decode_rows, is_dataset_table, layout_of
+from byot_ray.batches.schema import decode_rows, layout_of
+from byot_ray.batches.wire import deserialize_table
 from byot_ray.distill import GameData, PolicyDistiller
-from byot_ray.runtime.codec import decode_states, deserialize_table
 from byot_ray.runtime.common import (CentralActor, ModelShape, actor_setup, learner_options, make_model, peak_rss_mb,
                                      state_dict_cpu, to_cpu)
 
 
-def decode_any(table: pa.Table) -> GameData:
-    """A teacher's final batch (``runtime.codec``) or expert-dataset rows (``byot_ray.dataset``,
-    what ``algo=offline_pd`` reads) as one game's distillation data."""
-    if is_dataset_table(table):
-        layout = layout_of(table)
-        d = decode_rows(table, layout)
-        return GameData(layout.game, layout.game_id, torch.from_numpy(d.obs), torch.from_numpy(d.logits),
-                        torch.from_numpy(d.values))
-    d = decode_states(table)
-    return GameData(d.game, d.game_id, torch.from_numpy(d.obs), torch.from_numpy(d.logits),
+def game_data(table: pa.Table) -> GameData:
+    """Rows of one game (a teacher's final batch, or expert-dataset rows for
+    ``algo=offline_pd``: one schema, ``byot_ray.batches.schema``) as its distillation data."""
+    layout = layout_of(table)
+    d = decode_rows(table, layout)
+    return GameData(layout.game, layout.game_id, torch.from_numpy(d.obs), torch.from_numpy(d.logits),
                     torch.from_numpy(d.values))
 
 
@@ -42,19 +38,19 @@ def load_arrow(table_refs: list) -> list[GameData]:
     # config check imports it, which must not import Ray (1.1 s, measured)
     import ray
 
-    return [decode_any(deserialize_table(t) if isinstance(t, pa.Buffer) else t)
+    return [game_data(deserialize_table(t) if isinstance(t, pa.Buffer) else t)
             for t in ray.get(list(table_refs))]
 
 
 def load_ray_data(table_refs: list) -> list:
     """Final batches through Ray Data: ``from_arrow_refs`` keeps each table as one block,
     and ``iter_batches(batch_size=None)`` yields blocks whole, so each one's stacks
-    rebuild like a table (a re-sliced block is refused by the codec, never misread)."""
+    rebuild like a table (rows are self-contained, so a re-sliced block decodes as well)."""
     import ray.data  # deferred: 5.0 s to import (measured), only with distill.loader=ray_data
 
     ray.data.DataContext.get_current().enable_progress_bars = False
     ds = ray.data.from_arrow_refs(list(table_refs))
-    decoded = [decode_any(block) for block in
+    decoded = [game_data(block) for block in
                ds.iter_batches(batch_size=None, batch_format="pyarrow", prefetch_batches=1)]
     return sorted(decoded, key=lambda d: d.game_id)  # Ray Data need not keep block order
 

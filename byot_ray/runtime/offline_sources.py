@@ -19,9 +19,11 @@ import math
 import os
 import time
 
+import numpy as np
 import pyarrow as pa
 
-from byot_ray.dataset import DatasetStream, ExpertDataset, GameLayout, TrajectoryRecorder, expert_evaluation
+from byot_ray.batches.schema import GameLayout
+from byot_ray.dataset import DatasetStream, ExpertDataset, TrajectoryRecorder, expert_evaluation
 from byot_ray.envs import env_spec, make_vec_env, settings_for
 from byot_ray.runtime.common import ModelShape, actor_setup, make_model, peak_rss_mb
 from byot_ray.runtime.evaluator import GameEvaluation
@@ -38,7 +40,9 @@ def _tag(table: pa.Table, layout: GameLayout, game_id: int) -> pa.Table:
     """The rows in the dataset's schema (Ray Data drops schema metadata), labelled with the
     run's game id (a dataset's may differ: other games, or another order)."""
     schema = dataclasses.replace(layout, game_id=game_id).schema()
-    return table.select(schema.names).cast(schema)
+    table = table.select(schema.names)
+    table = table.set_column(0, "game_id", pa.array(np.full(table.num_rows, game_id, np.int16)))
+    return table.cast(schema)
 
 
 def _metrics(game: str, instance: str, table: pa.Table, horizon: int, read_s: float, **extra) -> dict:

@@ -13,9 +13,10 @@ import time
 
 import torch
 
+from byot_ray.batches.schema import encode_final_batch, num_transitions
+from byot_ray.batches.wire import bytes_per_transition, serialize_table
 from byot_ray.ppo import FinetuneResult
 from byot_ray.runtime.common import peak_rss_mb
-from byot_ray.runtime.codec import bytes_per_transition, encode_final_batch, serialize_table
 from byot_ray.runtime.game_worker import GameWorker
 
 
@@ -38,10 +39,10 @@ class Teacher(GameWorker):
     def _ship(self, result: FinetuneResult):
         t = time.perf_counter()
         table = encode_final_batch(result.final_batch, self.env.spec.frame_stack)
-        bpt, rows = bytes_per_transition(table), table.num_rows
+        bpt, transitions = bytes_per_transition(table), num_transitions(table)
         if self.cfg.distill.ship_compression != "none":
             table = serialize_table(table, compression=self.cfg.distill.ship_compression)
-            bpt = table.size / rows
+            bpt = table.size / transitions
         metrics = dict(result.metrics, game=self.game, instance=self.instance, encode_s=time.perf_counter() - t,
-                       bytes_per_transition=bpt, transitions=rows, peak_rss_mb=peak_rss_mb())
+                       bytes_per_transition=bpt, transitions=transitions, peak_rss_mb=peak_rss_mb())
         return metrics, table
