@@ -207,6 +207,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "score where it exists; the same-budget experts' ENS is the second reading")
     p.add_argument("--markdown", action="store_true",
                    help="also print the results as a markdown table (the README's)")
+    p.add_argument("--ledger-markdown", action="store_true",
+                   help="also print the ledger's rows at --budget on the tuned PPO (the dev-seed screens) as a "
+                        "markdown table, best first within each family (docs/results/learning.md)")
     a = p.parse_args(argv)
     if a.budget <= 0 or a.eval_every <= 0 or a.eval_episodes <= 0:
         p.error("--budget, --eval-every and --eval-episodes must be > 0")
@@ -888,6 +891,32 @@ def markdown_table(summary: dict) -> str:
     return analysis.markdown_table(header, rows)
 
 
+# The Atari Table I PPO values configs/minatar5.yaml carried before MinAtar's PPO was tuned: units
+# trained with all four as overrides are the earlier (untuned) record, not screens on the tuned PPO.
+TABLE_I_PPO = ("finetune.lr=2.5e-4", "ppo.clip=0.1", "ppo.gamma=0.99", "ppo.minibatches=4")
+FAMILIES = {"byot": "BYOT", "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad"}
+
+
+def ledger_table(rows: list[dict], budget: int, config: str) -> str:
+    """The ledger's dev-seed screens at ``budget`` on the tuned PPO of ``config``: one row per
+    setting (method and the overrides it ran with), best IQM first within each family."""
+    picked = [r for r in rows if r["source"] == "cache" and r["budget_per_game"] == budget and r["config"] == config
+              and r["algo"] in FAMILIES and not set(TABLE_I_PPO) <= set(r["overrides"])]
+    if not picked:
+        return ""
+    games = sorted(picked[0]["dev_score"]["per_game"])
+    order = list(FAMILIES)
+    picked.sort(key=lambda r: (order.index(r["algo"]), -r["dev_score"]["iqm"]))
+    table = []
+    for r in picked:
+        spec = METHOD_SPECS.get(r["method"])
+        own = [o for o in r["overrides"] if not spec or o not in spec.overrides]
+        text = f"`{r['method']}`" + (f" (`{'`, `'.join(own)}`)" if own else "")
+        table.append([FAMILIES[r["algo"]], text, ", ".join(map(str, r["dev_seeds"])),
+                      f"{100 * r['dev_score']['iqm']:.1f}%", *(f"{r['dev_score']['per_game'][g]:.2f}" for g in games)])
+    return analysis.markdown_table(["family", "setting (method + overrides)", "dev seeds", "IQM ENS", *games], table)
+
+
 def training_table(summary: dict) -> str:
     """Per game: the experts' training return, each method's (and its training ENS), and
     BYOT's KL left after distilling: is the score lost in learning or in distillation?"""
@@ -1017,6 +1046,8 @@ def main(argv: list[str] | None = None) -> dict:
         print("\n" + markdown_table(summary))
         if summary.get("training_vs_experts"):
             print("\n" + training_table(summary))
+    if args.ledger_markdown:
+        print("\n" + ledger_table(data["ledger"], args.budget, args.config))
     print(f"[learning_minatar] wrote {_path(args.out)} and {_path(args.plot)}"
           + ("" if summary["complete"] else " (incomplete: some (method, seed) pairs are missing)"))
     return data

@@ -33,14 +33,18 @@ screen gradnorm2 "${BASELINES[@]}" -- finetune.max_grad_norm=2.0
 screen epochs8 "${BASELINES[@]}" -- ppo.epochs=8
 # 3. what the first screens pointed at, with equal counts: the baselines peaked at the grid's
 #    top step size (lr 2e-3), so the grid goes one step further, and BYOT's own step sizes and
-#    discount get screened; the baselines get as many more (updates per phase, discount, clip,
-#    the best step size with less entropy) so each family has 14 settings on dev seed 0
+#    discount get screened; the baselines get as many more (discount, clip, and around the best
+#    step size: less entropy, bigger minibatches, a shorter GAE horizon) so each family has 14
+#    settings on dev seed 0. (finetune.updates is no setting of the baselines: it only cuts their
+#    one continuous training into iterations, the evaluation and checkpoint cadence. Their
+#    updates5 and updates20 units, run once, trained bit-identically; they count as one draw.)
 screen lr4e-3 "${BASELINES[@]}" -- finetune.lr=4e-3
 screen updates5 "${BASELINES[@]}" -- finetune.updates=5
-screen updates20 "${BASELINES[@]}" -- finetune.updates=20
 screen gamma0.99 "${BASELINES[@]}" byot_stop_kl_keep_adam -- ppo.gamma=0.99
 screen clip0.1 "${BASELINES[@]}" -- ppo.clip=0.1
 screen lr2e-3_ent0.003 "${BASELINES[@]}" -- finetune.lr=2e-3 ppo.ent_coef=0.003
+screen lr2e-3_mb4 "${BASELINES[@]}" -- finetune.lr=2e-3 ppo.minibatches=4
+screen lr2e-3_lambda0.9 "${BASELINES[@]}" -- finetune.lr=2e-3 ppo.gae_lambda=0.9
 BYOT_BEST=(byot_stop_kl_keep_adam byot_stop_kl)
 screen byot_lr2e-3 "${BYOT_BEST[@]}" -- finetune.lr=2e-3
 screen byot_lr5e-4 "${BYOT_BEST[@]}" -- finetune.lr=5e-4
