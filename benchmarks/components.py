@@ -68,8 +68,8 @@ def bench_ppo(updates: int = 3, horizon: int = 128) -> dict:
     import torch
 
     from byot_ray.config import FinetuneConfig, PPOConfig
-    from byot_ray.models import build_model, count_parameters
-    from byot_ray.ppo import PPOFineTuner
+    from byot_ray.learning.models import build_model, count_parameters
+    from byot_ray.learning.ppo import PPOFineTuner
 
     torch.set_num_threads(1)
     cases = [("minatar", "breakout", MinAtarSettings(), "minatar_cnn", 64, horizon),

@@ -6,7 +6,7 @@
 The paper evaluates with greedy actions (Appendix B), and so do we. A distilled student
 matches its teachers' action *distribution* (KL ~0.0015 on MinAtar), but greedy play takes
 the argmax, and where the teacher's top two actions are near-ties a tiny KL can flip it.
-This script plays every finished unit twice by the same protocol (``byot_ray.evaluation``,
+This script plays every finished unit twice by the same protocol (``byot_ray.learning.evaluation``,
 the run's own evaluation seeds, ``--episodes`` whole games per game): greedy, and sampling
 from the policy. If the student trails its experts greedily but not when both sample, the
 gap is the greedy argmax, not what the student learned. Reads:
@@ -84,7 +84,7 @@ def _learning_run(runs: Path, method: str, seed: int, setting: str | None, optio
 def play(cfg, games, policies, seed: int, episodes: int) -> dict:
     """{game: {mode: score summary}}: each game played greedily and sampling, on the
     evaluation seeds of run seed ``seed``."""
-    from byot_ray.evaluation import evaluate_games
+    from byot_ray.learning.evaluation import evaluate_games
 
     by_mode = {m: evaluate_games(cfg, games, policies, seed, episodes, greedy=(m == "greedy")) for m in MODES}
     return {g: {m: by_mode[m][g] for m in MODES} for g in games}
@@ -114,7 +114,7 @@ def _previous(args) -> dict:
 
 
 def learning_part(args, previous: dict) -> dict:
-    from byot_ray.evaluation import run_policies
+    from byot_ray.learning.evaluation import run_policies
     from byot_ray.metrics import aggregate_with_ci
     from byot_ray.references import minatar_reference_scores
 
@@ -169,9 +169,8 @@ def agreement(cfg, games, student: dict, experts: dict, steps: int) -> dict:
     the student's own greedy play (evaluation settings, the experts' evaluation seeds)."""
     import torch
 
-    from byot_ray.envs import make_vec_env
-    from byot_ray.evaluation import visited_states
-    from byot_ray.runtime.common import settings_for
+    from byot_ray.envs import make_vec_env, settings_for
+    from byot_ray.learning.evaluation import visited_states
     from byot_ray.seeding import eval_seed
 
     plays = {"expert_greedy": (experts, True), "expert_sampled": (experts, False), "student_greedy": (student, True)}
@@ -190,7 +189,7 @@ def agreement(cfg, games, student: dict, experts: dict, steps: int) -> dict:
 
 def offline_part(args, previous: dict) -> dict:
     from byot_ray.dataset import ExpertDataset
-    from byot_ray.evaluation import expert_policies, run_policies
+    from byot_ray.learning.evaluation import expert_policies, run_policies
 
     out = dict(previous.get("offline", {}))  # units played where their work folders were
     for work in args.offline:

@@ -690,7 +690,7 @@ def final_evaluation(entry: dict, episodes: int) -> dict:
     whole games per game by the run's evaluation protocol and seeds."""
     import torch
 
-    from byot_ray.evaluation import evaluate_games, free_cores, run_policies
+    from byot_ray.learning.evaluation import evaluate_games, free_cores, run_policies
 
     run_dir = Path(entry["run_dir"])
     if not (run_dir / "DONE").exists():

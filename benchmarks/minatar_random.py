@@ -1,7 +1,7 @@
 """Uniform-random policy scores on MinAtar (the "random" reference for the ENS).
 
 Plays a uniform-random policy over MinAtar's full 6-action set through the library's own
-environments and evaluation protocol (``byot_ray.evaluation.evaluate_policy``: whole
+environments and evaluation protocol (``byot_ray.learning.evaluation.evaluate_policy``: whole
 games, each env its even share, no step cap), on the evaluation settings of ``--config``
 (default configs/minatar5.yaml: sticky actions 0.1, difficulty ramping), and merges a
 "random" section into ``byot_ray/data/minatar_reference.json`` (other sections kept):
@@ -51,9 +51,8 @@ def run_game(game: str, game_index: int, episodes: int, num_envs: int, seed: int
     """``episodes`` whole games of uniform-random actions on ``game``'s evaluation settings."""
     logging.getLogger().setLevel(logging.ERROR)  # minatar warns about matplotlib
     from byot_ray.config import load_config
-    from byot_ray.envs import make_vec_env
-    from byot_ray.evaluation import evaluate_policy, score_summary
-    from byot_ray.runtime.common import settings_for
+    from byot_ray.envs import make_vec_env, settings_for
+    from byot_ray.learning.evaluation import evaluate_policy, score_summary
     from byot_ray.seeding import eval_seed
 
     cfg = load_config(config, [f"seed={seed}"])
@@ -76,7 +75,7 @@ def run_game(game: str, game_index: int, episodes: int, num_envs: int, seed: int
         "difficulty_ramping": settings.difficulty_ramping,
         "max_episode_steps": settings.max_episode_steps,
         "num_actions": env.spec.num_actions, "policy": "uniform over the full 6-action set",
-        "protocol": "byot_ray.evaluation.evaluate_policy (whole games, even share per env)",
+        "protocol": "byot_ray.learning.evaluation.evaluate_policy (whole games, even share per env)",
     }
 
 

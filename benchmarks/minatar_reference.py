@@ -103,7 +103,7 @@ def train_seed(a: argparse.Namespace, seed: int, work: Path, name: str) -> dict:
 
     from byot_ray.algorithms.loop import train
     from byot_ray.config import load_config
-    from byot_ray.evaluation import evaluate_games, free_cores, run_policies
+    from byot_ray.learning.evaluation import evaluate_games, free_cores, run_policies
 
     config = _path(a.config)
     cfg = load_config(config, [

@@ -205,7 +205,7 @@ def reevaluate(unit: dict, episodes: int, work: Path, experts_dir: Path) -> dict
 
     import torch
 
-    from byot_ray.evaluation import evaluate_games, expert_policies, free_cores, run_policies
+    from byot_ray.learning.evaluation import evaluate_games, expert_policies, free_cores, run_policies
 
     torch.set_num_threads(1)
     name = unit.get("run_name", f"offline_pd-n{unit['size']}-seed{unit['seed']}")
@@ -236,7 +236,7 @@ def _reevaluated(us: list[dict], games: list[str]) -> dict | None:
 
 
 def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
-    from byot_ray.runtime.checkpoint import load_checkpoint
+    from byot_ray.learning.checkpoint import load_checkpoint
 
     games = sorted(units[0]["student_score"]) if units else []
     by_size = {}
@@ -281,7 +281,7 @@ def summarize(units: list[dict], args, command: str, experts_dir: Path) -> dict:
 
 def _sem(triple: list[float], episodes: int) -> float:
     """The standard error of a [mean, ci_low, ci_high] triple: its interval is Student-t 95%
-    over ``episodes`` games (``byot_ray.evaluation.score_summary``)."""
+    over ``episodes`` games (``byot_ray.learning.evaluation.score_summary``)."""
     from scipy import stats
 
     return (triple[2] - triple[1]) / 2 / float(stats.t.ppf(0.975, episodes - 1))

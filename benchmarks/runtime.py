@@ -42,7 +42,7 @@ def _teacher_tables(config: str, game: str, overrides: list[str], copies: int = 
     import ray
 
     from byot_ray.config import load_config, to_dict
-    from byot_ray.runtime.common import ModelShape, make_model
+    from byot_ray.learning.model_setup import ModelShape, make_model
     from byot_ray.runtime.teacher import Teacher
 
     cfg = load_config(ROOT / config, [f"games=[{game}]", "finetune.updates=1", *overrides, *SIZE])
@@ -89,7 +89,7 @@ def part_loaders(games: int = 5, repeats: int = 3) -> dict:
     import ray
     import torch
 
-    from byot_ray.runtime.common import ModelShape
+    from byot_ray.learning.model_setup import ModelShape
     from byot_ray.runtime.distiller import Distiller
 
     res = {}

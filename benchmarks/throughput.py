@@ -25,7 +25,7 @@ each case in a fresh child process, so its threads and peak memory are its own):
   distillation) over it, the workload every MinAtar learning run pays for.
 * **rllib**: RLlib's PPO (new API stack, sampling and learning in one process as the
   CleanRL loop does) on the same env wrappers and batch sizes, with exactly our network
-  (``byot_ray.rllib_module.ActorCriticRLModule``) and with RLlib's own catalog CNN
+  (``byot_ray.rllib.module.ActorCriticRLModule``) and with RLlib's own catalog CNN
   (CleanRL's convolutions, a 512 head each for policy and value, 4.05M).
 * **byot**: ``byot_ray.algorithms.loop.train`` on ``configs/atari40.yaml`` with 1, 2, 4, 8
   Atari games and ``configs/minatar5.yaml`` with 1, 2, 4, 5 MinAtar games: the
@@ -111,7 +111,7 @@ def atari_settings():
 
 def our_network(game: str, device: str):
     from byot_ray.envs import env_spec
-    from byot_ray.models import build_model
+    from byot_ray.learning.models import build_model
 
     spec = env_spec(game, atari_settings())
     return build_model("nature_cnn", spec.obs_shape, spec.num_actions).to(device)
@@ -209,8 +209,7 @@ class _MinAtarGym:
         from types import SimpleNamespace
 
         from byot_ray.config import load_config
-        from byot_ray.envs import make_vec_env
-        from byot_ray.runtime.common import settings_for
+        from byot_ray.envs import make_vec_env, settings_for
 
         cfg = load_config(ROOT / "configs/minatar5.yaml")
         self.env = make_vec_env(game, num_envs, settings_for(cfg, game, train=True), seed=seed)
@@ -235,7 +234,7 @@ def case_cleanrl(p: dict) -> dict:
     from dataclasses import asdict
 
     from byot_ray.config import load_config
-    from byot_ray.models import count_parameters
+    from byot_ray.learning.models import count_parameters
 
     torch.set_num_threads(p["threads"])
     torch.manual_seed(0)
@@ -252,7 +251,7 @@ def case_cleanrl(p: dict) -> dict:
         envs = envpool.make(f"{p['game']}-v5", **kwargs)
     num_actions = envs.action_space.n
     if minatar:  # minatar_cnn on the 0/1 grids (no scaling), as byot's teachers
-        from byot_ray.models import build_model
+        from byot_ray.learning.models import build_model
 
         model = build_model("minatar_cnn", envs.observation_space.shape, num_actions).to(device)
         params = count_parameters(model)
@@ -401,10 +400,10 @@ def case_rllib(p: dict) -> dict:
     if started:
         ray.init(num_cpus=cores(), include_dashboard=False, log_to_driver=False)
     register_env("byot_envpool_atari", lambda cfg: EnvPoolAtari(cfg))
-    if ours:  # exactly our network, through byot_ray.rllib_module
+    if ours:  # exactly our network, through byot_ray.rllib.module
         from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-        from byot_ray.rllib_module import ActorCriticRLModule
+        from byot_ray.rllib.module import ActorCriticRLModule
 
         module = dict(rl_module_spec=RLModuleSpec(module_class=ActorCriticRLModule,
                                                   model_config={"kind": "nature_cnn"}))
@@ -522,7 +521,7 @@ def case_teacher(p: dict) -> dict:
     import torch
 
     from byot_ray.config import load_config, to_dict
-    from byot_ray.runtime.common import ModelShape, make_model, state_dict_cpu
+    from byot_ray.learning.model_setup import ModelShape, make_model, state_dict_cpu
     from byot_ray.runtime.teacher import Teacher
 
     cfg = load_config(ROOT / "configs/atari40.yaml", [f"games=[{p['game']}]", *p["overrides"]])

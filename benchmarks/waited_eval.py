@@ -55,7 +55,7 @@ def abba(label: str, sides: tuple[str, str], play, pairs: int) -> tuple[dict, di
 def measure(run_dir: Path, episode_counts: list[int], pairs: int, workers: int) -> dict:
     import torch
 
-    from byot_ray.evaluation import evaluate_games, run_policies
+    from byot_ray.learning.evaluation import evaluate_games, run_policies
 
     torch.set_num_threads(1)  # as the run's evaluator on a small machine (and the benchmarks)
     cfg, games, policies = run_policies(run_dir)
@@ -77,9 +77,9 @@ def measure_in_ray(run_dir: Path, episode_counts: list[int], pairs: int, cpus: i
 
     from byot_ray import algorithms
     from byot_ray.algorithms.loop import evaluation_calls
-    from byot_ray.evaluation import run_policies
+    from byot_ray.learning.evaluation import run_policies
+    from byot_ray.learning.model_setup import ModelShape
     from byot_ray.runtime.actors import Actors
-    from byot_ray.runtime.common import ModelShape
     from byot_ray.runtime.connect import alive_nodes
     from byot_ray.runtime.planner import plan_resources, reserve_plan
 
@@ -107,7 +107,7 @@ def measure_in_ray(run_dir: Path, episode_counts: list[int], pairs: int, cpus: i
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from byot_ray.evaluation import free_cores
+    from byot_ray.learning.evaluation import free_cores
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir", type=Path)

@@ -182,11 +182,11 @@ class EnvsConfig:
 
 @dataclass
 class ModelConfig:
-    """Actor-critic network. ``kind``: see ``byot_ray.models``."""
+    """Actor-critic network. ``kind``: see ``byot_ray.learning.models``."""
 
     kind: Literal["auto", "nature_cnn", "resnet", "shared_decoder", "minatar_cnn", "minatar_mlp",
                   "minatar_resnet", "minatar_shared_decoder"] = key(
-        "auto", "The network (byot_ray.models); auto: nature_cnn for Atari, minatar_cnn for MinAtar.")
+        "auto", "The network (byot_ray.learning.models); auto: nature_cnn for Atari, minatar_cnn for MinAtar.")
     game_conditioning: bool = key(False, "A one-hot game id concatenated after the encoder.")
     precision: Literal["fp32", "bf16"] = key(
         "fp32", "The learners' forward/backward (PPO updates, distillation steps): fp32, or bf16 autocast "
@@ -309,7 +309,7 @@ class OfflinePDConfig:
 class EvalConfig:
     """Paper Appendix B: ``episodes`` whole games per title, split evenly over
     ``envs.eval_num_envs`` envs, each capped only by the env's own episode limit
-    (``byot_ray.evaluation``). There is no step bound: no partial game is ever counted."""
+    (``byot_ray.learning.evaluation``). There is no step bound: no partial game is ever counted."""
 
     every_iterations: int = key(1, "Evaluate after every this many iterations (and always after the last).",
                                 "[1, 1000000]", why="at least every iteration; a million is beyond any run")
@@ -407,7 +407,7 @@ class Config:
     offline_pd: OfflinePDConfig = section(OfflinePDConfig, "Offline policy distillation's data.")
     teachers: TeachersConfig = section(TeachersConfig, "What teacher sources may be.")
     expert_checkpoints: dict[str, str] = key(
-        factory=dict, doc="offline, offline_pd: game -> its expert, a teacher source of byot_ray.teachers (a .pt "
+        factory=dict, doc="offline, offline_pd: game -> its expert, a teacher source of byot_ray.learning.teachers (a .pt "
         "of algo=ppo_experts; rllib:<RLModule dir> and python:<module>:<attr> need teachers.allow_code).",
         allowed="a mapping of game name to teacher source")
     output_dir: str = key("runs", "Run folders go to <output_dir>/<run name>/<stamp>/: checkpoints, results.",
@@ -480,7 +480,7 @@ def _check_bounds(cfg: Config) -> None:
 
 
 #: Teacher sources that run code when loaded: RLlib unpickles its checkpoint, ``python:``
-#: imports a module. Refused unless ``teachers.allow_code`` (``byot_ray.teachers``).
+#: imports a module. Refused unless ``teachers.allow_code`` (``byot_ray.learning.teachers``).
 CODE_SOURCES = ("rllib:", "python:")
 
 

@@ -57,10 +57,10 @@ import torch
 from byot_ray import __version__
 from byot_ray.config import ConfigError, code_source_refusal, load_config
 from byot_ray.envs import UnknownGameError, env_spec, make_vec_env, resolve_games, settings_for
-from byot_ray.evaluation import evaluate_game, score_summary
+from byot_ray.learning.evaluation import evaluate_game, score_summary
 from byot_ray.files import fsync, write_atomic
 from byot_ray.seeding import train_seed
-from byot_ray.teachers import TeacherError, load_teacher, source_hash
+from byot_ray.learning.teachers import TeacherError, load_teacher, source_hash
 
 SCHEMA_VERSION = 1
 META_FILE = "dataset.json"

@@ -71,7 +71,7 @@ def cli(argv: list[str] | None = None) -> int:
     # deferred: a config error is said before the training stack (Ray 1.1 s, measured) is imported
     from byot_ray.algorithms.loop import train
     from byot_ray.envs import UnknownGameError
-    from byot_ray.runtime.checkpoint import CheckpointError
+    from byot_ray.learning.checkpoint import CheckpointError
     from byot_ray.runtime.connect import UnreachableError
     from byot_ray.runtime.planner import NodeLost, PhaseTimeout, PlacementError
     from byot_ray.runtime.runlock import RunLocked

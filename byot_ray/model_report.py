@@ -1,7 +1,7 @@
 """Parameter-count report of the actor-critic variants, against the paper's totals.
 
 The paper gives only parameter totals for its networks, so this table is how the
-layouts in ``byot_ray.models`` (and ``docs/models.md``) were checked against it; run
+layouts in ``byot_ray.learning.models`` (and ``docs/models.md``) were checked against it; run
 ``python -m byot_ray.model_report``.
 """
 
@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import torch
 
-from byot_ray.models import (ATARI_NUM_ACTIONS, ATARI_OBS_SHAPE, KINDS, MINATAR_CHANNELS,
-                             MINATAR_NUM_ACTIONS, MINATAR_OBS_SHAPE, MINATAR_RESNET_BLOCKS,
-                             PAPER_PARAMS, RESNET_BLOCKS, RESNET_CHANNELS, ActorCritic,
-                             count_parameters)
+from byot_ray.learning.models import (ATARI_NUM_ACTIONS, ATARI_OBS_SHAPE, KINDS, MINATAR_CHANNELS,
+                                      MINATAR_NUM_ACTIONS, MINATAR_OBS_SHAPE, MINATAR_RESNET_BLOCKS,
+                                      PAPER_PARAMS, RESNET_BLOCKS, RESNET_CHANNELS, ActorCritic,
+                                      count_parameters)
 
 INPUTS = (("atari", ATARI_OBS_SHAPE, ATARI_NUM_ACTIONS, 40, "nature_cnn"),
           ("minatar", MINATAR_OBS_SHAPE, MINATAR_NUM_ACTIONS, 5, "minatar_cnn"))

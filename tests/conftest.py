@@ -134,8 +134,8 @@ def tiny_finetuner():
     def make(seed: int = 0, **learner_kw):
         from byot_ray.config import FinetuneConfig, MinAtarSettings, PPOConfig
         from byot_ray.envs import make_vec_env
-        from byot_ray.models import build_model
-        from byot_ray.ppo import PPOFineTuner
+        from byot_ray.learning.models import build_model
+        from byot_ray.learning.ppo import PPOFineTuner
 
         env = make_vec_env("breakout", 8, MinAtarSettings(), seed=seed)
         torch.manual_seed(seed)
@@ -257,7 +257,7 @@ def assert_spread_evaluation_is_the_evaluators(run_dir, evaluation: dict, role: 
     """The last evaluation (eval.spread: each game played by its own per-game actor) gives
     exactly the scores of the run's final policies played here, one thread, by the
     evaluator's code."""
-    from byot_ray.evaluation import run_policies
+    from byot_ray.learning.evaluation import run_policies
     from byot_ray.runtime.evaluator import play_games
 
     cfg, games, policies = run_policies(run_dir)

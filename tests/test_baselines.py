@@ -8,9 +8,9 @@ import mlflow
 import pytest
 import torch
 
-from byot_ray.config import load_config
 from byot_ray.algorithms.loop import train
-from byot_ray.multitask import pcgrad_combine
+from byot_ray.config import load_config
+from byot_ray.learning.multitask import pcgrad_combine
 from conftest import assert_spread_evaluation_is_the_evaluators, sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,7 +72,7 @@ def test_ppo_experts_feed_offline_distillation(tmp_path, module_ray):
 
 
 def test_per_game_clipping_weighs_every_game_the_same():
-    from byot_ray.multitask import combine_game_gradients
+    from byot_ray.learning.multitask import combine_game_gradients
 
     big, small = torch.tensor([3.0, 4.0]), torch.tensor([0.0, 0.1])  # norms 5 and 0.1
     per_game = combine_game_gradients([big, small], "sum", "per_game", 0.5)

@@ -201,7 +201,7 @@ def test_throughput_benchmark_measures_every_part_side_by_side(tmp_path):
     assert atari["env_steps_per_iteration"] == 4 * 16 * 1  # num_envs x horizon x N_F, one game
     assert res["byot"]["minatar"]["1"]["env_steps_per_iteration"] == 4 * 16 * 1
     # the MinAtar peer: the recipe with minatar_cnn on our MinAtar env, the ratio byot's over it
-    from byot_ray.models import build_model, count_parameters
+    from byot_ray.learning.models import build_model, count_parameters
 
     assert res["cleanrl"]["minatar"]["1"]["parameters"] == count_parameters(build_model("minatar_cnn", (10, 10, 10), 6))
     assert set(res["ratios"]["minatar_byot_vs_cleanrl"]) == {"1"} and res["ratios"]["minatar_byot_vs_cleanrl"]["1"] > 0

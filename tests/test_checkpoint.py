@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from byot_ray.runtime import checkpoint
-from byot_ray.runtime.checkpoint import (CheckpointError, find_latest, load_checkpoint, load_latest, rng_state,
-                                         save_checkpoint, set_rng_state)
+from byot_ray.learning import checkpoint
+from byot_ray.learning.checkpoint import (CheckpointError, find_latest, load_checkpoint, load_latest, rng_state,
+                                          save_checkpoint, set_rng_state)
 
 
 def _state(i=1):

@@ -14,7 +14,7 @@ from conftest import starts_ray
 from byot_ray.config import load_config
 from byot_ray.dataset import (DatasetError, DatasetStream, ExpertDataset, GameLayout, collect, decode_rows,
                               encode_rows, main)
-from byot_ray.teachers import TeacherError
+from byot_ray.learning.teachers import TeacherError
 
 ROOT = Path(__file__).resolve().parent.parent
 SEEN: list[np.ndarray] = []  # what the recording teacher was shown, call by call

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from byot_ray.config import DistillConfig, MinAtarSettings
-from byot_ray.distill import BalancedMinibatches, GameData, PolicyDistiller, distill_loss, kl_teacher_student
 from byot_ray.envs import make_vec_env
-from byot_ray.models import build_model
+from byot_ray.learning.distill import BalancedMinibatches, GameData, PolicyDistiller, distill_loss, kl_teacher_student
+from byot_ray.learning.models import build_model
 
 
 def test_kl_matches_hand_computation():
@@ -201,7 +201,7 @@ def test_distill_budget_config_is_one_reading_at_a_time():
 
 def test_annealed_lr_known_answer():
     """distill.anneal_lr: linear from lr at the first iteration towards 0 (CleanRL's anneal_lr)."""
-    from byot_ray.distill import annealed_lr
+    from byot_ray.learning.distill import annealed_lr
 
     lr = 2.0 ** -11  # ~4.9e-4, and every product below exact in binary
     assert [annealed_lr(lr, done, 4096) for done in (0, 1024, 2048, 3072)] == [lr, 0.75 * lr, 0.5 * lr, 0.25 * lr]

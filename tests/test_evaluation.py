@@ -17,8 +17,8 @@ from byot_ray import seeding
 from byot_ray.config import ConfigError, MinAtarSettings, load_config
 from byot_ray.envs import make_vec_env
 from byot_ray.envs.base import EnvSpec, VecEnv
-from byot_ray.evaluation import EvaluationError, episode_shares, evaluate_policy, score_summary
-from byot_ray.models import build_model
+from byot_ray.learning.evaluation import EvaluationError, episode_shares, evaluate_policy, score_summary
+from byot_ray.learning.models import build_model
 from byot_ray.report import format_table, results_rows
 
 
@@ -173,7 +173,7 @@ def test_results_table_normalises_by_random_and_expert_and_shows_the_interval():
 def test_visited_states_are_every_envs_observation_at_every_step_in_order():
     """A counting env: env i at vector step t shows t * 10 + i, so the states a policy
     visits are known exactly; the actions it took are what the env saw."""
-    from byot_ray.evaluation import visited_states
+    from byot_ray.learning.evaluation import visited_states
 
     class Counting(FixedGames):
         def reset(self):
@@ -210,7 +210,7 @@ def test_games_played_at_once_in_worker_processes_score_exactly_as_one_after_the
     the sequential scores to the last digit: a game's are a function of its policy and seeds."""
     from pathlib import Path
 
-    from byot_ray.evaluation import evaluate_games
+    from byot_ray.learning.evaluation import evaluate_games
 
     cfg = load_config(Path(__file__).resolve().parent.parent / "configs/smoke.yaml", ["eval.episodes=6"])
     games = ["breakout", "freeway", "asterix"]

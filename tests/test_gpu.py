@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from byot_ray.config import DistillConfig, load_config, to_dict
-from byot_ray.distill import GameData, PolicyDistiller
-from byot_ray.models import build_model
+from byot_ray.learning.distill import GameData, PolicyDistiller
+from byot_ray.learning.models import build_model
 
 pytestmark = pytest.mark.gpu
 ROOT = Path(__file__).resolve().parent.parent
@@ -78,8 +78,8 @@ def test_planner_puts_teachers_with_fractional_gpu_shares_on_the_device(tmp_path
     ray = pytest.importorskip("ray")
     pytest.importorskip("minatar")
     from byot_ray.algorithms.byot import BYOT
+    from byot_ray.learning.model_setup import ModelShape
     from byot_ray.runtime.actors import Actors
-    from byot_ray.runtime.common import ModelShape
     from byot_ray.runtime.connect import alive_nodes
     from byot_ray.runtime.planner import plan_resources, reserve
 
@@ -121,8 +121,8 @@ def test_a_checkpoint_written_on_one_device_resumes_on_the_other(tmp_path, writt
     """The distiller's state goes through a real checkpoint file: the student and its Adam
     state arrive unchanged on the other device, and the next distillation call there gives
     what it gives on the device that wrote it."""
-    from byot_ray.runtime.checkpoint import load_checkpoint, rng_state, save_checkpoint
-    from byot_ray.runtime.common import ModelShape
+    from byot_ray.learning.checkpoint import load_checkpoint, rng_state, save_checkpoint
+    from byot_ray.learning.model_setup import ModelShape
     from byot_ray.runtime.distiller import Distiller
 
     cfg = to_dict(load_config(ROOT / "configs/smoke.yaml", ["distill.steps=3"]))

@@ -20,7 +20,7 @@ import pytest
 import torch
 
 from byot_ray.config import ConfigError, load_config, to_dict
-from byot_ray.models import make_adam
+from byot_ray.learning.models import make_adam
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -71,7 +71,7 @@ def test_off_is_bit_identical_to_the_default_and_on_is_reproducible(tiny_finetun
 
 
 def test_the_run_config_reaches_every_learner_and_the_state_round_trips(tiny_finetuner):
-    from byot_ray.runtime.common import ModelShape
+    from byot_ray.learning.model_setup import ModelShape
     from byot_ray.runtime.distiller import Distiller
     from byot_ray.runtime.learner import MultiGameLearner
     from byot_ray.runtime.teacher import Teacher

@@ -6,9 +6,9 @@ import torch
 
 from byot_ray.config import FinetuneConfig, MinAtarSettings, PPOConfig
 from byot_ray.envs import make_vec_env
-from byot_ray.evaluation import evaluate_policy
-from byot_ray.models import build_model
-from byot_ray.ppo import PPOFineTuner
+from byot_ray.learning.evaluation import evaluate_policy
+from byot_ray.learning.models import build_model
+from byot_ray.learning.ppo import PPOFineTuner
 from byot_ray.references import minatar_reference_scores
 
 

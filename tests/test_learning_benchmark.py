@@ -384,7 +384,7 @@ def test_reference_table_end_to_end(tmp_path, one_ray):
     again, its score their mean; a second call trains nothing; dev and test seeds are refused."""
     import importlib.util
 
-    from byot_ray.evaluation import evaluate_games, run_policies
+    from byot_ray.learning.evaluation import evaluate_games, run_policies
     from byot_ray.references import minatar_ppo_reference, reference_points
 
     spec = importlib.util.spec_from_file_location("minatar_reference", ROOT / "benchmarks" / "minatar_reference.py")

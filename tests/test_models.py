@@ -1,4 +1,4 @@
-"""byot_ray.models (+ byot_ray.model_report): shapes, parameter counts vs the paper, conditioning, input checks."""
+"""byot_ray.learning.models (+ byot_ray.model_report): shapes, parameter counts vs the paper, conditioning, input checks."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import pytest
 import torch
 
+from byot_ray.learning.models import (KINDS, PAPER_PARAMS, ActorCritic, build_model, count_parameters,
+                                      resolve_kind)
 from byot_ray.model_report import format_table, parameter_table
-from byot_ray.models import (KINDS, PAPER_PARAMS, ActorCritic, build_model, count_parameters,
-                             resolve_kind)
 
 torch.set_num_threads(1)
 
@@ -415,8 +415,8 @@ def test_ablation_kind_trains_one_step(kind, cond):
     """One PPO update and one distillation step on a fake batch: finite losses, every
     parameter moves."""
     from byot_ray.config import FinetuneConfig, PPOConfig
-    from byot_ray.distill import distill_loss
-    from byot_ray.ppo import PPOFineTuner, Rollout
+    from byot_ray.learning.distill import distill_loss
+    from byot_ray.learning.ppo import PPOFineTuner, Rollout
 
     shape, actions = _minatar_input()
     torch.manual_seed(4)

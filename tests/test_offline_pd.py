@@ -12,10 +12,9 @@ from byot_ray.algorithms.loop import train
 from byot_ray.algorithms.offline_pd import recovery_metrics
 from byot_ray.config import ConfigError, load_config
 from byot_ray.dataset import ExpertDataset, collect
-from byot_ray.envs import env_spec
-from byot_ray.models import build_model
-from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
-from byot_ray.runtime.common import settings_for
+from byot_ray.envs import env_spec, settings_for
+from byot_ray.learning.checkpoint import rng_state, save_checkpoint
+from byot_ray.learning.models import build_model
 from conftest import sqlite_store, starts_ray
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -117,7 +116,7 @@ def test_student_driven_envs_play_the_students_action_and_keep_the_experts_label
     the plain class Ray runs; 0 driven envs is the expert's play as before."""
     from byot_ray.config import to_dict
     from byot_ray.dataset import decode_rows
-    from byot_ray.runtime.common import ModelShape, make_model
+    from byot_ray.learning.model_setup import ModelShape, make_model
     from byot_ray.runtime.offline_sources import ExpertPlayer
 
     teachers = "{breakout: 'python:test_offline_pd:action_one_teacher'}"
@@ -164,7 +163,7 @@ def test_student_driven_live_run_and_resume(tmp_path, ray_that_imports_this_file
 
 
 def test_live_teachers_rllib_and_a_users_function(tmp_path, ray_that_imports_this_file):
-    from byot_ray.rllib_expert import train_rllib_expert
+    from byot_ray.rllib.expert import train_rllib_expert
 
     # a python: teacher's module must be importable where the actors run: this module's Ray
     # gives its workers a PYTHONPATH with it (module_ray)

@@ -8,8 +8,8 @@ import torch
 
 from byot_ray.config import FinetuneConfig, MinAtarSettings, PPOConfig
 from byot_ray.envs import make_vec_env
-from byot_ray.models import build_model
-from byot_ray.ppo import PPOFineTuner, compute_gae, ppo_loss
+from byot_ray.learning.models import build_model
+from byot_ray.learning.ppo import PPOFineTuner, compute_gae, ppo_loss
 
 
 def _gae(term=(0, 0, 0), trunc=(0, 0, 0)):
@@ -132,8 +132,8 @@ def test_target_kl_stops_the_epochs_of_every_ppo_learner():
     epochs x minibatches, in the single-game fine-tuner and in the multi-game learner."""
     from dataclasses import replace
 
-    from byot_ray.multitask import GameRollout, MultiTaskPPOLearner
-    from byot_ray.ppo import compute_gae
+    from byot_ray.learning.multitask import GameRollout, MultiTaskPPOLearner
+    from byot_ray.learning.ppo import compute_gae
 
     for target_kl, epochs_run in ((None, 4), (1e-12, 1)):
         tuner = _finetuner(updates=1)

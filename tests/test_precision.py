@@ -16,11 +16,11 @@ import torch
 import torch.nn as nn
 
 from byot_ray.config import ConfigError, DistillConfig, MinAtarSettings, load_config
-from byot_ray.distill import GameData, PolicyDistiller
 from byot_ray.envs import make_vec_env
-from byot_ray.models import build_model, learner_autocast
-from byot_ray.multitask import GameRollout, MultiTaskPPOLearner
-from byot_ray.ppo import compute_gae
+from byot_ray.learning.distill import GameData, PolicyDistiller
+from byot_ray.learning.models import build_model, learner_autocast
+from byot_ray.learning.multitask import GameRollout, MultiTaskPPOLearner
+from byot_ray.learning.ppo import compute_gae
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -140,7 +140,7 @@ def test_the_run_config_reaches_every_learner():
     """``model.precision`` of the run's config is what the teacher, the distiller and the
     multi-task learner use (the actors' classes, built as Ray builds them)."""
     from byot_ray.config import to_dict
-    from byot_ray.runtime.common import ModelShape
+    from byot_ray.learning.model_setup import ModelShape
     from byot_ray.runtime.distiller import Distiller
     from byot_ray.runtime.learner import MultiGameLearner
     from byot_ray.runtime.teacher import Teacher

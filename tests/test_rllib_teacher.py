@@ -1,5 +1,5 @@
 """An expert trained by RLlib's PPO on our env settings and network, used as a teacher
-through its RLModule (``byot_ray.rllib_expert``)."""
+through its RLModule (``byot_ray.rllib``)."""
 
 import numpy as np
 import pytest
@@ -7,10 +7,10 @@ import torch
 from conftest import starts_ray
 
 from byot_ray.config import load_config
-from byot_ray.envs import make_vec_env
-from byot_ray.rllib_expert import ByotGymEnv, RLlibTeacher, rllib_ppo_config, train_rllib_expert
-from byot_ray.runtime.checkpoint import CheckpointError
-from byot_ray.runtime.common import settings_for
+from byot_ray.envs import make_vec_env, settings_for
+from byot_ray.learning.checkpoint import CheckpointError
+from byot_ray.rllib.expert import ByotGymEnv, rllib_ppo_config, train_rllib_expert
+from byot_ray.rllib.teacher import RLlibTeacher
 from byot_ray.runtime.planner import PlacementError
 
 GAME = "breakout"
@@ -121,7 +121,7 @@ def test_unmet_resources_and_unmapped_settings_are_refused(rllib_cfg, monkeypatc
     import ray
 
     from byot_ray.config import ConfigError
-    from byot_ray.rllib_expert import _check_resources
+    from byot_ray.rllib.expert import _check_resources
 
     monkeypatch.setattr(ray, "available_resources", lambda: {"CPU": 0.5})
     with pytest.raises(PlacementError, match=r"RLlib PPO needs 1 CPUs .* Ray has 0.5 available"):

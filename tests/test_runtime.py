@@ -12,8 +12,8 @@ import mlflow
 import pytest
 import ray
 
-from byot_ray.config import load_config
 from byot_ray.algorithms.loop import train
+from byot_ray.config import load_config
 from byot_ray.runtime.planner import PlacementError
 from conftest import assert_spread_evaluation_is_the_evaluators, kill_the_distiller_once, sqlite_store
 
@@ -111,9 +111,9 @@ def test_cli_reports_a_bad_config_value():
 @pytest.mark.ray
 def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
     from byot_ray.algorithms.byot import BYOT
-    from byot_ray.models import build_model
+    from byot_ray.learning.model_setup import ModelShape
+    from byot_ray.learning.models import build_model
     from byot_ray.runtime.actors import Actors
-    from byot_ray.runtime.common import ModelShape
     from byot_ray.runtime.connect import alive_nodes
     from byot_ray.runtime.planner import plan_resources, reserve
 
@@ -147,8 +147,8 @@ def test_a_games_own_network_depends_on_its_seed_alone(tmp_path, role):
     import torch
 
     from byot_ray.config import to_dict
+    from byot_ray.learning.model_setup import ModelShape
     from byot_ray.runtime.collector import RolloutCollector
-    from byot_ray.runtime.common import ModelShape
     from byot_ray.runtime.expert import ExpertLearner
     from byot_ray.runtime.teacher import Teacher
 

@@ -51,9 +51,8 @@ def test_a_config_naming_a_code_running_teacher_is_refused_unless_allowed(source
 
 
 def test_load_teacher_runs_no_code_unless_allowed(planted_module):
-    from byot_ray.envs import env_spec
-    from byot_ray.runtime.common import settings_for
-    from byot_ray.teachers import TeacherError, load_teacher
+    from byot_ray.envs import env_spec, settings_for
+    from byot_ray.learning.teachers import TeacherError, load_teacher
 
     cfg = load_config(ROOT / "configs/smoke.yaml")
     spec = env_spec("breakout", settings_for(cfg, "breakout", train=True))
@@ -602,7 +601,7 @@ def test_a_hung_phase_stops_the_run_naming_the_actor_it_waited_for(tmp_path, one
     from ray.util.placement_group import placement_group
     from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
-    from byot_ray.runtime.checkpoint import RunState
+    from byot_ray.learning.checkpoint import RunState
     from byot_ray.runtime.placement import RunPlacement
     from byot_ray.runtime.planner import PhaseTimeout
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Callable, ClassVar
 
 from byot_ray.config import Config, ConfigError
-from byot_ray.runtime.checkpoint import RunState
+from byot_ray.learning.checkpoint import RunState
 
 
 @dataclass

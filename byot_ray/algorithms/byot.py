@@ -25,7 +25,7 @@ from __future__ import annotations
 import time
 
 from byot_ray.algorithms.base import Algorithm, IterationResult
-from byot_ray.distill import annealed_lr
+from byot_ray.learning.distill import annealed_lr
 from byot_ray.runtime.distiller import Distiller
 from byot_ray.runtime.teacher import Teacher
 

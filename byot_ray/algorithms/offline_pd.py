@@ -6,7 +6,7 @@ Each iteration, top to bottom:
    ``ppo.horizon`` x ``envs.num_envs`` transitions labelled with its expert's logits and
    value: read from an expert dataset (``offline_pd.dataset``: a ``DatasetReader``
    streaming it through Ray Data) or played live by the expert (``expert_checkpoints``:
-   an ``ExpertPlayer``; any teacher of ``byot_ray.teachers``, RLlib's included). Live,
+   an ``ExpertPlayer``; any teacher of ``byot_ray.learning.teachers``, RLlib's included). Live,
    ``offline_pd.student_driven`` > 0 has the current student play that share of the
    envs while the expert labels every state (DAgger-style: the student also learns the
    expert's answer where its own play leads, which a fixed dataset never shows it).
@@ -28,9 +28,9 @@ from byot_ray.algorithms.byot import BYOT
 from byot_ray.config import Config, ConfigError
 from byot_ray.dataset import DatasetError, ExpertDataset
 from byot_ray.envs import env_spec, settings_for
+from byot_ray.learning.teachers import TeacherError, load_teacher
 from byot_ray.runtime.offline_sources import DatasetReader, ExpertPlayer, rows_per_iteration
 from byot_ray.scoring import recovery_metrics
-from byot_ray.teachers import TeacherError, load_teacher
 
 __all__ = ["OfflinePD", "recovery_metrics"]  # recovery_metrics: byot_ray.scoring's, also imported from here
 

@@ -8,8 +8,8 @@ import time
 
 import torch
 
-from byot_ray.multitask import GameRollout
-from byot_ray.ppo import compute_gae
+from byot_ray.learning.multitask import GameRollout
+from byot_ray.learning.ppo import compute_gae
 from byot_ray.runtime.game_worker import GameWorker
 
 

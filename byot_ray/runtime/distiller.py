@@ -16,10 +16,10 @@ import pyarrow as pa
 import torch
 
 from byot_ray.dataset import decode_rows, is_dataset_table, layout_of
-from byot_ray.distill import GameData, PolicyDistiller
+from byot_ray.learning.distill import GameData, PolicyDistiller
+from byot_ray.learning.model_setup import ModelShape, learner_options, make_model, state_dict_cpu, to_cpu
 from byot_ray.runtime.codec import decode_states, deserialize_table
-from byot_ray.runtime.common import (CentralActor, ModelShape, actor_setup, learner_options, make_model, peak_rss_mb,
-                                     state_dict_cpu, to_cpu)
+from byot_ray.runtime.common import CentralActor, actor_setup, peak_rss_mb
 
 
 def decode_any(table: pa.Table) -> GameData:

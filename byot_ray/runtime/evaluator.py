@@ -19,8 +19,9 @@ import time
 
 import torch
 
-from byot_ray.evaluation import evaluate_game, score_summary
-from byot_ray.runtime.common import ModelShape, actor_setup, make_model
+from byot_ray.learning.evaluation import evaluate_game, score_summary
+from byot_ray.learning.model_setup import ModelShape, make_model
+from byot_ray.runtime.common import actor_setup
 
 
 def play_games(cfg, model: torch.nn.Module, game_ids: dict[str, int], seed: int, episodes: int,

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import torch
 
-from byot_ray.runtime.checkpoint import rng_state, save_checkpoint
-from byot_ray.runtime.common import CentralActor, ModelShape, StatefulActor, actor_setup, to_cpu
+from byot_ray.learning.checkpoint import rng_state, save_checkpoint
+from byot_ray.learning.model_setup import ModelShape, to_cpu
+from byot_ray.runtime.common import CentralActor, StatefulActor, actor_setup
 from byot_ray.runtime.game_worker import GameWorker
 
 

@@ -14,8 +14,9 @@ import time
 import torch
 
 from byot_ray.envs import make_vec_env, settings_for
-from byot_ray.ppo import PPOFineTuner
-from byot_ray.runtime.common import ModelShape, actor_setup, learner_options, make_model, state_dict_cpu
+from byot_ray.learning.model_setup import ModelShape, learner_options, make_model, state_dict_cpu
+from byot_ray.learning.ppo import PPOFineTuner
+from byot_ray.runtime.common import actor_setup
 from byot_ray.runtime.evaluator import GameEvaluation
 
 

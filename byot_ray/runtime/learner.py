@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import torch
 
-from byot_ray.multitask import GameRollout, MultiTaskPPOLearner
-from byot_ray.runtime.common import CentralActor, ModelShape, actor_setup, learner_options, make_model, state_dict_cpu, to_cpu
+from byot_ray.learning.model_setup import ModelShape, learner_options, make_model, state_dict_cpu, to_cpu
+from byot_ray.learning.multitask import GameRollout, MultiTaskPPOLearner
+from byot_ray.runtime.common import CentralActor, actor_setup
 
 
 class MultiGameLearner(CentralActor):

@@ -3,7 +3,7 @@
 * ``DatasetReader`` (``reader:<game>``): streams the game's rows of an expert dataset
   (``byot_ray.dataset``) through Ray Data; batch i is a function of i alone, so a
   restarted reader or a resumed run reads exactly what an uninterrupted one would.
-* ``ExpertPlayer`` (``expert:<game>``): a live expert (any ``byot_ray.teachers`` source)
+* ``ExpertPlayer`` (``expert:<game>``): a live expert (any ``byot_ray.learning.teachers`` source)
   plays its game and labels every state with its logits and value; with
   ``offline_pd.student_driven`` > 0 the student plays that share of the envs (the expert
   still labels every state: DAgger-style).
@@ -23,9 +23,10 @@ import pyarrow as pa
 
 from byot_ray.dataset import DatasetStream, ExpertDataset, GameLayout, TrajectoryRecorder, expert_evaluation
 from byot_ray.envs import env_spec, make_vec_env, settings_for
-from byot_ray.runtime.common import ModelShape, actor_setup, make_model, peak_rss_mb
+from byot_ray.learning.model_setup import ModelShape, make_model
+from byot_ray.learning.teachers import NetworkTeacher, load_teacher
+from byot_ray.runtime.common import actor_setup, peak_rss_mb
 from byot_ray.runtime.evaluator import GameEvaluation
-from byot_ray.teachers import NetworkTeacher, load_teacher
 
 
 def rows_per_iteration(cfg, horizon: int) -> int:

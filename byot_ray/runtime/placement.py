@@ -12,9 +12,9 @@ import ray
 from ray.util.placement_group import placement_group_table, remove_placement_group
 
 from byot_ray.config import Config
-from byot_ray.models import native_bf16
+from byot_ray.learning.checkpoint import RunState
+from byot_ray.learning.models import native_bf16
 from byot_ray.runtime.actors import Actors
-from byot_ray.runtime.checkpoint import RunState
 from byot_ray.runtime.connect import alive_nodes, connect_ray
 from byot_ray.runtime.planner import NodeLost, PhaseTimeout, leave_cpus, plan_resources, reserve_plan
 from byot_ray.runtime.tracking import actor_config

@@ -15,7 +15,7 @@ from typing import Callable
 
 import ray
 
-from byot_ray.runtime.checkpoint import RunState, load_latest, rng_state, save_checkpoint
+from byot_ray.learning.checkpoint import RunState, load_latest, rng_state, save_checkpoint
 from byot_ray.runtime.common import StudentLost
 
 #: errors that mean the central actor lost its state (then: ``RunCheckpoints.restore_central``)

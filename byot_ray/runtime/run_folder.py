@@ -17,7 +17,7 @@ import yaml
 
 from byot_ray.config import Config, ConfigError, flatten
 from byot_ray.files import write_atomic
-from byot_ray.runtime.checkpoint import find_latest
+from byot_ray.learning.checkpoint import find_latest
 from byot_ray.runtime.runlock import RunLock
 from byot_ray.runtime.tracking import public_config
 

@@ -9,8 +9,8 @@ import math
 from pathlib import Path
 from typing import Callable
 
+from byot_ray.learning.checkpoint import RunState
 from byot_ray.report import write_report
-from byot_ray.runtime.checkpoint import RunState
 from byot_ray.runtime.connect import redact
 from byot_ray.runtime.dashboard_metrics import RunMetrics
 from byot_ray.runtime.tracking import Tracker

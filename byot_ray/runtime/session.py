@@ -23,9 +23,9 @@ from byot_ray.algorithms.base import RunContext
 from byot_ray.config import Config, ConfigError
 from byot_ray.envs import UnknownGameError, resolve_games
 from byot_ray.files import write_atomic
-from byot_ray.models import cpp_compiler
-from byot_ray.runtime.checkpoint import RunState, load_latest, set_rng_state
-from byot_ray.runtime.common import ModelShape, make_model
+from byot_ray.learning.checkpoint import RunState, load_latest, set_rng_state
+from byot_ray.learning.model_setup import ModelShape, make_model
+from byot_ray.learning.models import cpp_compiler
 from byot_ray.runtime.connect import probe, redact
 from byot_ray.runtime.dashboard_metrics import RunMetrics
 from byot_ray.runtime.placement import RunPlacement

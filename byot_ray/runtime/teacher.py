@@ -13,9 +13,9 @@ import time
 
 import torch
 
-from byot_ray.ppo import FinetuneResult
-from byot_ray.runtime.common import peak_rss_mb
+from byot_ray.learning.ppo import FinetuneResult
 from byot_ray.runtime.codec import bytes_per_transition, encode_final_batch, serialize_table
+from byot_ray.runtime.common import peak_rss_mb
 from byot_ray.runtime.game_worker import GameWorker
 
 

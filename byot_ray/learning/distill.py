@@ -18,7 +18,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from byot_ray.config import DistillConfig
-from byot_ray.models import learner_autocast, learner_module, make_adam
+from byot_ray.learning.models import learner_autocast, learner_module, make_adam
 
 # --------------------------------------------------------------------------- pure functions
 

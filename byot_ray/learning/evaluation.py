@@ -33,10 +33,10 @@ import torch.nn as nn
 
 from byot_ray.config import load_config
 from byot_ray.envs import VecEnv, env_spec, make_vec_env, resolve_games, settings_for
-from byot_ray.runtime.checkpoint import load_checkpoint
-from byot_ray.runtime.common import ModelShape, make_model
+from byot_ray.learning.checkpoint import load_checkpoint
+from byot_ray.learning.model_setup import ModelShape, make_model
+from byot_ray.learning.teachers import load_teacher
 from byot_ray.seeding import eval_seed
-from byot_ray.teachers import load_teacher
 
 
 class EvaluationError(RuntimeError):

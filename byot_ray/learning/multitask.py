@@ -19,8 +19,8 @@ import torch
 import torch.nn as nn
 
 from byot_ray.config import FinetuneConfig, PPOConfig
-from byot_ray.models import learner_autocast, learner_module, make_adam
-from byot_ray.ppo import ppo_loss
+from byot_ray.learning.models import learner_autocast, learner_module, make_adam
+from byot_ray.learning.ppo import ppo_loss
 
 # --------------------------------------------------------------------------- pure functions
 

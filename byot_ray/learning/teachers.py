@@ -33,8 +33,8 @@ import torch.nn as nn
 
 from byot_ray.config import code_source_refusal
 from byot_ray.envs import EnvSpec
-from byot_ray.models import build_model
-from byot_ray.runtime.checkpoint import CheckpointError, load_checkpoint
+from byot_ray.learning.checkpoint import CheckpointError, load_checkpoint
+from byot_ray.learning.models import build_model
 
 
 class TeacherError(ValueError):
@@ -91,7 +91,7 @@ def load_teacher(source: str, game: str, spec: EnvSpec, model_kind: str = "auto"
     if refusal and not allow_code:
         raise TeacherError(refusal)
     if source.startswith("rllib:"):
-        from byot_ray.rllib_expert import RLlibTeacher  # deferred: imports Ray and RLlib
+        from byot_ray.rllib.teacher import RLlibTeacher  # deferred: imports RLlib (an optional dependency)
 
         try:
             teacher = RLlibTeacher.from_checkpoint(source[len("rllib:"):])

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from byot_ray.batch import FinalBatch
 from byot_ray.config import FinetuneConfig, PPOConfig
 from byot_ray.envs import VecEnv
-from byot_ray.models import learner_autocast, learner_module, make_adam
+from byot_ray.learning.models import learner_autocast, learner_module, make_adam
 
 # --------------------------------------------------------------------------- pure functions
 

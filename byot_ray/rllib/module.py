@@ -1,4 +1,4 @@
-"""Our actor-critic (``byot_ray.models``) as an RLlib RLModule (new API stack), so RLlib's
+"""Our actor-critic (``byot_ray.learning.models``) as an RLlib RLModule (new API stack), so RLlib's
 PPO can train exactly the network byot_ray trains: the throughput benchmark compares the
 two on equal terms, and a module trained by RLlib maps observations to (logits, values)
 the way a byot_ray teacher does.
@@ -20,11 +20,11 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import ValueFunctionAPI
 from ray.rllib.core.rl_module.torch import TorchRLModule
 
-from byot_ray.models import build_model
+from byot_ray.learning.models import build_model
 
 
 class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI):
-    """``model_config``: ``kind`` (a ``byot_ray.models.KINDS`` name or ``auto``, default
+    """``model_config``: ``kind`` (a ``byot_ray.learning.models.KINDS`` name or ``auto``, default
     ``auto``). One game, no game conditioning: RLlib trains a single-game expert."""
 
     def setup(self):
