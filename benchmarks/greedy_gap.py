@@ -115,8 +115,8 @@ def _previous(args) -> dict:
 
 def learning_part(args, previous: dict) -> dict:
     from byot_ray.learning.evaluation import run_policies
-    from byot_ray.metrics import aggregate_with_ci
-    from byot_ray.references import minatar_reference_scores
+    from byot_ray.reporting.metrics import aggregate_with_ci
+    from byot_ray.reporting.references import minatar_reference_scores
 
     runs = Path(args.learning_work) / "runs"
     played: dict[str, dict[int, dict]] = {}

@@ -8,7 +8,7 @@ one after the other. Scores are expert-normalised (ENS) against
 the single-game experts *of the same benchmark* (mean over seeds of ``ppo_experts``'
 final per-game evaluation score; 0 = the stored uniform-random reference), aggregated
 over games and seeds as IQM / median / mean / capped mean with stratified-bootstrap 95%
-confidence intervals (rliable conventions, ``byot_ray.metrics``). The scores are each
+confidence intervals (rliable conventions, ``byot_ray.reporting.metrics``). The scores are each
 unit's final policy played for ``--final-episodes`` (the paper's 256) whole games per game
 after training, by the runs' own evaluation protocol and seeds (their 64-game evaluations
 during training are the first games of it; a 64-game final score is too noisy to compare
@@ -61,10 +61,10 @@ from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from byot_ray import analysis  # noqa: E402
 from byot_ray.config import ConfigError, flatten, read_overlay  # noqa: E402
 from byot_ray.files import write_json  # noqa: E402
 from byot_ray.hostinfo import machine_summary as machine  # noqa: E402
+from byot_ray.reporting import analysis  # noqa: E402
 from byot_ray.seeding import DEV_SEEDS, TEST_SEEDS  # noqa: E402
 from byot_ray.seeding import seed_role as _any_seed_role  # noqa: E402
 
@@ -84,7 +84,7 @@ class Method(NamedTuple):
 
 
 #: How each method is drawn and listed (in this order; an overlay not named here comes after,
-#: drawn with its name and ``byot_ray.analysis.method_color``).
+#: drawn with its name and ``byot_ray.reporting.analysis.method_color``).
 METHOD_STYLE = {
     "byot": ("BYOT (paper: N_D = 100 steps)", "tab:blue"),
     "byot_nd300": ("BYOT, N_D = 300 steps", "tab:brown"),
@@ -423,7 +423,7 @@ def expert_scores(entries: dict, methods_seeds: dict[str, list[int]], games: lis
     expert, per-game same-run expert means). Same run: the mean over the finished seeds of
     ppo_experts' final score. A game whose same-run expert is not above random (an ENS
     denominator <= 0: tiny budgets) falls back to the stored expert for that game."""
-    from byot_ray.references import minatar_reference_scores
+    from byot_ray.reporting.references import minatar_reference_scores
 
     stored = minatar_reference_scores("expert")
     seeds = methods_seeds.get("ppo_experts", [])
@@ -444,7 +444,7 @@ def _curve(entries: list[dict], key: str) -> dict:
 
 
 def _aggregates(per_seed_ens: dict[str, list[float]]) -> dict:
-    from byot_ray.metrics import AGGREGATES, aggregate_with_ci
+    from byot_ray.reporting.metrics import AGGREGATES, aggregate_with_ci
 
     agg = aggregate_with_ci(per_seed_ens)
     out = {}
@@ -457,9 +457,9 @@ def _aggregates(per_seed_ens: dict[str, list[float]]) -> dict:
 def _reference_block(es: list[dict], games: list[str], random: dict, fixed: dict) -> dict:
     """A method's scores normalised by the fixed reference, (score - random) / (reference -
     random), with intervals that resample the reference's seeds and scores as well as the
-    method's (``byot_ray.metrics.reference_normalized_ci``)."""
-    from byot_ray.metrics import AGGREGATES, reference_normalized_ci
-    from byot_ray.references import reference_points, reference_scores
+    method's (``byot_ray.reporting.metrics.reference_normalized_ci``)."""
+    from byot_ray.reporting.metrics import AGGREGATES, reference_normalized_ci
+    from byot_ray.reporting.references import reference_points, reference_scores
 
     points, ref = reference_points(fixed), reference_scores(fixed)
     raw = {g: [e["final"][g] for e in es] for g in games}
@@ -571,8 +571,8 @@ def training_vs_experts(entries: list[dict], expert_entries: list[dict], games: 
 
 def summarize(cache: dict, args: argparse.Namespace, command: str, seeds: list[int] | None = None) -> dict | None:
     """The results table of ``seeds`` (default ``args.seeds``); None where none is finished."""
-    from byot_ray.metrics import aggregate
-    from byot_ray.references import minatar_reference_scores
+    from byot_ray.reporting.metrics import aggregate
+    from byot_ray.reporting.references import minatar_reference_scores
 
     want = settings(args)
     seeds_asked = list(args.seeds if seeds is None else seeds)
@@ -594,7 +594,7 @@ def summarize(cache: dict, args: argparse.Namespace, command: str, seeds: list[i
     def ens(g: str, score: float) -> float:
         return (score - random[g]) / (expert[g] - random[g])
 
-    from byot_ray.references import MIN_REFERENCE_RANGE, minatar_ppo_reference, reference_scores
+    from byot_ray.reporting.references import MIN_REFERENCE_RANGE, minatar_ppo_reference, reference_scores
 
     fixed = minatar_ppo_reference(_path(args.reference))
     fixed_scores = None if fixed is None else reference_scores(fixed)
@@ -745,7 +745,7 @@ def _scored(entries: dict, final_episodes: int) -> tuple[dict, list[str]]:
 
 
 def plot(summary: dict, path: Path) -> None:
-    """The results figure (``byot_ray.analysis.bars_and_curves_figure``): each method's IQM ENS
+    """The results figure (``byot_ray.reporting.analysis.bars_and_curves_figure``): each method's IQM ENS
     with its 95% interval, and every game's evaluation curves."""
     import matplotlib.pyplot as plt
 
@@ -771,8 +771,8 @@ def _ledger_score(per_seed: dict[int, dict[str, float]], fixed: dict | None, ref
     """A setting's dev score for the ledger: IQM over games and seeds of the score normalised
     by the fixed reference where it exists (else by the stored expert, said so), and the raw
     per-game means."""
-    from byot_ray.metrics import aggregate
-    from byot_ray.references import minatar_reference_scores, reference_scores
+    from byot_ray.reporting.metrics import aggregate
+    from byot_ray.reporting.references import minatar_reference_scores, reference_scores
 
     random = minatar_reference_scores("random")
     if fixed is not None:
@@ -788,7 +788,7 @@ def _ledger_score(per_seed: dict[int, dict[str, float]], fixed: dict | None, ref
 def ledger(cache: dict, reference: Path | None = None) -> list[dict]:
     """Every setting tried on dev seeds, per method: its overrides, budget, the dev seeds it ran
     on and its dev score. Units on test seeds never enter it (nothing is chosen by them)."""
-    from byot_ray.references import minatar_ppo_reference
+    from byot_ray.reporting.references import minatar_ppo_reference
 
     fixed = minatar_ppo_reference(reference) if reference is not None else None
     fixed_name = None if fixed is None else f"the fixed reference ({_config_id(reference)}, greedy)"
@@ -918,7 +918,7 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
     reference as the JSON's same-run ENS)."""
     from mlflow.tracking import MlflowClient
 
-    from byot_ray.report import write_report as report
+    from byot_ray.reporting.report import write_report as report
 
     want = settings(args)
     units = [e for e in cache["entries"].values()

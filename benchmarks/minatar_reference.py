@@ -9,7 +9,7 @@ default 5,000,000 -> 5,079,040). Each expert is then played for ``--episodes`` (
 512) whole games greedily and as many sampling its policy, by the evaluation protocol and
 seeds of its run. The table, with every seed's score and standard error per game and mode,
 goes to ``--out`` (default ``byot_ray/data/reference/minatar_ppo_reference.json``), which
-``byot_ray.references.minatar_ppo_reference`` reads; it is written once every seed is done.
+``byot_ray.reporting.references.minatar_ppo_reference`` reads; it is written once every seed is done.
 
     python benchmarks/minatar_reference.py                      # ~1.5 h per seed on 2 cores
 

@@ -150,7 +150,7 @@ def run_student(args, dataset: Path | None, size: int, seed: int, work: Path,
         m = mlflow.tracking.MlflowClient(out["tracking_uri"]).get_run(out["mlflow_run_id"]).data.metrics
         expert = {g: m[f"eval/expert_score/{g}"] for g in student}
         transitions = args.budget  # every transition played fresh
-    from byot_ray.algorithms.offline_pd import recovery_metrics
+    from byot_ray.reporting.scoring import recovery_metrics
 
     rec = recovery_metrics(student, expert, "ens", list(student))
     return {"size": size, "seed": seed, "student_score": student, "expert_score": expert,

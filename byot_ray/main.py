@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from byot_ray.config import ConfigError, load_config
-from byot_ray.runtime.connect import redact  # errors may quote an address with its credentials
+from byot_ray.redaction import redact  # errors may quote an address with its credentials
 
 DEFAULT_CONFIG = "configs/default.yaml"
 

@@ -1,11 +1,11 @@
-"""byot_ray.analysis' plain helpers for results kept outside MLflow (a benchmark's cache):
+"""byot_ray.reporting.analysis' plain helpers for results kept outside MLflow (a benchmark's cache):
 known answers, no MLflow store."""
 
 import math
 
 import pytest
 
-from byot_ray import analysis
+from byot_ray.reporting import analysis
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

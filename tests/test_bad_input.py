@@ -64,7 +64,7 @@ def test_bad_input_is_refused_before_ray(tmp_path, case):
 def test_resuming_with_a_changed_config_is_refused_naming_the_keys(tmp_path, capsys):
     import yaml
 
-    from byot_ray.runtime.session import check_resumed_config
+    from byot_ray.runtime.run_folder import check_resumed_config
     from byot_ray.runtime.tracking import public_config
 
     started = public_config(load_config(ROOT / "configs/smoke.yaml"))
@@ -85,7 +85,7 @@ def test_resuming_a_run_started_before_a_key_existed_accepts_only_its_default(tm
     (the run had the default behaviour); set to anything else they are refused by name."""
     import yaml
 
-    from byot_ray.runtime.session import check_resumed_config
+    from byot_ray.runtime.run_folder import check_resumed_config
     from byot_ray.runtime.tracking import public_config
 
     started = public_config(load_config(ROOT / "configs/smoke.yaml"))

@@ -14,7 +14,8 @@ import pytest
 import yaml
 
 from byot_ray.config import load_config
-from byot_ray.runtime.connect import UnreachableError, host_port, probe, redact
+from byot_ray.redaction import redact
+from byot_ray.runtime.connect import UnreachableError, host_port, probe
 from byot_ray.runtime.tracking import public_config
 from conftest import sqlite_store
 

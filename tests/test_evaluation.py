@@ -19,7 +19,7 @@ from byot_ray.envs import make_vec_env
 from byot_ray.envs.base import EnvSpec, VecEnv
 from byot_ray.learning.evaluation import EvaluationError, episode_shares, evaluate_policy, score_summary
 from byot_ray.learning.models import build_model
-from byot_ray.report import format_table, results_rows
+from byot_ray.reporting.scoring import format_table, results_rows
 
 
 class FixedGames(VecEnv):
@@ -159,7 +159,7 @@ def test_the_removed_step_bound_is_refused_with_the_reason():
 
 
 def test_results_table_normalises_by_random_and_expert_and_shows_the_interval():
-    from byot_ray.references import minatar_reference_scores
+    from byot_ray.reporting.references import minatar_reference_scores
     rnd, exp = minatar_reference_scores("random"), minatar_reference_scores("expert")
     games = ["breakout", "seaquest"]
     rows, agg = results_rows(games, {"breakout": exp["breakout"], "seaquest": rnd["seaquest"]}, {},

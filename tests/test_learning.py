@@ -9,7 +9,7 @@ from byot_ray.envs import make_vec_env
 from byot_ray.learning.evaluation import evaluate_policy
 from byot_ray.learning.models import build_model
 from byot_ray.learning.ppo import PPOFineTuner
-from byot_ray.references import minatar_reference_scores
+from byot_ray.reporting.references import minatar_reference_scores
 
 
 @pytest.mark.slow

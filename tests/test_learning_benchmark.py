@@ -273,7 +273,7 @@ def test_ledger_and_tables_known_answer(tmp_path, monkeypatch):
     """Two settings of one method on dev seeds and the chosen one on a test seed, in one cache:
     the ledger lists both dev settings (never the test unit), each with its dev seeds and the
     IQM of its scores normalised by the stored expert; the test table is the test seed's alone."""
-    from byot_ray.references import minatar_reference_scores
+    from byot_ray.reporting.references import minatar_reference_scores
 
     bench = _load_script()
     monkeypatch.setattr(bench, "EARLIER_STUDIES", ())
@@ -352,7 +352,7 @@ def test_fixed_reference_is_the_primary_normaliser_known_answer(tmp_path, monkey
     """With a reference table, every method gets its scores normalised by it (point and
     interval; an exact reference gives a zero-width interval on one seed), the ledger scores by
     it, and a game whose reference is less than a point above random is named."""
-    from byot_ray.references import minatar_reference_scores
+    from byot_ray.reporting.references import minatar_reference_scores
 
     bench = _load_script()
     monkeypatch.setattr(bench, "EARLIER_STUDIES", ())
@@ -385,7 +385,7 @@ def test_reference_table_end_to_end(tmp_path, one_ray):
     import importlib.util
 
     from byot_ray.learning.evaluation import evaluate_games, run_policies
-    from byot_ray.references import minatar_ppo_reference, reference_points
+    from byot_ray.reporting.references import minatar_ppo_reference, reference_points
 
     spec = importlib.util.spec_from_file_location("minatar_reference", ROOT / "benchmarks" / "minatar_reference.py")
     mod = importlib.util.module_from_spec(spec)
@@ -427,7 +427,7 @@ def test_import_joins_a_screens_units_into_the_ledger(tmp_path, monkeypatch):
     """A screen run in its own work folder (a version-2 cache, as screens before version 3
     wrote) joins the benchmark's cache and the snapshot with --import; the ledger then lists
     its setting beside the benchmark's own, and the table is still the benchmark's setting's."""
-    from byot_ray.references import minatar_reference_scores
+    from byot_ray.reporting.references import minatar_reference_scores
 
     bench = _load_script()
     monkeypatch.setattr(bench, "EARLIER_STUDIES", ())

@@ -1,4 +1,4 @@
-"""Tests for byot_ray.metrics, references, paper_tables (SPEC.md section 2). Fast: numpy/scipy."""
+"""Tests for byot_ray.reporting.metrics, references, paper_tables (SPEC.md section 2). Fast: numpy/scipy."""
 import json
 import math
 
@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import trim_mean
 
-from byot_ray import metrics as M
-from byot_ray import paper_tables as T
-from byot_ray import references as R
+from byot_ray.reporting import metrics as M, paper_tables as T, references as R
 
 
 # --------------------------------------------------------------------------- sanity check

@@ -9,12 +9,12 @@ import pytest
 import torch
 
 from byot_ray.algorithms.loop import train
-from byot_ray.algorithms.offline_pd import recovery_metrics
 from byot_ray.config import ConfigError, load_config
 from byot_ray.dataset import ExpertDataset, collect
 from byot_ray.envs import env_spec, settings_for
 from byot_ray.learning.checkpoint import rng_state, save_checkpoint
 from byot_ray.learning.models import build_model
+from byot_ray.reporting.scoring import recovery_metrics
 from conftest import sqlite_store, starts_ray
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -80,12 +80,12 @@ def test_recovery_known_answer():
                            ["breakout", "freeway"])
     assert got["eval/recovery/breakout"] == 0.5 and "eval/recovery/freeway" not in got  # expert 0: no ratio
     assert got["eval/recovery_mean"] == 0.5
-    from byot_ray.report import normalizer
+    from byot_ray.reporting.scoring import normalizer
 
     ens = normalizer(["breakout", "freeway"])
     assert got["eval/recovery_ens/breakout"] == pytest.approx(ens("breakout", 3.0) / ens("breakout", 6.0))
     # normalised recovery = (student - random) / (expert - random), whatever the expert reference
-    from byot_ray import references
+    from byot_ray.reporting import references
 
     r = references.minatar_reference_scores("random")["breakout"]
     assert got["eval/recovery_ens/breakout"] == pytest.approx((3.0 - r) / (6.0 - r))

@@ -10,9 +10,9 @@ from pathlib import Path
 import mlflow
 import pytest
 
-from byot_ray import report
 from byot_ray.algorithms.loop import train
 from byot_ray.config import ConfigError, load_config
+from byot_ray.reporting import report, scoring
 from conftest import sqlite_store, starts_ray
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -109,7 +109,7 @@ def test_runs_side_by_side_and_an_experiment(smoke, tmp_path):
     client = _client(uri)
     for g in GAMES:  # the normalised scores and aggregates, as the session logs them
         s = client.get_run(other).data.metrics[f"eval/score/{g}"]
-        client.log_metric(other, f"eval/ens/{g}", report.normalizer(GAMES)(g, s), step=512)
+        client.log_metric(other, f"eval/ens/{g}", scoring.normalizer(GAMES)(g, s), step=512)
     for stat in ("iqm", "median", "mean", "capped_mean"):
         client.log_metric(other, f"eval/ens_{stat}", 0.1, step=512)
     out = tmp_path / "both"
@@ -160,7 +160,7 @@ def test_normalised_scores_are_recomputed_with_one_reference(smoke, tmp_path, ca
     """A run logged its ENS against the reference of its day: the report recomputes every
     normalised score and aggregate from the raw scores, against the stored reference or
     against the mean of the expert runs given with --expert-run."""
-    from byot_ray import metrics, references
+    from byot_ray.reporting import metrics, references
 
     uri = smoke["tracking_uri"]
     scores = {"breakout": 3.0, "space_invaders": 20.0}
@@ -195,7 +195,7 @@ def test_normalised_scores_are_recomputed_with_one_reference(smoke, tmp_path, ca
             (scores[g] - random[g]) / (expert[g] - random[g]))
     assert "--expert-run" in (out / "per_game.md").read_text()
     # the aggregate curve, recomputed per evaluation step (the fake run has two)
-    from byot_ray import analysis
+    from byot_ray.reporting import analysis
 
     run = analysis.load_runs(uri, [old], expert_run_ids=[e1, e2])[0]
     steps, iqm = run.aggregate_history("iqm")
@@ -207,7 +207,7 @@ def test_normalised_scores_are_recomputed_with_one_reference(smoke, tmp_path, ca
 
 def test_atari_table_has_the_paper_columns(smoke, tmp_path):
     """Atari: the paper's online BYOT, baselines, PPO expert, human and random columns."""
-    from byot_ray import references
+    from byot_ray.reporting import references
 
     uri = smoke["tracking_uri"]
     games = ["Breakout", "Pong"]
@@ -341,7 +341,7 @@ def test_notebook_executes_with_figures(smoke):
 
 
 def test_episode_interval_known_answers():
-    from byot_ray import metrics
+    from byot_ray.reporting import metrics
 
     # every episode of a game scores the same: nothing to resample, the interval is the point
     p, lo, hi = metrics.episode_bootstrap_ci({"a": [0.5] * 4, "b": [1.5] * 7}, "mean", reps=200)
@@ -355,8 +355,8 @@ def test_episode_interval_known_answers():
 def test_aggregate_estimates_per_run_and_per_method():
     """Per run: the logged aggregate with an interval over its episodes; two runs of one
     method also together: rliable's point on the [runs, games] matrix and its interval."""
-    from byot_ray import analysis, metrics
-    from byot_ray.report import normalizer
+    from byot_ray.reporting import analysis, metrics
+    from byot_ray.reporting.scoring import normalizer
 
     norm = normalizer(GAMES)
     runs = []
@@ -406,7 +406,7 @@ def test_a_sqlite_store_keeps_its_artifacts_beside_it(tmp_path, monkeypatch):
 
 
 def test_analysis_draws_the_papers_figures_from_mlflow(smoke, tmp_path):
-    from byot_ray import analysis
+    from byot_ray.reporting import analysis
 
     uri, run = smoke["tracking_uri"], smoke["mlflow_run_id"]
     assert analysis.run_games(uri, run) == GAMES

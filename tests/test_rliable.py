@@ -1,4 +1,4 @@
-"""Our statistics (``byot_ray.metrics``) equal rliable's (Agarwal et al. 2021) on the same
+"""Our statistics (``byot_ray.reporting.metrics``) equal rliable's (Agarwal et al. 2021) on the same
 scores, each computed by rliable's own code:
 
 * the aggregates IQM / median / mean / capped mean (``rliable.metrics``): exactly;
@@ -22,7 +22,7 @@ installed but ``rliable.library`` does not import, these tests fail rather than 
 import numpy as np
 import pytest
 
-from byot_ray import metrics, references
+from byot_ray.reporting import metrics, references
 
 rl_metrics = pytest.importorskip("rliable.metrics")
 try:

@@ -94,7 +94,7 @@ def test_dataset_collect_refuses_a_code_running_expert_before_writing_anything(t
     ("sqlite:////data/x@y/mlflow.db", "sqlite:////data/x@y/mlflow.db"), ("s3://bucket/key", "s3://bucket/key"),
 ])
 def test_redact_masks_every_credential_form(text, redacted):
-    from byot_ray.runtime.connect import redact
+    from byot_ray.redaction import redact
 
     assert redact(text) == redacted
     assert redact(redacted) == redacted  # idempotent: a redacted value passes through unchanged
@@ -332,7 +332,7 @@ def test_wait_waits_for_the_holder_and_a_killed_holders_lock_is_taken_over(tmp_p
 
 @pytest.mark.parametrize("pointer", ["../../elsewhere", "/etc", "20250101-120000-000000/../..", "", "\x00\x01"])
 def test_a_current_pointer_outside_the_run_folder_is_refused_naming_the_file(tmp_path, pointer):
-    from byot_ray.runtime.session import open_run_dir
+    from byot_ray.runtime.run_folder import open_run_dir
 
     cfg = load_config(ROOT / "configs/smoke.yaml", [f"output_dir={tmp_path / 'runs'}"])
     root = tmp_path / "runs" / "x"
@@ -355,7 +355,7 @@ def test_small_files_are_written_whole_or_not_at_all(tmp_path, monkeypatch):
     import os
 
     from byot_ray.files import write_atomic
-    from byot_ray.report import write_csv
+    from byot_ray.reporting.scoring import write_csv
 
     path = tmp_path / "results.csv"
     write_csv(path, [{"game": "breakout", "score": 1.0}])
@@ -373,7 +373,7 @@ def test_small_files_are_written_whole_or_not_at_all(tmp_path, monkeypatch):
 
 
 def test_a_damaged_config_yaml_is_a_named_error_on_resume(tmp_path):
-    from byot_ray.runtime.session import check_resumed_config
+    from byot_ray.runtime.run_folder import check_resumed_config
     from byot_ray.runtime.tracking import public_config
 
     (tmp_path / "config.yaml").write_text("algo: byot\nppo: {clip: 0.1\n")  # torn mid-write
@@ -386,7 +386,7 @@ def test_a_resume_that_changes_the_config_tags_the_mlflow_run(tmp_path):
     so in ``resume/<key>`` tags of the same run (a real SQLite store)."""
     import mlflow
 
-    from byot_ray.runtime.session import check_resumed_config
+    from byot_ray.runtime.run_folder import check_resumed_config
     from byot_ray.runtime.tracking import Tracker, public_config
     from conftest import sqlite_store
 

@@ -29,10 +29,10 @@ from byot_ray.config import Config, ConfigError
 from byot_ray.dataset import DatasetError, ExpertDataset
 from byot_ray.envs import env_spec, settings_for
 from byot_ray.learning.teachers import TeacherError, load_teacher
+from byot_ray.reporting.scoring import recovery_metrics
 from byot_ray.runtime.offline_sources import DatasetReader, ExpertPlayer, rows_per_iteration
-from byot_ray.scoring import recovery_metrics
 
-__all__ = ["OfflinePD", "recovery_metrics"]  # recovery_metrics: byot_ray.scoring's, also imported from here
+__all__ = ["OfflinePD"]
 
 
 class OfflinePD(BYOT):

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import ipaddress
 import os
-import re
 import socket
 from urllib.parse import urlsplit
 
 from byot_ray.config import Config
+from byot_ray.redaction import redact
 
 
 class UnreachableError(ConnectionError):
@@ -46,34 +46,11 @@ def probe(address: str, what: str, timeout_s: float, default_port: int) -> None:
                                f"{timeout_s:g} s (runtime.connect_timeout_s)") from None
 
 
-#: ``user:password@`` / ``token@`` before a host, with or without a scheme (``user:pw@host:6379``)
-_USERINFO = re.compile(r"(?P<start>[A-Za-z][\w+.\-]*://|(?<![\w.\-~%!$&'()*+,;=:/@]))"
-                       r"(?P<user>[^\s/?#@:'\"<>]*)(?P<pw>:[^\s/?#@'\"<>]*)?@(?=[\w\[])")
-#: query or fragment parameters whose value is a credential (``?token=``, ``&password=``, ``sig=``...)
-SECRET_PARAMS = ("token", "password", "passwd", "pwd", "secret", "signature", "sig", "key", "credential", "auth")
-_SECRET_PARAM = re.compile(r"(?P<sep>[?&;#])(?P<name>[^=&;#\s'\"]*(?:" + "|".join(SECRET_PARAMS) + r")[^=&;#\s'\"]*)"
-                           r"=(?P<value>[^&;#\s'\"<>]*)", re.IGNORECASE)
-
-
-def redact(text: str) -> str:
-    """``text`` (a URI, or a message holding URIs) with every credential replaced by ``***``:
-    a password (``user:***@host``), a user part without one, which is then the credential
-    (``https://***@host``), and the value of a query parameter named like a credential
-    (``?token=***``, ``password``, ``key``, ``secret``, ``signature``...). For logs, params,
-    the run folder's config.yaml, messages and returned values; idempotent."""
-    def userinfo(m: re.Match) -> str:
-        if not m["user"] and not m["pw"]:
-            return m[0]
-        return f"{m['start']}{m['user']}:***@" if m["pw"] is not None else f"{m['start']}***@"
-
-    return _SECRET_PARAM.sub(r"\g<sep>\g<name>=***", _USERINFO.sub(userinfo, text))
-
-
 def connect_ray(cfg: Config) -> bool:
     """Join ``runtime.ray_address`` / ``$RAY_ADDRESS`` if given, else start a local Ray
     (never a stale cluster some earlier ``ray start`` left named in Ray's temp folder).
     Returns True when this process started Ray (and so must shut it down)."""
-    import ray  # deferred, here and below: every command imports this module (redact), Ray takes 1.1 s
+    import ray  # deferred, here and below: modules that never start Ray import this one (probe, hints), Ray takes 1.1 s
 
     if ray.is_initialized():  # e.g. a test, a notebook or a job entrypoint that called ray.init itself
         say_dashboard(_connected_dashboard_url())

@@ -1,7 +1,7 @@
 """What a run logs, in one place: its MLflow run (``tracking.Tracker``) and the Ray
 dashboard's metrics (``dashboard_metrics.RunMetrics``), and the metrics it composes from
 the loop's results: evaluations with their normalised scores and aggregates
-(``byot_ray.scoring``), the teachers' training returns, restarts and restores."""
+(``byot_ray.reporting.scoring``), the teachers' training returns, restarts and restores."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ from pathlib import Path
 from typing import Callable
 
 from byot_ray.learning.checkpoint import RunState
-from byot_ray.report import write_report
-from byot_ray.runtime.connect import redact
+from byot_ray.redaction import redact
+from byot_ray.reporting.report import write_report
+from byot_ray.reporting.scoring import results_rows
 from byot_ray.runtime.dashboard_metrics import RunMetrics
 from byot_ray.runtime.tracking import Tracker
-from byot_ray.scoring import results_rows
 
 
 class RunTracking:
@@ -80,7 +80,7 @@ class RunTracking:
                 "fault/distiller_restores": self.state.central_restores}
 
     def write_report(self, out: Path) -> Path | None:
-        """The run's report (``byot_ray.report``) into ``out``, also logged as its ``report/``
+        """The run's report (``byot_ray.reporting.report``) into ``out``, also logged as its ``report/``
         artifacts. A report that fails is said and does not fail the run."""
         again = (f"python -m byot_ray.report --run-id {self.tracker.run_id} "
                  f"--tracking-uri {redact(self.tracker.uri)} --out DIR")

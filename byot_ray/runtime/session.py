@@ -26,17 +26,16 @@ from byot_ray.files import write_atomic
 from byot_ray.learning.checkpoint import RunState, load_latest, set_rng_state
 from byot_ray.learning.model_setup import ModelShape, make_model
 from byot_ray.learning.models import cpp_compiler
-from byot_ray.runtime.connect import probe, redact
+from byot_ray.redaction import redact
+from byot_ray.reporting.scoring import format_table, norm_name, normalizer, results_rows, write_csv
+from byot_ray.runtime.connect import probe
 from byot_ray.runtime.dashboard_metrics import RunMetrics
 from byot_ray.runtime.placement import RunPlacement
 from byot_ray.runtime.run_checkpoints import RunCheckpoints
-# run folder names, kept importable from here
-from byot_ray.runtime.run_folder import (RESUMABLE_CHANGES, check_resumed_config, current_run, mark_done,  # noqa: F401
-                                         open_run_dir, run_base_name)
+from byot_ray.runtime.run_folder import check_resumed_config, mark_done, open_run_dir, run_base_name
 from byot_ray.runtime.run_tracking import RunTracking
 from byot_ray.runtime.runlock import RunLock
 from byot_ray.runtime.tracking import Tracker, public_config, require_run, tracking_uri, ui_hint
-from byot_ray.scoring import format_table, norm_name, normalizer, results_rows, write_csv
 
 
 class RunSession:
@@ -177,5 +176,4 @@ class RunSession:
         return out
 
 
-__all__ = ["RunSession", "RunState", "RESUMABLE_CHANGES", "open_run_dir", "check_resumed_config", "current_run",
-           "run_base_name"]
+__all__ = ["RunSession"]

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from byot_ray.config import Config, ConfigError, flatten, to_dict
-from byot_ray.runtime.connect import redact
+from byot_ray.redaction import redact
 
 DEFAULT_STORE = Path("mlruns")
 #: MLflow 3 opens an experiment without a kind in its GenAI view ("Evaluations", traces);
@@ -299,7 +299,7 @@ def _redacted(value: Any) -> Any:
 
 def public_config(cfg: Config) -> dict:
     """The config as a dict with every credential in its strings replaced by ``***``
-    (``byot_ray.runtime.connect.redact``): what goes to MLflow params and the run folder's
+    (``byot_ray.redaction.redact``): what goes to MLflow params and the run folder's
     config.yaml."""
     return _redacted(to_dict(cfg))
 

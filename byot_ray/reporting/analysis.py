@@ -1,7 +1,7 @@
 """Read byot_ray runs from MLflow and draw the paper's figures.
 
 One home for reading runs and for figures; the tables and the ``python -m
-byot_ray.report`` command that writes them all are in ``byot_ray.report``, and
+byot_ray.report`` command that writes them all are in ``byot_ray.reporting.report``, and
 ``notebooks/analysis.ipynb`` calls the same functions interactively.
 
 * :func:`load_runs`: runs by id or by experiment, as :class:`RunRecord` (bad input is a
@@ -39,9 +39,9 @@ from typing import Callable
 
 import numpy as np
 
-from byot_ray import metrics, references
-from byot_ray.runtime.connect import redact
-from byot_ray.scoring import norm_name, normalizer
+from byot_ray.redaction import redact
+from byot_ray.reporting import metrics, references
+from byot_ray.reporting.scoring import norm_name, normalizer
 
 #: One colour per method, the same in every figure (paper methods as ``paper:<column>``).
 METHOD_COLORS = {

@@ -17,9 +17,9 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from byot_ray.metrics import normalized
+from byot_ray.reporting.metrics import normalized
 
-DATA_DIR = Path(__file__).resolve().parent / "data"
+DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 REFERENCE_DIR = DATA_DIR / "reference"
 ATARI40_CSV = REFERENCE_DIR / "atari40_paper_scores.csv"
 ATARI_EXTRA_CSV = REFERENCE_DIR / "atari_extra_human_random.csv"

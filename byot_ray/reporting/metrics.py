@@ -1,7 +1,7 @@
 """Statistics for BYOT's evaluation (SPEC.md section 2).
 
 Pure functions on numbers only, no Ray / torch dependency and no reference data (that
-is ``byot_ray.references``), so the aggregates and intervals can be checked against
+is ``byot_ray.reporting.references``), so the aggregates and intervals can be checked against
 ``rliable`` on their own:
 
 * ``normalized``: the affine per-game normalisation every normaliser reduces to;

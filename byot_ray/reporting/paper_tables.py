@@ -10,9 +10,9 @@ from typing import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from byot_ray.metrics import AGGREGATES, aggregate
-from byot_ray.references import (canonical_game, human_normalized, human_random, paper_games,
-                                 paper_scores)
+from byot_ray.reporting.metrics import AGGREGATES, aggregate
+from byot_ray.reporting.references import (canonical_game, human_normalized, human_random, paper_games,
+                                           paper_scores)
 
 
 def _game_order(games: Iterable[str]) -> list[str]:

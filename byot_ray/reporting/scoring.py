@@ -1,6 +1,6 @@
 """Scoring: normalised scores and the end-of-run results table, one module for the
 training run (``runtime``), the offline students' recovery (``algorithms.offline_pd``) and
-the report (``byot_ray.report``), so every one of them normalises alike.
+the report (``byot_ray.reporting.report``), so every one of them normalises alike.
 
 Atari scores are human-normalised (HNS). MinAtar has no human scores, so its scores are
 expert-normalised (ENS): 0 = the uniform-random policy, 1 = our single-game PPO expert
@@ -15,9 +15,9 @@ import math
 from pathlib import Path
 from typing import Callable
 
-from byot_ray import metrics, references
 from byot_ray.envs import game_kind
 from byot_ray.files import write_atomic
+from byot_ray.reporting import metrics, references
 
 
 def norm_name(games: list[str]) -> str:
