@@ -57,10 +57,10 @@ from byot_ray.batches.schema import (DEFAULT_HEAD_CODEC, RAW_HEADS, GameLayout, 
                                      decode_rows, encode_rows, layout_of)
 from byot_ray.config import ConfigError, code_source_refusal, load_config
 from byot_ray.envs import UnknownGameError, env_spec, make_vec_env, resolve_games, settings_for
-from byot_ray.evaluation import evaluate_game, score_summary
+from byot_ray.learning.evaluation import evaluate_game, score_summary
 from byot_ray.files import fsync, write_atomic
 from byot_ray.seeding import train_seed
-from byot_ray.teachers import TeacherError, load_teacher, source_hash
+from byot_ray.learning.teachers import TeacherError, load_teacher, source_hash
 
 SCHEMA_VERSION = 2  # of dataset.json and the rows (byot_ray.batches.schema); version 1's datasets still read
 READS_VERSIONS = (1, 2)

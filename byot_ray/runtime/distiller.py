@@ -17,9 +17,9 @@ import torch
 
 from byot_ray.batches.schema import decode_rows, layout_of
 from byot_ray.batches.wire import deserialize_table
-from byot_ray.distill import GameData, PolicyDistiller
-from byot_ray.runtime.common import (CentralActor, ModelShape, actor_setup, learner_options, make_model, peak_rss_mb,
-                                     state_dict_cpu, to_cpu)
+from byot_ray.learning.distill import GameData, PolicyDistiller
+from byot_ray.learning.model_setup import ModelShape, learner_options, make_model, state_dict_cpu, to_cpu
+from byot_ray.runtime.common import CentralActor, actor_setup, peak_rss_mb
 
 
 def game_data(table: pa.Table) -> GameData:

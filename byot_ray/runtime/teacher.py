@@ -15,7 +15,7 @@ import torch
 
 from byot_ray.batches.schema import encode_final_batch, num_transitions
 from byot_ray.batches.wire import bytes_per_transition, serialize_table
-from byot_ray.ppo import FinetuneResult
+from byot_ray.learning.ppo import FinetuneResult
 from byot_ray.runtime.common import peak_rss_mb
 from byot_ray.runtime.game_worker import GameWorker
 
