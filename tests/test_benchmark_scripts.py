@@ -33,12 +33,12 @@ def test_no_benchmark_imports_another():
 
 def test_machine_info_names_the_cpu_cores_python_and_packages():
     info = hostinfo.machine_info(("numpy", "no-such-package"))
-    assert set(info) == {"cpu", "cores", "python", "numpy", "no-such-package"}
+    assert set(info) == {"cpu", "cpu_id", "cores", "python", "numpy", "no-such-package"}
     assert info["cpu"] == hostinfo.cpu_model() and info["no-such-package"] is None
     import numpy
 
     assert info["numpy"] == numpy.__version__
-    assert hostinfo.machine_summary() == f"{info['cpu']}, {info['cores']} cores"
+    assert hostinfo.machine_summary() == f"{info['cpu']}, {info['cores']} cores ({info['cpu_id']})"
 
 
 def test_write_json_writes_whole_files_and_makes_the_folder(tmp_path):

@@ -187,6 +187,9 @@ LAYERS = {
                           "ray"),
     "byot_ray.reporting": ("byot_ray.runtime", "byot_ray.algorithms.", "byot_ray.learning", "byot_ray.rllib",
                            "ray", "torch"),
+    # the one row schema of the wire and the datasets: numpy and pyarrow, nothing of ours above it
+    "byot_ray.batches": ("byot_ray.learning", "byot_ray.reporting", "byot_ray.runtime", "byot_ray.algorithms.",
+                         "byot_ray.rllib", "byot_ray.dataset", "byot_ray.envs", "ray", "torch"),
 }
 
 
