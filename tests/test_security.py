@@ -491,8 +491,8 @@ DAMAGE = {
     "wrong schema": (lambda r: _rewrite_part(r, lambda t: t.drop_columns(["value"])),
                      r"part-00000\.parquet: its columns or layout"),
     "another game's layout": (
-        lambda r: _rewrite_part(r, lambda t: t.replace_schema_metadata({b"byot_dataset": json.dumps(
-            {**json.loads(t.schema.metadata[b"byot_dataset"]), "num_actions": 3}).encode()})),
+        lambda r: _rewrite_part(r, lambda t: t.replace_schema_metadata({b"byot_batch": json.dumps(
+            {**json.loads(t.schema.metadata[b"byot_batch"]), "num_actions": 3}).encode()})),
         r"part-00000\.parquet: its columns or layout"),
     "not Parquet (checksum edited to match)": (
         lambda r: (_rewrite_part(r, lambda t: t),
