@@ -5,7 +5,7 @@
         --transitions-per-game 100000 --out datasets/minatar5
     python -m byot_ray.dataset info datasets/minatar5
 
-Each expert (any teacher of ``byot_ray.teachers``) plays its game on the game's *training*
+Each expert (any teacher of ``byot_ray.learning.teachers``) plays its game on the game's *training*
 settings, acting by sampling from its own policy, and every state is stored with the
 expert's logits and value, the action, reward, terminated/truncated and an episode id.
 
@@ -226,7 +226,7 @@ class TrajectoryRecorder:
 
 
 def expert_evaluation(cfg, game: str, game_id: int, teacher, seed: int, episodes: int, greedy: bool) -> dict:
-    """The expert's score by the evaluation protocol (``byot_ray.evaluation``), on the
+    """The expert's score by the evaluation protocol (``byot_ray.learning.evaluation``), on the
     evaluation settings and seeds the student is evaluated with: the recovery's denominator."""
     played = evaluate_game(cfg, game, game_id, teacher, seed, episodes, greedy)
     return {**score_summary(played.scores), "episodes": len(played)}
