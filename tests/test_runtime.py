@@ -13,6 +13,7 @@ import pytest
 import ray
 
 from byot_ray.algorithms.loop import train
+from byot_ray.batches.schema import num_transitions
 from byot_ray.config import load_config
 from byot_ray.runtime.planner import PlacementError
 from conftest import assert_spread_evaluation_is_the_evaluators, kill_the_distiller_once, sqlite_store
@@ -132,7 +133,7 @@ def test_a_crashed_teacher_is_restarted_and_its_task_retried(tmp_path):
         time.sleep(1.0)
         ray.kill(actor, no_restart=False)  # the worker process dies mid-phase
         metrics = ray.get(metrics_ref, timeout=180)
-        assert metrics["env_steps"] == 50 * 16 * 8 and ray.get(table_ref).num_rows == 16 * 8
+        assert metrics["env_steps"] == 50 * 16 * 8 and num_transitions(ray.get(table_ref)) == 16 * 8
         # the phase ran again, whole, on the restarted actor (a phase done before the kill: 0 here)
         assert ray.get(actor.env_steps.remote()) == 50 * 16 * 8
     finally:
