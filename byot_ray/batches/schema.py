@@ -162,11 +162,8 @@ def _encode_heads(obs: np.ndarray, k: int, c: int, codec: str) -> pa.Array:
     rows = np.flatnonzero(is_head.reshape(-1))  # r = n * T + t
     n_idx, t_idx = np.divmod(rows, T)
     stacks = obs[t_idx, n_idx].reshape(len(rows), k, -1)  # [heads, k, c*H*W]
-    if codec == RAW_HEADS:
-        blobs = [s[:-1].tobytes() for s in stacks]
-    else:
-        deltas = np.bitwise_xor(stacks[:, :-1], stacks[:, 1:])  # each older frame against its next newer
-        blobs = [pa.compress(d, codec=codec, asbytes=True) for d in deltas]
+    deltas = np.bitwise_xor(stacks[:, :-1], stacks[:, 1:])  # each older frame against its next newer
+    blobs = [pa.compress(d, codec=codec, asbytes=True) for d in deltas]
     lengths = np.zeros(R, np.int64)
     lengths[rows] = [len(b) for b in blobs]
     offsets = np.zeros(R + 1, np.int64)
@@ -214,7 +211,9 @@ def encode_rows(layout: GameLayout, chunk: int, obs: np.ndarray, actions: np.nda
                                      or actions.min() < 0 or actions.max() >= A)):
         raise ValueError(f"actions must be integers in [0, {A}) with at most 256 actions "
                          f"(got {actions.dtype}, {A} actions)")
-    if layout.head_codec != RAW_HEADS and not pa.Codec.is_available(layout.head_codec):
+    if layout.head_codec == RAW_HEADS:
+        raise ValueError("version 1 (raw heads) is read, never written: encode with a pyarrow codec")
+    if not pa.Codec.is_available(layout.head_codec):
         raise ValueError(f"head_codec {layout.head_codec!r} is not available in this pyarrow build")
     frames = np.ascontiguousarray(np.swapaxes(obs[:, :, -c:], 0, 1))  # [N, T, c, H, W]: newest frames only
     cols = [
