@@ -696,7 +696,7 @@ def _measure(args, run_case: Children) -> dict:
         }
     if "cleanrl" in args.parts:
         res["cleanrl"] = {}
-        for net in ("ours", "cleanrl"):
+        for net in ("ours", "cleanrl") if args.atari_games or args.byot_atari_games else ():
             say(f"cleanrl: {net} network")
             res["cleanrl"][net] = run_case("cleanrl", dict(base, net=net, threads=n_cores,
                                                             updates=size["cleanrl_updates"]))
@@ -915,9 +915,15 @@ def plot(res: dict, path: Path) -> None:
             n = [int(k) for k, _ in rows]
             ax.plot(n, [1e6 / r["iteration_env_steps_per_s"] / 60 for _, r in rows], "o-", label="byot_ray iteration")
             ax.plot(n, [1e6 / r["finetune_env_steps_per_s"] / 60 for _, r in rows], "s--", label="fine-tuning phase")
-        if suite == "atari" and res.get("cleanrl"):
-            peer = [(1, res["cleanrl"]["ours"]["env_steps_per_s"])] + [
-                (int(k), v["aggregate_env_steps_per_s"]) for k, v in res["cleanrl"].get("side_by_side", {}).items()]
+        peer_res = res.get("cleanrl", {})
+        if suite == "atari" and peer_res.get("ours"):
+            peer = [(1, peer_res["ours"]["env_steps_per_s"])] + [
+                (int(k), v["aggregate_env_steps_per_s"]) for k, v in peer_res.get("side_by_side", {}).items()]
+        else:
+            peer = [(int(k), v["aggregate_env_steps_per_s"]) for k, v in peer_res.get(suite, {}).items()] \
+                if suite == "minatar" else []
+        if peer:
+            peer.sort()
             ax.plot([k for k, _ in peer], [1e6 / v / 60 for _, v in peer], "^:", label="CleanRL loop(s), same cores")
         ax.set_xlabel("number of games")
         ax.set_ylabel("minutes per 1M env steps (all games)")
@@ -971,7 +977,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--game", default="Breakout")
     p.add_argument("--num-envs", type=int, default=8)
     p.add_argument("--atari-updates", type=int, default=8, help="finetune.updates (N_F) of the byot Atari runs")
-    p.add_argument("--atari-games", type=int, nargs="+", default=[1, 2, 4, 8])
+    p.add_argument("--atari-games", type=int, nargs="*", default=[1, 2, 4, 8],
+                   help="(none: no Atari runs of the peer or of byot, e.g. for the MinAtar cases alone)")
     p.add_argument("--byot-atari-games", type=int, nargs="+",
                    help="byot's Atari game counts, if not those of --atari-games (the CleanRL loops')")
     p.add_argument("--minatar-games", type=int, nargs="*", default=[1, 2, 4, 5], help="(none: no MinAtar runs)")

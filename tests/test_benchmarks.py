@@ -239,6 +239,24 @@ def test_throughput_interleaved_pairs_known_answer():
     assert bench.parse_args(["--interleave", "4"]).interleave == 4 and bench.parse_args([]).interleave == 0
 
 
+def test_throughput_minatar_alone_ratios_and_plot_known_answer(tmp_path):
+    """The MinAtar cases alone (``--atari-games`` with no count): byot's MinAtar iteration and
+    fine-tuning phase over the recipe's loops, per game count, from numbers known in advance,
+    and the plot draws without any Atari result."""
+    bench = _script("throughput")
+    assert bench.parse_args(["--atari-games"]).atari_games == []
+    res = {"settings": {"num_envs": 8},
+           "cleanrl": {"minatar": {"1": {"aggregate_env_steps_per_s": 5000.0},
+                                   "5": {"aggregate_env_steps_per_s": 6000.0}}},
+           "byot": {"atari": {}, "minatar": {
+               "1": {"iteration_env_steps_per_s": 4000.0, "finetune_env_steps_per_s": 4500.0},
+               "5": {"iteration_env_steps_per_s": 4800.0, "finetune_env_steps_per_s": 5400.0}}}}
+    assert bench.ratios(res) == {"minatar_byot_vs_cleanrl": {"1": 0.8, "5": 0.8},
+                                 "minatar_byot_finetune_vs_cleanrl": {"1": 0.9, "5": 0.9}}
+    bench.plot(res, tmp_path / "t.png")
+    assert (tmp_path / "t.png").stat().st_size > 0
+
+
 @pytest.mark.subprocess
 def test_throughput_variants_and_their_ratios_known_answer():
     """--bf16 / --variants: which variants run with which overrides (a bad name is refused
