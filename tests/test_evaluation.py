@@ -159,9 +159,9 @@ def test_the_removed_step_bound_is_refused_with_the_reason():
 
 
 def test_results_table_normalises_by_random_and_expert_and_shows_the_interval():
-    from byot_ray.reporting.references import minatar_reference_scores
-    rnd, exp = minatar_reference_scores("random"), minatar_reference_scores("expert")
+    from byot_ray.reporting.references import minatar_expert, minatar_reference_scores
     games = ["breakout", "seaquest"]
+    rnd, exp = minatar_reference_scores("random"), minatar_expert(games)[0]
     rows, agg = results_rows(games, {"breakout": exp["breakout"], "seaquest": rnd["seaquest"]}, {},
                              {"breakout": [1.25, 2.5], "seaquest": [math.nan, math.nan]})
     assert [r["ens"] for r in rows] == [1.0, 0.0]

@@ -279,6 +279,26 @@ def test_minatar_reference_file(tmp_path):
     assert R.minatar_expert_normalized("breakout", 10.5, p) == pytest.approx(0.5)
 
 
+def test_minatar_expert_is_the_fixed_reference_where_it_exists(tmp_path, monkeypatch):
+    """ENS divides by the fixed reference's greedy score (the mean over its seeds) where its
+    table exists and covers the games; else by the stored experts. Known answers."""
+    from byot_ray.reporting import scoring
+
+    fixed = tmp_path / "minatar_ppo_reference.json"
+    monkeypatch.setattr(R, "MINATAR_PPO_REFERENCE_JSON", fixed)
+    stored = R.minatar_reference_scores("expert")
+    assert R.minatar_expert(["breakout"]) == (stored, R.STORED_EXPERT_NAME)
+    pts = lambda a, b: {"per_seed": [{"seed": 1000, "score": a, "stderr": 0.1},  # noqa: E731
+                                     {"seed": 1001, "score": b, "stderr": 0.1}]}
+    fixed.write_text(json.dumps({"games": {"breakout": {"greedy": pts(20.0, 30.0), "sampled": pts(1.0, 1.0)}}}))
+    assert R.minatar_expert(["breakout"]) == ({"breakout": 25.0}, R.FIXED_REFERENCE_NAME)
+    assert R.minatar_expert(["breakout", "asterix"])[1] == R.STORED_EXPERT_NAME  # it lacks a game
+    rnd = R.minatar_reference_scores("random")["breakout"]
+    ens = scoring.normalizer(["breakout"])
+    assert ens("breakout", 25.0) == pytest.approx(1.0) and ens("breakout", rnd) == pytest.approx(0.0)
+    assert ens("breakout", (25.0 + rnd) / 2) == pytest.approx(0.5)
+
+
 def test_stored_minatar_random_reference():
     ref = R.minatar_reference()
     if not ref:

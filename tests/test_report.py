@@ -170,7 +170,7 @@ def test_normalised_scores_are_recomputed_with_one_reference(smoke, tmp_path, ca
         client.log_metric(old, f"eval/ens/{g}", 0.123, step=512)
     client.log_metric(old, "eval/ens_iqm", 0.123, step=512)
     random = references.minatar_reference_scores("random")
-    stored = references.minatar_reference_scores("expert")
+    stored = references.minatar_expert(GAMES)[0]  # the fixed reference where it exists
     out = tmp_path / "stored"
     report.write_report(uri, [old], out, log_artifacts=False, reps=200)
     rows = {r["game"]: r for r in _read_csv(out / "per_game.csv")}

@@ -251,3 +251,23 @@ def reference_points(ref: Mapping, mode: str = "greedy") -> dict[str, list[tuple
 def reference_scores(ref: Mapping, mode: str = "greedy") -> dict[str, float]:
     """{game: the reference's score} (the mean over its seeds) of one mode."""
     return {g: float(np.mean([s for s, _ in pts])) for g, pts in reference_points(ref, mode).items()}
+
+
+#: What :func:`minatar_expert` names as the source of MinAtar's expert scores.
+FIXED_REFERENCE_NAME = "the fixed reference (byot_ray/data/reference/minatar_ppo_reference.json, greedy)"
+STORED_EXPERT_NAME = "the stored 1M-step experts (byot_ray/data/minatar_reference.json)"
+
+
+def minatar_expert(games: Sequence[str] | None = None, fixed_path: str | Path | None = None
+                   ) -> tuple[dict[str, float], str]:
+    """The expert score per game that MinAtar's ENS divides by, and where it comes from.
+
+    The fixed reference (single-game PPO trained past the benchmark budget on seeds of its
+    own, greedy play) is the primary normaliser wherever its table exists and covers
+    ``games``; until then the stored same-budget experts of ``minatar_reference.json``."""
+    fixed = minatar_ppo_reference(fixed_path)
+    if fixed is not None:
+        scores = reference_scores(fixed, "greedy")
+        if games is None or all(g in scores for g in games):
+            return scores, FIXED_REFERENCE_NAME
+    return minatar_reference_scores("expert"), STORED_EXPERT_NAME

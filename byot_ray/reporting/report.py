@@ -37,10 +37,10 @@ def _reference_columns(games: list[str], expert: dict[str, float] | None = None
                        ) -> dict[str, dict[str, float]]:
     """{column: {game: raw score}}: Atari the paper's columns (Tables VI/VII), human and
     random; MinAtar the random and single-game PPO expert references ENS is made of
-    (``expert``: the experts of ``--expert-run``, else the stored reference)."""
+    (``expert``: the experts of ``--expert-run``, else ``references.minatar_expert``)."""
     if norm_name(games) == "ens":
         return {"random": references.minatar_reference_scores("random"),
-                "PPO expert (ours)": expert or references.minatar_reference_scores("expert")}
+                "PPO expert (ours)": expert or references.minatar_expert(games)[0]}
     cols: dict[str, dict[str, float]] = {}
     for column in (*PAPER_BASELINES, "ppo_expert"):
         paper = references.paper_scores(column)
@@ -106,8 +106,8 @@ def per_game_markdown(runs, rows: list[dict]) -> str:
         formula = ("ENS = (score - random) / (PPO expert - random), the PPO expert being the mean "
                    "score of the expert runs given with --expert-run")
     else:
-        formula = ("ENS = (score - random) / (PPO expert - random) against the stored reference "
-                   "(byot_ray/data/minatar_reference.json)")
+        formula = ("ENS = (score - random) / (PPO expert - random), the PPO expert being "
+                   + references.minatar_expert(runs[0].games)[1])
     lines = [f"Per-game results ({runs[0].suite}; last evaluation of each run; {formula}; "
              "normalised scores recomputed from the raw scores with this one reference)",
              "", "| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]

@@ -3,8 +3,10 @@ training run (``runtime``), the offline students' recovery (``algorithms.offline
 the report (``byot_ray.reporting.report``), so every one of them normalises alike.
 
 Atari scores are human-normalised (HNS). MinAtar has no human scores, so its scores are
-expert-normalised (ENS): 0 = the uniform-random policy, 1 = our single-game PPO expert
-at the budget stated in ``byot_ray/data/minatar_reference.json``.
+expert-normalised (ENS): 0 = the uniform-random policy, 1 = our single-game PPO expert:
+the fixed reference (``byot_ray/data/reference/minatar_ppo_reference.json``, trained past
+the benchmark budget) where it exists, else the stored experts of
+``byot_ray/data/minatar_reference.json`` (``references.minatar_expert``).
 """
 
 from __future__ import annotations
@@ -29,14 +31,15 @@ def normalizer(games: list[str], expert: dict[str, float] | None = None,
                random: dict[str, float] | None = None) -> Callable[[str, float], float]:
     """``(game, score) -> normalised score`` for the suite of ``games``.
 
-    For MinAtar, ``expert``/``random`` default to the stored references; pass the experts
+    For MinAtar, ``random`` defaults to the stored random policy and ``expert`` to
+    ``references.minatar_expert`` (the fixed reference where it exists); pass the experts
     of the same run to get the ENS of a learning benchmark.
     """
     if norm_name(games) == "hns":
         return references.human_normalized
     ref = references.minatar_reference()
     random = random or references.minatar_reference_scores("random")
-    expert = expert or references.minatar_reference_scores("expert")
+    expert = expert or references.minatar_expert(games)[0]
     missing = [g for g in games if g not in random or g not in expert]
     if missing:
         raise KeyError(f"no MinAtar random/expert reference for {missing}; run "
