@@ -207,6 +207,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "score where it exists; the same-budget experts' ENS is the second reading")
     p.add_argument("--markdown", action="store_true",
                    help="also print the results as a markdown table (the README's)")
+    p.add_argument("--best-screens", type=int, metavar="K",
+                   help="print each family's K best dev-seed screens at --budget on the tuned PPO, one "
+                        "'METHOD [OVERRIDE ...]' line each (the confirmation plan's input), and exit: trains "
+                        "and writes nothing")
     p.add_argument("--ledger-markdown", action="store_true",
                    help="also print the ledger's rows at --budget on the tuned PPO (the dev-seed screens) as a "
                         "markdown table, best first within each family (docs/results/learning.md)")
@@ -219,6 +223,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             seed_role(seed)
         except ValueError as exc:
             p.error(f"--seeds: {exc}")
+    if a.best_screens is not None and a.best_screens <= 0:
+        p.error("--best-screens must be > 0")
     if a.final_episodes < 0:
         p.error("--final-episodes must be >= 0 (0: the run's last evaluation)")
     a.methods = list(dict.fromkeys(a.methods))  # unique, in the given order
@@ -897,20 +903,46 @@ TABLE_I_PPO = ("finetune.lr=2.5e-4", "ppo.clip=0.1", "ppo.gamma=0.99", "ppo.mini
 FAMILIES = {"byot": "BYOT", "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad"}
 
 
+def screens(rows: list[dict], budget: int, config: str) -> list[dict]:
+    """The ledger's dev-seed screens at ``budget`` on the tuned PPO of ``config`` (the earlier
+    Table I PPO record left out), best IQM first within each family."""
+    picked = [r for r in rows if r["source"] == "cache" and r["budget_per_game"] == budget and r["config"] == config
+              and r["algo"] in FAMILIES and not set(TABLE_I_PPO) <= set(r["overrides"])]
+    order = list(FAMILIES)
+    return sorted(picked, key=lambda r: (order.index(r["algo"]), -r["dev_score"]["iqm"]))
+
+
+def own_overrides(row: dict) -> list[str]:
+    """A ledger row's overrides beyond its method overlay's (what ``--set`` gave it)."""
+    spec = METHOD_SPECS.get(row["method"])
+    return [o for o in row["overrides"] if not spec or o not in spec.overrides]
+
+
+def best_screens(rows: list[dict], budget: int, config: str, k: int) -> list[dict]:
+    """Each family's ``k`` best screens at ``budget`` (the settings its confirmation runs on
+    every dev seed at the full budget). Screens that trained bit-identically (the same score
+    on every game: a no-op setting) are one draw, counted once under the first of them."""
+    out, seen = [], set()
+    for r in screens(rows, budget, config):
+        draw = (r["algo"], json.dumps(r["dev_score"]["per_game"], sort_keys=True))
+        if draw in seen or sum(o["family"] == r["algo"] for o in out) >= k:
+            continue
+        seen.add(draw)
+        out.append({"family": r["algo"], "method": r["method"], "overrides": own_overrides(r),
+                    "iqm": r["dev_score"]["iqm"], "dev_seeds": r["dev_seeds"]})
+    return out
+
+
 def ledger_table(rows: list[dict], budget: int, config: str) -> str:
     """The ledger's dev-seed screens at ``budget`` on the tuned PPO of ``config``: one row per
     setting (method and the overrides it ran with), best IQM first within each family."""
-    picked = [r for r in rows if r["source"] == "cache" and r["budget_per_game"] == budget and r["config"] == config
-              and r["algo"] in FAMILIES and not set(TABLE_I_PPO) <= set(r["overrides"])]
+    picked = screens(rows, budget, config)
     if not picked:
         return ""
     games = sorted(picked[0]["dev_score"]["per_game"])
-    order = list(FAMILIES)
-    picked.sort(key=lambda r: (order.index(r["algo"]), -r["dev_score"]["iqm"]))
     table = []
     for r in picked:
-        spec = METHOD_SPECS.get(r["method"])
-        own = [o for o in r["overrides"] if not spec or o not in spec.overrides]
+        own = own_overrides(r)
         text = f"`{r['method']}`" + (f" (`{'`, `'.join(own)}`)" if own else "")
         table.append([FAMILIES[r["algo"]], text, ", ".join(map(str, r["dev_seeds"])),
                       f"{100 * r['dev_score']['iqm']:.1f}%", *(f"{r['dev_score']['per_game'][g]:.2f}" for g in games)])
@@ -996,6 +1028,12 @@ def main(argv: list[str] | None = None) -> dict:
         save_cache(cache_path, cache)
         if args.write_snapshot:
             save_snapshot(snapshot, cache)
+
+    if args.best_screens:
+        picks = best_screens(ledger(cache, _path(args.reference)), args.budget, args.config, args.best_screens)
+        for b in picks:
+            print(" ".join([b["method"], *b["overrides"]]))
+        return {"best_screens": picks}
 
     if not args.from_cache:
         from byot_ray.algorithms import steps_per_iteration

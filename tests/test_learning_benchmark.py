@@ -306,6 +306,42 @@ def test_ledger_and_tables_known_answer(tmp_path, monkeypatch):
     assert bench.summarize(cache, t, "cmd", [101]) is None
 
 
+def test_best_screens_picks_each_familys_k_best_known_answer(tmp_path, monkeypatch, capsys):
+    """--best-screens K: per family the K best screens at --budget on the tuned PPO, a
+    bit-identical draw (a no-op setting) counted once, the Table I record and other budgets
+    left out; the command prints one 'METHOD [OVERRIDE ...]' line each and trains nothing."""
+    bench = _load_script()
+    cfg = "configs/minatar5.yaml"
+
+    def row(method, algo, iqm, own=(), budget=327680, per_game=None):
+        spec = bench.METHOD_SPECS[method]
+        return {"method": method, "algo": algo, "overrides": [*spec.overrides, *own], "budget_per_game": budget,
+                "config": cfg, "source": "cache", "dev_seeds": [0],
+                "dev_score": {"iqm": iqm, "per_game": per_game or {"breakout": iqm}}}
+
+    rows = [row("multitask_ppo", "multitask_ppo", 1.0), row("multitask_ppo", "multitask_ppo", 1.4, ["finetune.lr=2e-3"]),
+            row("multitask_ppo", "multitask_ppo", 1.2, ["finetune.updates=5"], per_game={"breakout": 7.0}),
+            row("multitask_ppo", "multitask_ppo", 1.2, ["finetune.updates=20"], per_game={"breakout": 7.0}),
+            row("multitask_ppo", "multitask_ppo", 9.0, bench.TABLE_I_PPO),
+            row("multitask_ppo", "multitask_ppo", 5.0, budget=983040),
+            row("pcgrad", "pcgrad", 0.8), row("byot_stop_kl", "byot", 0.9), row("byot", "byot", 0.4),
+            row("byot_nd300", "byot", 0.7)]
+    got = bench.best_screens(rows, 327680, cfg, 2)
+    assert [(b["family"], b["method"], b["overrides"]) for b in got] == [
+        ("byot", "byot_stop_kl", []), ("byot", "byot_nd300", []),
+        ("multitask_ppo", "multitask_ppo", ["finetune.lr=2e-3"]),
+        ("multitask_ppo", "multitask_ppo", ["finetune.updates=5"]),  # updates=20 is the same draw
+        ("pcgrad", "pcgrad", [])]
+    monkeypatch.setattr(bench, "ledger", lambda cache, reference=None: rows)
+    out = bench.main(["--budget", "327680", "--best-screens", "1", "--work", str(tmp_path / "w"),
+                      "--snapshot", str(tmp_path / "none.json")])
+    assert [b["method"] for b in out["best_screens"]] == ["byot_stop_kl", "multitask_ppo", "pcgrad"]
+    assert capsys.readouterr().out.splitlines() == ["byot_stop_kl", "multitask_ppo finetune.lr=2e-3", "pcgrad"]
+    assert not (tmp_path / "w" / "partial.json").exists() and not (tmp_path / "none.json").exists()
+    with pytest.raises(SystemExit):
+        bench.parse_args(["--best-screens", "0"])
+
+
 def test_version_2_cache_is_rekeyed_with_its_config_digest(tmp_path):
     """A version-2 cache (one setting per method and seed) loads keyed by setting: while its
     config file has the text the unit ran with, the unit matches today's same settings; a

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The tuning plan of the MinAtar learning benchmark on the tuned PPO: every family gets
 # the same kind of screens on dev seed 0 at 327,680 steps per game (4 iterations), then its
-# best two are confirmed on dev seeds 0-2 at 983,040 steps. Each line trains only the units
+# best two are confirmed on dev seeds 0-2 at 983,040 steps (benchmarks/plans/minatar_confirm.sh). Each line trains only the units
 # the cache lacks, writes its table to /tmp (never the committed JSON) and each finished unit
 # to the committed snapshot, so the plan can be stopped anywhere and run again to go on:
 #

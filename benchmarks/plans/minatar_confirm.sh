@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The confirmation step of the MinAtar tuning plan (benchmarks/plans/minatar_tuning.sh): each
+# family's two best screens at 327,680 steps per game on dev seed 0 (the ledger's IQM; a
+# bit-identical draw counted once) train on dev seeds 0-2 at the full 983,040 steps, beside
+# the same-budget experts. The picks are printed by the benchmark itself from the committed
+# units, so the rule is the plan, not a hand-made list:
+#
+#     .venv/bin/python benchmarks/learning_minatar.py --budget 327680 --best-screens 2
+#
+# Each line trains only the units the cache lacks and adds each finished unit to the
+# committed snapshot, so the plan stops anywhere and goes on where it stopped:
+#
+#     bash benchmarks/plans/minatar_confirm.sh        # from the repository root
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+PY=${PY:-.venv/bin/python}
+confirm() {  # confirm NAME METHOD [OVERRIDES...]
+  local name=$1 method=$2; shift 2
+  "$PY" benchmarks/learning_minatar.py --methods "$method" --seeds 0 1 2 --budget 983040 --no-progress \
+    --write-snapshot --out "/tmp/confirm_$name.json" --plot "/tmp/confirm_$name.png" ${*:+--set "$@"}
+}
+confirm experts ppo_experts
+picks=$("$PY" benchmarks/learning_minatar.py --budget 327680 --best-screens 2 | grep -v '^\[')
+echo "[minatar_confirm] the picks:"; echo "$picks"
+n=0
+while read -r method rest; do
+  n=$((n + 1))
+  # shellcheck disable=SC2086  # the overrides are words
+  confirm "${n}_$method" "$method" $rest < /dev/null  # nothing in a run reads the picks
+done <<< "$picks"
