@@ -142,6 +142,10 @@ TEST_METHODS = {
 }
 
 
+#: Keys ``--set`` may give on test seeds: where a run runs and logs, not what it learns.
+TEST_SEED_FREE_KEYS = ("runtime.", "mlflow.", "output_dir")
+
+
 def seed_role(seed: int) -> str:
     """'dev' or 'test' (``byot_ray.seeding``'s roles); a reference seed is refused here."""
     r = _any_seed_role(seed)
@@ -234,6 +238,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.error(f"--methods {unchosen} on test seeds {[s for s in a.seeds if seed_role(s) == 'test']}: "
                     f"test seeds are for the settings chosen on dev seeds only ({list(TEST_METHODS)}; "
                     "benchmarks/learning_minatar.py's TEST_METHODS says why each was chosen)")
+        learning = [o for o in a.extra if not o.split("=", 1)[0].startswith(TEST_SEED_FREE_KEYS)]
+        if learning:
+            p.error(f"--set {learning} on test seeds: a setting that runs on test seeds is a method overlay "
+                    "in configs/methods/ named in TEST_METHODS, so nothing untried on dev seeds reaches them "
+                    f"(only keys under {', '.join(TEST_SEED_FREE_KEYS)} may be set there)")
     return a
 
 

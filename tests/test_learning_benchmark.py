@@ -259,6 +259,10 @@ def test_seeds_are_a_list_with_dev_and_test_roles(tmp_path):
     with pytest.raises(SystemExit):
         bench.parse_args(["--seeds", "100", "--methods", "byot_nd300"])  # not chosen: refused on test seeds
     bench.parse_args(["--seeds", "0", "--methods", "byot_nd300"])  # any setting on dev seeds
+    with pytest.raises(SystemExit):  # a chosen method with an untried change is not what was chosen
+        bench.parse_args(["--seeds", "100", "--methods", "byot", "--set", "finetune.lr=2e-3"])
+    bench.parse_args(["--seeds", "100", "--methods", "byot", "--set", "runtime.num_cpus=2"])  # where it runs
+    bench.parse_args(["--seeds", "0", "--methods", "byot", "--set", "finetune.lr=2e-3"])
 
 
 def _unit(method, seed, final, want, episodes=256, tmp_path=Path('.')):
