@@ -215,6 +215,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="print each family's K best dev-seed screens at --budget on the tuned PPO, one "
                         "'METHOD [OVERRIDE ...]' line each (the confirmation plan's input), and exit: trains "
                         "and writes nothing")
+    p.add_argument("--anchors-markdown", action="store_true",
+                   help="also print our raw scores beside the published MinAtar anchors as a markdown table")
     p.add_argument("--ledger-markdown", action="store_true",
                    help="also print the ledger's rows at --budget on the tuned PPO (the dev-seed screens) as a "
                         "markdown table, best first within each family (docs/results/learning.md)")
@@ -627,6 +629,9 @@ def summarize(cache: dict, args: argparse.Namespace, command: str, seeds: list[i
         res.update({
             "per_game": {g: _mean(e["final"][g] for e in es) for g in games},
             "per_game_ens": {g: _mean(v) for g, v in per_seed_ens.items()},
+            # sampling its actions, where every seed's final policy was played so too
+            "per_game_sampled": ({g: _mean(e["final_eval"]["sampled"][g]["score"] for e in es) for g in games}
+                                 if all("sampled" in e.get("final_eval", {}) for e in es) else None),
             "per_seed": {str(s): {"per_game": e["final"], "per_game_ens": {g: ens(g, e["final"][g]) for g in games},
                                   **({"per_game_run_eval": e["final_logged"]} if "final_logged" in e else {}),
                                   **aggregate({g: ens(g, e["final"][g]) for g in games}),
@@ -705,7 +710,9 @@ def summarize(cache: dict, args: argparse.Namespace, command: str, seeds: list[i
 
 def final_evaluation(entry: dict, episodes: int) -> dict:
     """The unit's final policy (student, or each game's expert) played for ``episodes``
-    whole games per game by the run's evaluation protocol and seeds."""
+    whole games per game by the run's evaluation protocol and seeds (greedy on MinAtar-5,
+    the paper's protocol: ``per_game``) and again sampling its actions (``sampled``, the second reading that
+    training returns and published actor-critic curves are comparable with)."""
     import torch
 
     from byot_ray.learning.evaluation import evaluate_games, free_cores, run_policies
@@ -719,9 +726,10 @@ def final_evaluation(entry: dict, episodes: int) -> dict:
     try:
         cfg, games, policies = run_policies(run_dir)
         played = evaluate_games(cfg, games, policies, cfg.seed, episodes, workers=free_cores())  # games at once
+        sampled = evaluate_games(cfg, games, policies, cfg.seed, episodes, greedy=False, workers=free_cores())
     finally:
         torch.set_num_threads(threads)
-    return {"episodes": episodes, "per_game": played}
+    return {"episodes": episodes, "per_game": played, "sampled": sampled}
 
 
 def reevaluate_finals(cache: dict, args: argparse.Namespace, cache_path: Path, snapshot: Path | None) -> None:
@@ -904,6 +912,52 @@ def markdown_table(summary: dict) -> str:
     rows.append(["random (stored reference)", "0%", "0%", "0%",
                  *(f"{summary['random_scores'][g]:.2f}" for g in games), ""])
     return analysis.markdown_table(header, rows)
+
+
+#: The published MinAtar anchors beside ours (byot_ray/data/reference/minatar_published.json:
+#: source, its agent, how its numbers were measured; docs/minatar_published.md says more).
+PUBLISHED_ANCHORS = (
+    ("minatar_paper", "DQN", "MinAtar paper's DQN", "training return, epsilon-greedy (0.1), last 100 episodes, 30 runs"),
+    ("minatar_paper", "AC(0.8)", "MinAtar paper's AC(lambda=0.8)", "training return, sampled, last 100 episodes, 30 runs"),
+    ("gymnax_blines", "PPO_lr5e-4_default", "gymnax-blines' PPO", "evaluation return, sampled, 164 episodes, 1 seed"),
+)
+
+
+def anchors_table(summary: dict, fixed: dict | None, published: dict, methods: tuple[str, ...] = ()) -> str:
+    """Our raw per-game scores at the benchmark budget (the experts, greedy and sampled, and
+    ``methods`` greedy) and the fixed reference's at its budget, beside the published agents
+    of :data:`PUBLISHED_ANCHORS` at 1M and 5M steps, each row naming how it was measured.
+    Ours: whole games from reset, sticky actions 0.1, difficulty ramping, as the anchors."""
+    from byot_ray.reporting.references import reference_scores
+
+    games = summary["games"]
+    seeds = f"{summary['seed_role']} seeds {', '.join(map(str, summary['seeds']))}"
+    num = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    rows = []
+
+    def ours(label, budget, play, scores, how):
+        rows.append([label, budget, play, *(num(scores.get(g)) for g in games), how])
+
+    budget = f"{summary['env_steps_per_game'] / 1e6:.2f}M"
+    experts = summary["methods"].get("ppo_experts")
+    if experts:
+        ours("PPO experts (ours)", budget, "greedy", experts["per_game"], f"{seeds}, 256 games each")
+        if experts.get("per_game_sampled"):
+            ours("PPO experts (ours)", budget, "sampled", experts["per_game_sampled"], f"{seeds}, 256 games each")
+    for m in methods:
+        if m in summary["methods"]:
+            ours(f"{METHOD_SPECS[m].label} (ours)", budget, "greedy", summary["methods"][m]["per_game"],
+                 f"{seeds}, 256 games each")
+    if fixed is not None:
+        ref_budget = f"{fixed['env_steps_per_game'] / 1e6:.2f}M"
+        how = f"reference seeds {', '.join(map(str, fixed['seeds']))}, {fixed['episodes']} games each"
+        for play in ("greedy", "sampled"):
+            ours("PPO reference (ours)", ref_budget, play, reference_scores(fixed, play), how)
+    for at in ("1M", "5M"):
+        for source, agent, label, how in PUBLISHED_ANCHORS:
+            scores = published["scores"][source][agent][at]
+            rows.append([label, at, "", *(num(scores.get(g)) for g in games), how])
+    return analysis.markdown_table(["agent", "env steps per game", "our play", *games, "how it was measured"], rows)
 
 
 # The Atari Table I PPO values configs/minatar5.yaml carried before MinAtar's PPO was tuned: units
@@ -1095,6 +1149,12 @@ def main(argv: list[str] | None = None) -> dict:
             print("\n" + training_table(summary))
     if args.ledger_markdown:
         print("\n" + ledger_table(data["ledger"], args.budget, args.config))
+    if args.anchors_markdown:
+        from byot_ray.reporting.references import REFERENCE_DIR, minatar_ppo_reference
+
+        published = json.loads((REFERENCE_DIR / "minatar_published.json").read_text())
+        chosen = tuple(m for m in TEST_METHODS if m != "ppo_experts")
+        print("\n" + anchors_table(summary, minatar_ppo_reference(_path(args.reference)), published, chosen))
     print(f"[learning_minatar] wrote {_path(args.out)} and {_path(args.plot)}"
           + ("" if summary["complete"] else " (incomplete: some (method, seed) pairs are missing)"))
     return data

@@ -86,6 +86,8 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
         method = e["method"]
         assert {g: v["episodes"] for g, v in e["final_eval"]["per_game"].items()} == {g: 8 for g in games}
         assert data["methods"][method]["per_game"] == {g: e["final_eval"]["per_game"][g]["score"] for g in games}
+        assert {g: v["episodes"] for g, v in e["final_eval"]["sampled"].items()} == {g: 8 for g in games}
+        assert data["methods"][method]["per_game_sampled"] == {g: e["final_eval"]["sampled"][g]["score"] for g in games}
         again = bench.final_evaluation(e, 4)["per_game"]
         assert {g: v["score"] for g, v in again.items()} == e["final"], key
     # benchmarks/greedy_gap.py on the same runs: its greedy games at 4 are the runs' logged
@@ -308,6 +310,11 @@ def test_ledger_and_tables_known_answer(tmp_path, monkeypatch):
     assert dev["seed_role"] == "dev" and dev["methods"]["byot"]["seeds_done"] == [0, 1]
     assert test["seed_role"] == "test" and test["methods"]["byot"]["per_game"] == pytest.approx(at(2.0))
     assert bench.summarize(cache, t, "cmd", [101]) is None
+    assert dev["methods"]["byot"]["per_game_sampled"] is None  # these units were not played sampling
+    for u, f in zip(units[:2], (0.2, 0.4)):
+        u["final_eval"]["sampled"] = {g: {"score": v} for g, v in at(f).items()}
+    sampled = bench.summarize(cache, t, "cmd", [0, 1])["methods"]["byot"]["per_game_sampled"]
+    assert sampled == pytest.approx(at(0.3))
 
 
 def test_best_screens_picks_each_familys_k_best_known_answer(tmp_path, monkeypatch, capsys):
@@ -344,6 +351,38 @@ def test_best_screens_picks_each_familys_k_best_known_answer(tmp_path, monkeypat
     assert not (tmp_path / "w" / "partial.json").exists() and not (tmp_path / "none.json").exists()
     with pytest.raises(SystemExit):
         bench.parse_args(["--best-screens", "0"])
+
+
+def test_anchors_table_known_answer():
+    """Our raw scores (the experts greedy and sampled, a chosen method, the fixed reference in
+    both modes) beside the published anchors at 1M and 5M, a missing published game shown
+    as '-', every row naming how it was measured."""
+    bench = _load_script()
+    games = ["breakout", "seaquest"]
+    summary = {"games": games, "seed_role": "test", "seeds": [100, 101], "env_steps_per_game": 983040,
+               "methods": {"ppo_experts": {"per_game": {"breakout": 10.0, "seaquest": 1.0},
+                                           "per_game_sampled": {"breakout": 11.0, "seaquest": 2.0}},
+                           "byot": {"per_game": {"breakout": 12.0, "seaquest": 3.0}}}}
+    pts = lambda a, b: {"per_seed": [{"seed": 1000, "score": a, "stderr": 0.0},  # noqa: E731
+                                     {"seed": 1001, "score": b, "stderr": 0.0}]}
+    fixed = {"env_steps_per_game": 5079040, "seeds": [1000, 1001], "episodes": 512,
+             "games": {"breakout": {"greedy": pts(20.0, 22.0), "sampled": pts(18.0, 18.0)},
+                       "seaquest": {"greedy": pts(4.0, 6.0), "sampled": pts(8.0, 8.0)}}}
+    published = {"scores": {}}
+    for src, agent, _, _ in bench.PUBLISHED_ANCHORS:
+        published["scores"].setdefault(src, {})[agent] = {at: {"breakout": 1.5, "seaquest": None} for at in ("1M", "5M")}
+    lines = bench.anchors_table(summary, fixed, published, ("byot",)).splitlines()
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert [c[:5] for c in cells[:5]] == [
+        ["PPO experts (ours)", "0.98M", "greedy", "10.00", "1.00"],
+        ["PPO experts (ours)", "0.98M", "sampled", "11.00", "2.00"],
+        [f"{bench.METHOD_SPECS['byot'].label} (ours)", "0.98M", "greedy", "12.00", "3.00"],
+        ["PPO reference (ours)", "5.08M", "greedy", "21.00", "5.00"],
+        ["PPO reference (ours)", "5.08M", "sampled", "18.00", "8.00"]]
+    assert cells[0][5] == "test seeds 100, 101, 256 games each"
+    assert len(cells) == 5 + 2 * len(bench.PUBLISHED_ANCHORS)
+    assert [c[1] for c in cells[5:]] == ["1M"] * 3 + ["5M"] * 3
+    assert all(c[3:5] == ["1.50", "-"] and c[5] for c in cells[5:])
 
 
 def test_version_2_cache_is_rekeyed_with_its_config_digest(tmp_path):
