@@ -52,8 +52,9 @@ screen byot_dlr1e-3 "${BYOT_BEST[@]}" -- distill.lr=1e-3
 # the baselines' lr 2e-3 + GAE lambda 0.9 screen led both (PCGrad by far), so BYOT's best two
 # get lambda 0.9 as well (the baselines had it at their best step size, BYOT at its own)
 screen byot_lambda0.9 "${BYOT_BEST[@]}" -- ppo.gae_lambda=0.9
-# 4. the single-game PPO's protocol factors against published PPO (docs/ppo_minatar.md): the
-#    network of gymnax-blines (its MLP in our layout) and sticky actions off, in training and play
+# 4. the single-game PPO: against published PPO (docs/ppo_minatar.md), the network of
+#    gymnax-blines (its MLP in our layout) and sticky actions off in training and play; and
+#    GAE lambda 0.9, which led the baselines' screens
 screen ppo_mlp ppo_experts -- model.kind=minatar_mlp
 screen ppo_lambda0.9 ppo_experts -- ppo.gae_lambda=0.9
 screen ppo_no_sticky ppo_experts -- envs.minatar.sticky_action_prob=0.0 envs.minatar_eval_sticky_action_prob=0.0
