@@ -959,6 +959,11 @@ def plot(res: dict, path: Path) -> None:
         ax.set_title("Atari: learner settings (--bf16 / --variants)")
         ax.legend(fontsize=8)
     s = res.get("settings", {})
+    for ax in axes:  # a case this run left out says so, not an empty frame
+        if not ax.get_lines() and not ax.patches:
+            ax.set_axis_off()
+            ax.text(0.5, 0.5, "not measured in this run", ha="center", va="center",
+                    transform=ax.transAxes, color="gray")
     fig.suptitle(f"byot_ray throughput ({s.get('cores')} cores, {s.get('device')}; {res.get('machine', {}).get('cpu', '')})")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

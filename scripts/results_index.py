@@ -56,6 +56,8 @@ STATUS: dict[str, tuple[str, str]] = {
     "throughput.png": ("current", "its figure"),
     "throughput_amd_8games.json": ("current", "8 Atari games and 2 / 4 MinAtar games"),
     "throughput_amd_8games.png": ("current", "its figure"),
+    "throughput_minatar.json": ("current", "MinAtar-5 iteration against the CleanRL recipe with minatar_cnn (tuned PPO)"),
+    "throughput_minatar.png": ("current", "its figure"),
     "throughput_bf16.json": ("current", "bf16 learners (model.precision=bf16)"),
     "throughput_bf16.png": ("current", "its figure"),
     "throughput_kernels.json": ("current", "fused Adam and torch.compile (model.fused_adam, model.compile)"),
