@@ -39,7 +39,8 @@ COMMAND_START = re.compile(r"^(\.venv/bin/|python3? |make |bash |scripts/)")
 
 # The files each program writes: (argparse dest, written unless this dest is true / only if it is).
 WRITES: dict[str, list[tuple[str, str | None, str | None]]] = {
-    "benchmarks/learning_minatar.py": [("out", None, None), ("plot", None, None), ("snapshot", None, "write_snapshot")],
+    "benchmarks/learning_minatar.py": [("out", "best_screens", None), ("plot", "best_screens", None),
+                                       ("snapshot", "best_screens", "write_snapshot")],
     "benchmarks/minatar_experts.py": [("reference", "no_write", None)],
     "benchmarks/minatar_random.py": [("out", "dry_run", None)],
     "benchmarks/determinism.py": [("record", None, None)],
