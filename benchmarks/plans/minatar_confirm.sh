@@ -20,6 +20,9 @@ confirm() {  # confirm NAME METHOD [OVERRIDES...]
     --write-snapshot --out "/tmp/confirm_$name.json" --plot "/tmp/confirm_$name.png" ${*:+--set "$@"}
 }
 confirm experts ppo_experts
+# GAE lambda 0.9 led the single-game PPO's screen on every game as well: confirmed first, since
+# a better single-game PPO changes the experts, the fixed reference and every method's default
+confirm experts_lambda0.9 ppo_experts ppo.gae_lambda=0.9
 picks=$("$PY" benchmarks/learning_minatar.py --budget 327680 --best-screens 2 | grep -v '^\[')
 echo "[minatar_confirm] the picks:"; echo "$picks"
 n=0
