@@ -931,7 +931,8 @@ def anchors_table(summary: dict, fixed: dict | None, published: dict, methods: t
     from byot_ray.reporting.references import reference_scores
 
     games = summary["games"]
-    seeds = f"{summary['seed_role']} seeds {', '.join(map(str, summary['seeds']))}"
+    played = (f"{summary['seed_role']} seeds {', '.join(map(str, summary['seeds']))}, "
+              f"{summary['final_eval_episodes']} games each")
     num = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
     rows = []
 
@@ -941,13 +942,12 @@ def anchors_table(summary: dict, fixed: dict | None, published: dict, methods: t
     budget = f"{summary['env_steps_per_game'] / 1e6:.2f}M"
     experts = summary["methods"].get("ppo_experts")
     if experts:
-        ours("PPO experts (ours)", budget, "greedy", experts["per_game"], f"{seeds}, 256 games each")
+        ours("PPO experts (ours)", budget, "greedy", experts["per_game"], played)
         if experts.get("per_game_sampled"):
-            ours("PPO experts (ours)", budget, "sampled", experts["per_game_sampled"], f"{seeds}, 256 games each")
+            ours("PPO experts (ours)", budget, "sampled", experts["per_game_sampled"], played)
     for m in methods:
         if m in summary["methods"]:
-            ours(f"{METHOD_SPECS[m].label} (ours)", budget, "greedy", summary["methods"][m]["per_game"],
-                 f"{seeds}, 256 games each")
+            ours(f"{METHOD_SPECS[m].label} (ours)", budget, "greedy", summary["methods"][m]["per_game"], played)
     if fixed is not None:
         ref_budget = f"{fixed['env_steps_per_game'] / 1e6:.2f}M"
         how = f"reference seeds {', '.join(map(str, fixed['seeds']))}, {fixed['episodes']} games each"

@@ -916,14 +916,13 @@ def plot(res: dict, path: Path) -> None:
             ax.plot(n, [1e6 / r["iteration_env_steps_per_s"] / 60 for _, r in rows], "o-", label="byot_ray iteration")
             ax.plot(n, [1e6 / r["finetune_env_steps_per_s"] / 60 for _, r in rows], "s--", label="fine-tuning phase")
         peer_res = res.get("cleanrl", {})
-        if suite == "atari" and peer_res.get("ours"):
-            peer = [(1, peer_res["ours"]["env_steps_per_s"])] + [
-                (int(k), v["aggregate_env_steps_per_s"]) for k, v in peer_res.get("side_by_side", {}).items()]
+        if suite == "atari":  # 1 loop with every thread, then N side by side
+            peer = [("1", peer_res["ours"])] if peer_res.get("ours") else []
+            peer += list(peer_res.get("side_by_side", {}).items())
         else:
-            peer = [(int(k), v["aggregate_env_steps_per_s"]) for k, v in peer_res.get(suite, {}).items()] \
-                if suite == "minatar" else []
+            peer = list(peer_res.get("minatar", {}).items())
+        peer = sorted((int(k), v.get("aggregate_env_steps_per_s", v.get("env_steps_per_s"))) for k, v in peer)
         if peer:
-            peer.sort()
             ax.plot([k for k, _ in peer], [1e6 / v / 60 for _, v in peer], "^:", label="CleanRL loop(s), same cores")
         ax.set_xlabel("number of games")
         ax.set_ylabel("minutes per 1M env steps (all games)")

@@ -360,6 +360,7 @@ def test_anchors_table_known_answer():
     bench = _load_script()
     games = ["breakout", "seaquest"]
     summary = {"games": games, "seed_role": "test", "seeds": [100, 101], "env_steps_per_game": 983040,
+               "final_eval_episodes": 256,
                "methods": {"ppo_experts": {"per_game": {"breakout": 10.0, "seaquest": 1.0},
                                            "per_game_sampled": {"breakout": 11.0, "seaquest": 2.0}},
                            "byot": {"per_game": {"breakout": 12.0, "seaquest": 3.0}}}}
