@@ -74,13 +74,15 @@ METHODS_DIR = ROOT / "configs" / "methods"
 
 
 class Method(NamedTuple):
-    """A benchmark method: its overlay (a byot_ray ``algo`` plus the keys it changes, as the
-    ledger lists them), and how it is drawn."""
+    """A benchmark method: its overlays (a byot_ray ``algo`` plus the keys they change, as the
+    ledger lists them), and how it is drawn. An ablation is two overlays: the setting it
+    ablates, then its one factor (``configs/ablations/<factor>.yaml``)."""
     algo: str
     overrides: tuple[str, ...]
     label: str
     color: str
-    overlay: Path
+    overlays: tuple[Path, ...]
+    ablates: str | None = None
 
 
 #: How each method is drawn and listed (in this order; an overlay not named here comes after,
@@ -110,9 +112,13 @@ def _override_text(key: str, value) -> str:
     return f"{key}={value if isinstance(value, str) else json.dumps(value)}"
 
 
-def load_methods(folder: Path = METHODS_DIR) -> dict[str, Method]:
+def load_methods(folder: Path = METHODS_DIR, ablations: Path | None = None,
+                 ablated: str | None = None) -> dict[str, Method]:
     """Every method overlay in ``folder``, in ``METHOD_STYLE``'s order then by name; an overlay
-    must name its ``algo`` (``byot_ray.config.read_overlay`` checks its keys)."""
+    must name its ``algo`` (``byot_ray.config.read_overlay`` checks its keys). Then, with
+    ``ablations`` and ``ablated``, one method ``ablation_<factor>`` per factor overlay there:
+    the ``ablated`` method's overlay with the factor's laid over it, so each ablation changes
+    only its own factor of that setting."""
     names = sorted(p.stem for p in folder.glob("*.yaml"))
     out = {}
     for name in [n for n in METHOD_STYLE if n in names] + [n for n in names if n not in METHOD_STYLE]:
@@ -122,11 +128,31 @@ def load_methods(folder: Path = METHODS_DIR) -> dict[str, Method]:
         if not isinstance(algo, str):
             raise ConfigError(f"config overlay {str(path)!r}: a method names its algo (algo: byot, ...)")
         label, color = METHOD_STYLE.get(name, (name, analysis.method_color(name)))
-        out[name] = Method(algo, tuple(_override_text(k, v) for k, v in flatten(data).items()), label, color, path)
+        out[name] = Method(algo, tuple(_override_text(k, v) for k, v in flatten(data).items()), label, color, (path,))
+    if ablations is None or not ablations.is_dir():
+        return out
+    if ablated not in out:
+        raise ConfigError(f"the ablated method {ablated!r} has no overlay in {str(folder)!r}")
+    base = out[ablated]
+    for path in sorted(ablations.glob("*.yaml")):
+        factor = read_overlay(path)
+        algo = factor.pop("algo", base.algo)
+        keys = dict(o.split("=", 1) for o in base.overrides)  # the factor's own keys win (laid over last)
+        keys.update((k, _override_text(k, v).split("=", 1)[1]) for k, v in flatten(factor).items())
+        if algo != base.algo:
+            keys["algo"] = algo
+        name = f"ablation_{path.stem}"
+        out[name] = Method(algo, tuple(f"{k}={v}" for k, v in keys.items()),
+                           f"ablation: {path.stem.replace('_', ' ')} (of {ablated})", analysis.method_color(name),
+                           (*base.overlays, path), ablated)
     return out
 
 
-METHOD_SPECS = load_methods()
+#: The ablations (``configs/ablations/<factor>.yaml``, the paper's Appendices E-G) change one
+#: factor of BYOT's setting chosen on dev seeds.
+ABLATED = "byot_stop_kl_keep_adam"
+ABLATIONS_DIR = ROOT / "configs" / "ablations"
+METHOD_SPECS = load_methods(ablations=ABLATIONS_DIR, ablated=ABLATED)
 METHODS = tuple(METHOD_SPECS)
 
 # Choose on dev seeds, report on test seeds (byot_ray.seeding's DEV_SEEDS and TEST_SEEDS).
@@ -235,11 +261,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--final-episodes must be >= 0 (0: the run's last evaluation)")
     a.methods = list(dict.fromkeys(a.methods))  # unique, in the given order
     if any(seed_role(s) == "test" for s in a.seeds):
-        unchosen = [m for m in a.methods if m not in TEST_METHODS]
+        unchosen = [m for m in a.methods if m not in TEST_METHODS and METHOD_SPECS[m].ablates not in TEST_METHODS]
         if unchosen:
             p.error(f"--methods {unchosen} on test seeds {[s for s in a.seeds if seed_role(s) == 'test']}: "
                     f"test seeds are for the settings chosen on dev seeds only ({list(TEST_METHODS)}; "
-                    "benchmarks/learning_minatar.py's TEST_METHODS says why each was chosen)")
+                    "benchmarks/learning_minatar.py's TEST_METHODS says why each was chosen) and their "
+                    "ablations (configs/ablations/)")
         learning = [o for o in a.extra if not o.split("=", 1)[0].startswith(TEST_SEED_FREE_KEYS)]
         if learning:
             p.error(f"--set {learning} on test seeds: a setting that runs on test seeds is a method overlay "
@@ -336,7 +363,19 @@ def same_setting(a: dict, b: dict) -> bool:
 
 def with_settings(cache: dict, want: dict) -> dict:
     """{method/seedN: entry} of the units run with ``want``."""
-    return {_key(e["method"], e["seed"]): e for e in cache["entries"].values() if same_setting(e["settings"], want)}
+    return {_key(e["method"], e["seed"]): check_method(e) for e in cache["entries"].values()
+            if same_setting(e["settings"], want)}
+
+
+def check_method(entry: dict) -> dict:
+    """``entry``, if its method still means what it meant when the unit ran (its overlays'
+    overrides, recorded since units carry them); a method whose overlays changed since is
+    refused by name: a changed setting is a new method, under a new name."""
+    ran, spec = entry.get("method_overrides"), METHOD_SPECS.get(entry["method"])
+    if ran is not None and spec is not None and list(spec.overrides) != ran:
+        raise SystemExit(f"method {entry['method']!r} ran seed {entry['seed']} as {ran}, and its overlays now say "
+                         f"{list(spec.overrides)}: give the changed setting a new name")
+    return entry
 
 
 def save_cache(path: Path, cache: dict) -> None:
@@ -384,7 +423,7 @@ def method_config(args: argparse.Namespace, method: str, seed: int, work: Path, 
     from byot_ray.config import load_config
 
     return load_config(_config_path(args.config), overrides(args, method, seed, work, want),
-                       overlays=[METHOD_SPECS[method].overlay])
+                       overlays=list(METHOD_SPECS[method].overlays))
 
 
 def _resuming(run_root: Path) -> bool:
@@ -415,6 +454,7 @@ def run_one(args: argparse.Namespace, method: str, seed: int, work: Path) -> dic
         "method": method, "seed": seed, "settings": want, "games": games,
         "final": {r["game"]: r["eval_score"] for r in out["rows"]},
         "final_train_return": {r["game"]: r["train_return"] for r in out["rows"]},
+        "method_overrides": list(METHOD_SPECS[method].overrides),  # what the name meant when it ran
         "iterations": out["iterations"], "env_steps_per_game": out["env_steps_per_game"],
         "steps_per_iteration": per_iter,
         "wall_s": round(wall, 2), "resumed": resumed,
@@ -832,7 +872,7 @@ def ledger(cache: dict, reference: Path | None = None) -> list[dict]:
         spec = METHOD_SPECS.get(method)
         rows.append({
             "method": method, "algo": spec.algo if spec else method, "setting": digest(st),
-            "overrides": [*(spec.overrides if spec else ()), *st["extra"]],
+            "overrides": [*es[0].get("method_overrides", spec.overrides if spec else ()), *st["extra"]],
             "budget_per_game": st["budget"], "config": st["config"], "config_digest": st["config_digest"],
             "dev_seeds": [e["seed"] for e in es], "games_per_game": played,
             "dev_score": _ledger_score(per_seed, fixed, fixed_name), "source": "cache",
@@ -1115,6 +1155,7 @@ def main(argv: list[str] | None = None) -> dict:
                 key = cache_key(method, seed, want)
                 old = cache["entries"].get(key)
                 if old is not None:
+                    check_method(old)
                     print(f"[learning_minatar] {key}: cached ({old['wall_s']:.0f} s, "
                           f"finished {old['finished_at']})", flush=True)
                     continue

@@ -216,7 +216,8 @@ def test_method_overlays_are_what_the_committed_units_ran_with(tmp_path):
     from byot_ray.config import load_config
 
     bench = _load_script()
-    assert set(bench.METHODS) == set(RAN_AS) and list(bench.METHODS) == list(bench.METHOD_STYLE)
+    own = [m for m in bench.METHODS if not bench.METHOD_SPECS[m].ablates]  # ablations: tests/test_ablations.py
+    assert set(own) == set(RAN_AS) and own == list(bench.METHOD_STYLE)
     args = bench.parse_args(["--budget", "512"])
     for name, (algo, overrides) in RAN_AS.items():
         spec = bench.METHOD_SPECS[name]

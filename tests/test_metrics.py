@@ -335,3 +335,26 @@ def test_reference_normalized_ci_known_answers():
         M.reference_normalized_ci(raw, low, {**exact, "c": [(0.5, 0.0)]})
     with pytest.raises(ValueError, match=r"\['e'\]"):
         M.reference_normalized_ci(raw, low, {g: exact[g] for g in games[:4]})
+
+
+def test_difference_ci_known_answers():
+    """The interval of a variant's aggregate minus its base's: a constant shift is exact, a
+    variant drawn from the same scores spans 0, and one clearly better excludes it."""
+    rng = np.random.default_rng(7)
+    base = rng.uniform(0.2, 1.0, size=(3, 5))
+    # every run shifted by 0.25: the IQM moves by exactly 0.25 (bootstraps differ, so only the point is exact)
+    p, lo, hi = M.difference_ci(base + 0.25, base, seed=1)
+    assert p == pytest.approx(0.25) and lo < 0.25 < hi
+    # runs that agree exactly within each game: every replicate is the point itself
+    flat = np.tile(rng.uniform(0.2, 1.0, size=(1, 5)), (3, 1))
+    assert M.difference_ci(flat + 0.25, flat, seed=1) == pytest.approx((0.25, 0.25, 0.25))
+    # the same scores against themselves: point 0, an interval around it
+    p, lo, hi = M.difference_ci(base, base, seed=2)
+    assert p == 0.0 and lo < 0.0 < hi
+    # far better on every run: the whole interval is above 0; deterministic per seed
+    assert M.difference_ci(base + 5.0, base, seed=3)[1] > 0
+    assert M.difference_ci(base, base + 5.0, seed=3) == M.difference_ci(base, base + 5.0, seed=3)
+    # run counts may differ; game counts may not
+    M.difference_ci(base[:2], base)
+    with pytest.raises(ValueError, match="same games"):
+        M.difference_ci(base[:, :4], base)

@@ -58,3 +58,7 @@ screen byot_lambda0.9 "${BYOT_BEST[@]}" -- ppo.gae_lambda=0.9
 screen ppo_mlp ppo_experts -- model.kind=minatar_mlp
 screen ppo_lambda0.9 ppo_experts -- ppo.gae_lambda=0.9
 screen ppo_no_sticky ppo_experts -- envs.minatar.sticky_action_prob=0.0 envs.minatar_eval_sticky_action_prob=0.0
+# lambda 0.9 led the PPO's screen on every game and its 983,040-step seed 0 by far
+# (benchmarks/plans/minatar_confirm.sh): lower values, before the default is chosen
+screen ppo_lambda0.8 ppo_experts -- ppo.gae_lambda=0.8
+screen ppo_lambda0.85 ppo_experts -- ppo.gae_lambda=0.85

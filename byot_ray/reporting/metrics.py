@@ -177,6 +177,28 @@ def aggregate_with_ci(scores: Mapping[str, Sequence[float]], reps: int = 2000,
 
 
 
+def difference_ci(a: np.ndarray, b: np.ndarray, statistic="iqm", reps: int = 2000,
+                  confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """(point, lo, hi) of ``statistic(a) - statistic(b)``: is variant ``a`` better or worse than
+    ``b``? ``a`` and ``b``: [runs, games] matrices over the same games (their run counts may
+    differ). Each replicate draws both by the stratified bootstrap of
+    ``bootstrap_distribution``, independently (``a`` with ``seed``'s stream, ``b`` with its
+    own), and the interval is the percentile interval of the replicates' differences."""
+    if not 0.0 < confidence < 1.0:
+        raise ValueError("confidence must be in (0, 1)")
+    x, _ = _as_matrix(a)
+    y, _ = _as_matrix(b)
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"a has {x.shape[1]} games and b {y.shape[1]}: a difference needs the same games")
+    fn, _ = _statistic_fn(statistic)
+    point = float(fn(x)) - float(fn(y))
+    dist = (bootstrap_distribution(x, statistic, reps=reps, seed=np.random.default_rng([seed, 0]))
+            - bootstrap_distribution(y, statistic, reps=reps, seed=np.random.default_rng([seed, 1])))
+    alpha = 100.0 * (1.0 - confidence) / 2.0
+    lo, hi = np.percentile(dist, [alpha, 100.0 - alpha])
+    return point, float(lo), float(hi)
+
+
 def reference_normalized_ci(raw: Mapping[str, Sequence[float]], low: Mapping[str, float],
                             reference: Mapping[str, Sequence[tuple[float, float]]], statistic="iqm",
                             reps: int = 2000, confidence: float = 0.95, seed: int = 0
