@@ -1078,11 +1078,18 @@ def training_table(summary: dict) -> str:
 
 def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
     """The report of every finished unit of ``args.methods`` whose MLflow run is in this
-    machine's store, normalised against the benchmark's ppo_experts runs (the same expert
-    reference as the JSON's same-run ENS)."""
+    machine's store, normalised as the JSON's primary reading is: by the fixed reference where
+    it exists (the report's own default, ``references.minatar_expert``), else against the
+    benchmark's ppo_experts runs (the JSON's same-budget ENS)."""
     from mlflow.tracking import MlflowClient
 
+    from byot_ray.reporting.references import MINATAR_PPO_REFERENCE_JSON
     from byot_ray.reporting.report import write_report as report
+
+    fixed = _path(args.reference)
+    if fixed.exists() and fixed.resolve() != MINATAR_PPO_REFERENCE_JSON.resolve():
+        raise SystemExit(f"--report normalises by the fixed reference {MINATAR_PPO_REFERENCE_JSON}; "
+                         f"--reference {args.reference} is another table")
 
     want = settings(args)
     units = [e for e in cache["entries"].values()
@@ -1101,9 +1108,11 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
     here.sort(key=lambda e: (order[e["method"]], e["seed"]))
     experts = [e["mlflow_run_id"] for e in here if e["method"] == "ppo_experts"]
     runs = [e["mlflow_run_id"] for e in here if e["method"] != "ppo_experts"] or experts
-    paths = report(here[0]["tracking_uri"], runs, out, log_artifacts=False, expert_run_ids=experts or None)
-    print(f"[learning_minatar] report of {len(runs)} run(s) ({len(experts)} expert run(s) as the ENS "
-          f"reference) in {out}: {', '.join(paths)}", flush=True)
+    by_experts = experts if experts and not fixed.exists() else None
+    paths = report(here[0]["tracking_uri"], runs, out, log_artifacts=False, expert_run_ids=by_experts)
+    how = "the fixed reference" if fixed.exists() else (f"{len(experts)} expert run(s)" if experts else "the stored experts")
+    print(f"[learning_minatar] report of {len(runs)} run(s), normalised by {how}, in {out}: "
+          f"{', '.join(paths)}", flush=True)
     return paths
 
 

@@ -26,6 +26,7 @@ def _argv(tmp_path, *extra):
             "--budget", "512", "--eval-every", "1", "--eval-episodes", "4", "--final-episodes", "8", "--no-progress",
             "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out.json"),
             "--plot", str(tmp_path / "out.png"), "--snapshot", str(tmp_path / "snapshot.json"),
+            "--reference", str(tmp_path / "no_fixed_reference.json"),  # the same-budget experts normalise
             "--set", "runtime.num_cpus=2", GAMES, *extra]
 
 
@@ -547,3 +548,44 @@ def test_every_committed_unit_re_derives_its_setting():
                                         st["extra"])
         assert again == st["config_digest"], (key, st["extra"])
         assert key == bench.cache_key(e["method"], e["seed"], st)
+
+
+def test_a_changed_default_is_written_into_the_units_that_ran_with_the_old_one(tmp_path):
+    """scripts/explicit_default.py: a unit that ran on the old default gets it as an override,
+    one that ran with the new value as an override loses it, only where the digest proves it;
+    digests (and so cache keys) stay as they were."""
+    spec = importlib.util.spec_from_file_location("explicit_default", ROOT / "scripts" / "explicit_default.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    bench = tool._bench()
+    config = tmp_path / "minatar5.yaml"
+    import re
+
+    text = (ROOT / "configs/minatar5.yaml").read_text()
+    assert len(re.findall(r"^  gae_lambda: .*$", text, flags=re.M)) == 1
+
+    def with_lambda(value):
+        return re.sub(r"^  gae_lambda: .*$", f"  gae_lambda: {value}", text, flags=re.M)
+
+    config.write_text(with_lambda(0.95))  # the old default
+
+    def unit(extra, cfg=str(config)):
+        return {"settings": {"budget": 512, "config": cfg, "eval_every": 1, "eval_episodes": 4, "extra": extra,
+                             "config_digest": bench._effective_digest(Path(cfg) if cfg != "other" else config,
+                                                                      512, 1, 4, extra)}}
+
+    entries = {"old_default": unit([]), "lr": unit(["finetune.lr=2e-3"]), "new_value": unit(["ppo.gae_lambda=0.9"]),
+               "explicit_old": unit(["ppo.gae_lambda=0.95"]), "other_config": {**unit([]), "settings": {
+                   **unit([])["settings"], "config": "other"}}}
+    before = {k: e["settings"]["config_digest"] for k, e in entries.items()}
+    config.write_text(with_lambda(0.9))  # the new default
+    done = tool.explicit(entries, "ppo.gae_lambda=0.95", str(config))
+    assert done == {"old_default": ["added ppo.gae_lambda=0.95"], "lr": ["added ppo.gae_lambda=0.95"],
+                    "new_value": ["dropped ppo.gae_lambda=0.9 (now the default)"]}
+    assert entries["lr"]["settings"]["extra"] == ["finetune.lr=2e-3", "ppo.gae_lambda=0.95"]
+    assert entries["new_value"]["settings"]["extra"] == [] and entries["other_config"]["settings"]["extra"] == []
+    assert {k: e["settings"]["config_digest"] for k, e in entries.items()} == before
+    for k in ("old_default", "lr", "new_value", "explicit_old"):  # each now says what it ran with
+        st = entries[k]["settings"]
+        assert bench._effective_digest(config, 512, 1, 4, st["extra"]) == st["config_digest"], k
+    assert tool.explicit(entries, "ppo.gae_lambda=0.95", str(config)) == {}  # once only
