@@ -200,7 +200,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help=f"run seeds (a list). Dev seeds {list(DEV_SEEDS)} are for choosing settings; test "
                         f"seeds {list(TEST_SEEDS)} are for the reported table, and only the methods "
                         f"{list(TEST_METHODS)} (each family's choice) may run on them")
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--methods", nargs="+", default=[m for m in METHODS if not METHOD_SPECS[m].ablates], choices=METHODS,
+                   help="default: every method but the ablations (benchmarks/ablations_minatar.py runs those)")
     p.add_argument("--config", default="configs/minatar5.yaml")
     p.add_argument("--eval-every", type=int, default=2, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per game")
