@@ -62,3 +62,6 @@ screen ppo_no_sticky ppo_experts -- envs.minatar.sticky_action_prob=0.0 envs.min
 # (benchmarks/plans/minatar_confirm.sh): lower values, before the default is chosen
 screen ppo_lambda0.8 ppo_experts -- ppo.gae_lambda=0.8
 screen ppo_lambda0.85 ppo_experts -- ppo.gae_lambda=0.85
+# lambda 0.8 led 0.9 on that screen: 0.7 as well (and 0.6 where 0.7 leads); the best of the
+# lower values is confirmed on dev seeds 0-2 (ppo_experts ppo.gae_lambda=<best>, 983,040 steps)
+screen ppo_lambda0.7 ppo_experts -- ppo.gae_lambda=0.7
