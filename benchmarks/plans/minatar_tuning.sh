@@ -65,3 +65,7 @@ screen ppo_lambda0.85 ppo_experts -- ppo.gae_lambda=0.85
 # lambda 0.8 led 0.9 on that screen: 0.7 as well (and 0.6 where 0.7 leads); the best of the
 # lower values is confirmed on dev seeds 0-2 (ppo_experts ppo.gae_lambda=<best>, 983,040 steps)
 screen ppo_lambda0.7 ppo_experts -- ppo.gae_lambda=0.7
+# If the PPO's default becomes lambda 0.8 (its confirmation on dev seeds 0-2 against 0.9's):
+# each family's best screen once more with lambda 0.8 (docs/results/learning.md)
+screen byot_lambda0.8 byot_stop_kl -- ppo.gae_lambda=0.8
+screen lr2e-3_lambda0.8 "${BASELINES[@]}" -- finetune.lr=2e-3 ppo.gae_lambda=0.8
