@@ -84,6 +84,14 @@ def settings(a: argparse.Namespace) -> dict:
             "extra": list(a.extra), "episodes": a.episodes}
 
 
+def unit_digest(want: dict) -> str:
+    """A seed's key and run name: its effective config, budget and games played, not how the
+    config was written (the old value of a changed default given with --set is the same
+    setting as the new default, and an interrupted seed resumes under either)."""
+    key = {k: want[k] for k in ("budget", "config_digest", "episodes")}
+    return hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
+
+
 def load_cache(path: Path) -> dict:
     if path.exists():
         data = json.loads(path.read_text())
@@ -171,7 +179,7 @@ def main(argv: list[str] | None = None) -> dict | None:
     for k, e in load_cache(snapshot)["entries"].items():
         cache["entries"].setdefault(k, e)
     want = settings(a)
-    digest = hashlib.sha1(json.dumps(want, sort_keys=True).encode()).hexdigest()[:10]
+    digest = unit_digest(want)
     for seed in a.seeds:
         key = f"seed{seed}@{digest}"
         if key in cache["entries"]:

@@ -501,6 +501,12 @@ def test_reference_table_end_to_end(tmp_path, one_ray):
     byot_ray.algorithms.loop.train, saved = no_training, byot_ray.algorithms.loop.train
     try:
         assert mod.main(argv)["games"] == ref["games"]
+        # the default written as an override is the same setting: nothing trains
+        from byot_ray.config import load_config
+
+        lam = load_config(ROOT / "configs/smoke.yaml").ppo.gae_lambda
+        same = [*argv[:argv.index("--work")], f"ppo.gae_lambda={lam}", *argv[argv.index("--work"):]]
+        assert mod.main(same)["games"] == ref["games"]
     finally:
         byot_ray.algorithms.loop.train = saved
 
