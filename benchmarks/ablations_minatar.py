@@ -28,7 +28,6 @@ the runs (aggregates with intervals per variant, learning curves: the paper's Fi
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import shlex
 import sys
@@ -45,12 +44,11 @@ from byot_ray.seeding import TEST_SEEDS  # noqa: E402
 
 
 def _learning():
-    """benchmarks/learning_minatar.py as a module (registered: its NamedTuples look it up)."""
-    if "learning_minatar" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("learning_minatar", ROOT / "benchmarks" / "learning_minatar.py")
-        sys.modules["learning_minatar"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules["learning_minatar"])
-    return sys.modules["learning_minatar"]
+    """benchmarks/learning_minatar.py, the benchmark these runs are units of."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning_minatar
+
+    return learning_minatar
 
 
 class Claim(NamedTuple):

@@ -16,7 +16,6 @@ default where the digest proves that too. Digests, and so cache keys, never chan
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -27,11 +26,11 @@ from byot_ray.files import write_json  # noqa: E402
 
 
 def _bench():
-    if "learning_minatar" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("learning_minatar", ROOT / "benchmarks" / "learning_minatar.py")
-        sys.modules["learning_minatar"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules["learning_minatar"])
-    return sys.modules["learning_minatar"]
+    """benchmarks/learning_minatar.py, whose digests key the caches."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning_minatar
+
+    return learning_minatar
 
 
 def explicit(entries: dict, old: str, config: str = "configs/minatar5.yaml") -> dict[str, list[str]]:
