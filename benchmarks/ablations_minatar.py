@@ -45,7 +45,8 @@ from byot_ray.seeding import TEST_SEEDS  # noqa: E402
 
 def _learning():
     """benchmarks/learning_minatar.py, the benchmark these runs are units of."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+    if str(ROOT / "benchmarks") not in sys.path:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
     import learning_minatar
 
     return learning_minatar
@@ -125,12 +126,13 @@ def ablation_rows(summary: dict, base: str, config: Path, claims=CLAIMS, reps: i
         return rows
     b, norm = normalised_runs(summary, base)
     b_params, b_iter = parameters(config, base), summary["methods"][base]["mean_iteration_s"]
+    b_iqm = metrics.stratified_bootstrap_ci(b, "iqm", reps=reps, seed=0)  # one interval for the setting, every row
     for i, c in enumerate(claims):
         if c.method not in summary["methods"]:
             continue
         v, _ = normalised_runs(summary, c.method)
         point, lo, hi = metrics.difference_ci(v, b, "iqm", reps=reps, seed=i)
-        iqm = {m: metrics.stratified_bootstrap_ci(x, "iqm", reps=reps, seed=i) for m, x in ((c.method, v), (base, b))}
+        iqm = {c.method: metrics.stratified_bootstrap_ci(v, "iqm", reps=reps, seed=i), base: b_iqm}
         params, it = parameters(config, c.method), summary["methods"][c.method]["mean_iteration_s"]
         rows.append({
             "claim": c.name, "paper": c.paper, "expect": c.expect, "variant": c.method, "base": base,

@@ -137,10 +137,9 @@ def load_methods(folder: Path = METHODS_DIR, ablations: Path | None = None,
     for path in sorted(ablations.glob("*.yaml")):
         factor = read_overlay(path)
         algo = factor.pop("algo", base.algo)
-        keys = dict(o.split("=", 1) for o in base.overrides)  # the factor's own keys win (laid over last)
-        keys.update((k, _override_text(k, v).split("=", 1)[1]) for k, v in flatten(factor).items())
-        if algo != base.algo:
-            keys["algo"] = algo
+        texts = [*base.overrides, *(_override_text(k, v) for k, v in flatten(factor).items()),
+                 *((f"algo={algo}",) if algo != base.algo else ())]
+        keys = dict(o.split("=", 1) for o in texts)  # the factor's own keys win (laid over last)
         name = f"ablation_{path.stem}"
         out[name] = Method(algo, tuple(f"{k}={v}" for k, v in keys.items()),
                            f"ablation: {path.stem.replace('_', ' ')} (of {ablated})", analysis.method_color(name),

@@ -27,7 +27,8 @@ from byot_ray.files import write_json  # noqa: E402
 
 def _bench():
     """benchmarks/learning_minatar.py, whose digests key the caches."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+    if str(ROOT / "benchmarks") not in sys.path:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
     import learning_minatar
 
     return learning_minatar

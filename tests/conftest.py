@@ -165,6 +165,20 @@ def free_ports():
 _MLFLOW_TEMPLATE = None
 
 
+def load_script(path, name: str):
+    """A script of the repository (``benchmarks/...``) as the module ``name``, loaded once and
+    registered, so that its dataclasses and NamedTuples can look their module up."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parent.parent / path)
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
+
+
 def sqlite_store(path) -> str:
     """The URI of an MLflow SQLite store at ``path``, new as MLflow makes one. MLflow builds
     a new store by running all its schema migrations (~4 s on 2 cores, in every test that

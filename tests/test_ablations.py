@@ -2,23 +2,18 @@
 ablated setting with exactly its own factor changed, runs on test seeds, refuses to pass a
 changed setting off as its old runs, and the point-by-point table gives known answers."""
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
 
 
 def _ablations():
-    if "ablations_minatar" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("ablations_minatar", ROOT / "benchmarks" / "ablations_minatar.py")
-        sys.modules["ablations_minatar"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules["ablations_minatar"])
-    return sys.modules["ablations_minatar"]
+    return load_script("benchmarks/ablations_minatar.py", "ablations_minatar")
 
 
 def test_each_ablation_is_the_ablated_setting_with_one_factor_changed(tmp_path):

@@ -4,7 +4,6 @@ known answers: the time limit ends a hung part's whole process group, a CUDA tor
 that reaches no index fails and says so, and the figures it reports come out of
 throughput.py's JSON and nvidia-smi's samples as they should."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -14,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import sqlite_store
+from conftest import load_script, sqlite_store
 
 ROOT = Path(__file__).resolve().parent.parent
 STATUSES = {"passed", "failed", "skipped"}
@@ -22,11 +21,7 @@ STATUSES = {"passed", "failed", "skipped"}
 
 def _check():
     """benchmarks/gpu_check.py as a module (registered first: its dataclasses look it up)."""
-    if "gpu_check" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("gpu_check", ROOT / "benchmarks" / "gpu_check.py")
-        sys.modules["gpu_check"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules["gpu_check"])
-    return sys.modules["gpu_check"]
+    return load_script("benchmarks/gpu_check.py", "gpu_check")
 
 
 @pytest.mark.ray
