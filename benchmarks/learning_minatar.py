@@ -200,7 +200,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         f"seeds {list(TEST_SEEDS)} are for the reported table, and only the methods "
                         f"{list(TEST_METHODS)} (each family's choice) may run on them")
     p.add_argument("--methods", nargs="+", default=[m for m in METHODS if not METHOD_SPECS[m].ablates], choices=METHODS,
-                   help="default: every method but the ablations (benchmarks/ablations_minatar.py runs those)")
+                   help="default: every method but the ablations (ablation_<factor>: the paper's, each with "
+                        f"{ABLATED} and ppo_experts on test seeds; --ablations-markdown)")
     p.add_argument("--config", default="configs/minatar5.yaml")
     p.add_argument("--eval-every", type=int, default=2, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per game")
@@ -243,6 +244,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "and writes nothing")
     p.add_argument("--anchors-markdown", action="store_true",
                    help="also print our raw scores beside the published MinAtar anchors as a markdown table")
+    p.add_argument("--ablations-markdown", action="store_true",
+                   help="also print the point-by-point table of the paper's ablations (the README's), from "
+                        "the ablation methods and ABLATED in --methods")
     p.add_argument("--ledger-markdown", action="store_true",
                    help="also print the ledger's rows at --budget on the tuned PPO (the dev-seed screens) as a "
                         "markdown table, best first within each family (docs/results/learning.md)")
@@ -919,7 +923,33 @@ def results(cache: dict, args: argparse.Namespace, command: str) -> dict:
                          "rule": "settings are chosen on dev seeds only; the reported table is the test "
                                  "seeds', which nothing was chosen by"},
             "seeds": {"dev": dev, "test": test}, "reported": "test" if tables["test"] else "dev",
-            "test": tables["test"], "dev": tables["dev"], "ledger": ledger(cache, _path(args.reference))}
+            "test": tables["test"], "dev": tables["dev"], "ledger": ledger(cache, _path(args.reference)),
+            **({"ablations": ablations(lead, args)} if any(METHOD_SPECS[m].ablates for m in args.methods) else {})}
+
+
+def parameters(args: argparse.Namespace, method: str) -> int:
+    """The parameter count of ``method``'s network on ``--config``'s games (shapes only)."""
+    import torch
+
+    from byot_ray.config import load_config
+    from byot_ray.envs.suites import resolve_games
+    from byot_ray.learning.model_setup import ModelShape, make_model
+    from byot_ray.learning.models import count_parameters
+
+    cfg = load_config(_config_path(args.config), overlays=list(METHOD_SPECS[method].overlays))
+    with torch.device("meta"):
+        return count_parameters(make_model(cfg, ModelShape.for_games(cfg, resolve_games(cfg.suite, cfg.games))))
+
+
+def ablations(summary: dict, args: argparse.Namespace) -> dict:
+    """The paper's ablations (``byot_ray.reporting.ablations``) of the reported table: each
+    ablation method of ``--methods`` against ``ABLATED``."""
+    from byot_ray.reporting.ablations import CLAIMS, MARGIN, RULE, ablation_rows
+
+    claims = [c for c in CLAIMS if c.method in args.methods]
+    counts = {m: parameters(args, m) for m in [ABLATED, *(c.method for c in claims)]}
+    return {"rule": RULE, "margin": MARGIN, "base": ABLATED, "seed_role": summary["seed_role"],
+            "rows": ablation_rows(summary, ABLATED, counts, claims)}
 
 
 def render(cache: dict, args: argparse.Namespace, command: str) -> dict:
@@ -1199,6 +1229,10 @@ def main(argv: list[str] | None = None) -> dict:
             print("\n" + training_table(summary))
     if args.ledger_markdown:
         print("\n" + ledger_table(data["ledger"], args.budget, args.config))
+    if args.ablations_markdown:
+        from byot_ray.reporting.ablations import markdown as ablations_markdown
+
+        print("\n" + ablations_markdown(data.get("ablations", {}).get("rows", [])))
     if args.anchors_markdown:
         from byot_ray.reporting.references import REFERENCE_DIR, minatar_ppo_reference
 

@@ -1,4 +1,5 @@
-"""The paper's ablations on MinAtar-5 (benchmarks/ablations_minatar.py): each variant is the
+"""The paper's ablations on MinAtar-5 (benchmarks/learning_minatar.py's ablation methods and
+byot_ray.reporting.ablations): each variant is the
 ablated setting with exactly its own factor changed, runs on test seeds, refuses to pass a
 changed setting off as its old runs, and the point-by-point table gives known answers."""
 
@@ -8,17 +9,18 @@ import numpy as np
 import pytest
 from conftest import load_script
 
+from byot_ray.reporting import ablations as A
+
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
 
 
-def _ablations():
-    return load_script("benchmarks/ablations_minatar.py", "ablations_minatar")
+def _bench():
+    return load_script("benchmarks/learning_minatar.py", "learning_minatar")
 
 
 def test_each_ablation_is_the_ablated_setting_with_one_factor_changed(tmp_path):
-    A = _ablations()
-    bench = A._learning()
+    bench = _bench()
     assert bench.ABLATED in bench.TEST_METHODS  # ablations change a setting chosen on dev seeds
     base = bench.METHOD_SPECS[bench.ABLATED]
     args = bench.parse_args(["--budget", "512"])
@@ -48,7 +50,7 @@ def test_each_ablation_is_the_ablated_setting_with_one_factor_changed(tmp_path):
 
 
 def test_a_method_whose_overlays_changed_is_refused_by_name():
-    bench = _ablations()._learning()
+    bench = _bench()
     entry = {"method": bench.ABLATED, "seed": 100, "method_overrides": ["distill.steps=300"]}
     with pytest.raises(SystemExit, match=rf"{bench.ABLATED}.*new name"):
         bench.check_method(entry)
@@ -59,7 +61,6 @@ def test_a_method_whose_overlays_changed_is_refused_by_name():
 
 
 def test_verdict_rule_known_answers():
-    A = _ablations()
     assert A.verdict("worse", -0.5, -0.01) == "agrees"
     assert A.verdict("worse", -0.5, 0.2).startswith("not resolved")
     assert A.verdict("worse", 0.01, 0.3).startswith("does not agree (the variant is better)")
@@ -83,18 +84,17 @@ def _summary(methods: dict[str, np.ndarray], fixed: bool):
                             "mean_iteration_s": 2.0 * (1 + (m != "base"))} for m, x in methods.items()}}
 
 
-def test_ablation_rows_and_table_known_answers(monkeypatch):
+def test_ablation_rows_and_table_known_answers():
     """Runs that agree within each game give an exact difference (every replicate the same):
     the variant 4 raw points below the setting on every game is -20 points of the fixed
     reference's 20 (-40 of the experts' 10); costs are read per variant against the setting."""
-    A = _ablations()
-    monkeypatch.setattr(A, "parameters", lambda config, m: {"base": 100, "ablation_resnet": 150}.get(m, 100))
+    params = {"base": 100, "ablation_resnet": 150, "ablation_centroid": 100}
     base = np.tile(np.array([[10.0, 12.0, 14.0, 16.0, 18.0]]), (3, 1))
     claims = [A.Claim("resnet", "ablation_resnet", "comparable", "ResNet is comparable"),
               A.Claim("centroid", "ablation_centroid", "worse", "the centroid is worse"),
               A.Claim("one_hot", "ablation_one_hot", "comparable", "not run")]
     s = _summary({"base": base, "ablation_resnet": base + 1.0, "ablation_centroid": base - 4.0}, fixed=True)
-    rows = A.ablation_rows(s, "base", Path("x"), claims, reps=200)
+    rows = A.ablation_rows(s, "base", params, claims, reps=200)
     assert [r["claim"] for r in rows] == ["resnet", "centroid"]  # the one without runs is left out
     resnet, centroid = rows
     assert resnet["normalised_by"] == "fixed reference" and resnet["seeds"] == {"ablation_resnet": 3, "base": 3}
@@ -111,6 +111,16 @@ def test_ablation_rows_and_table_known_answers(monkeypatch):
     assert md[-1] == "(3 test seeds per row.)"
     # without the fixed reference, the same-budget experts normalise
     s = _summary({"base": base, "ablation_centroid": base - 4.0}, fixed=False)
-    (row,) = A.ablation_rows(s, "base", Path("x"), claims, reps=200)
+    (row,) = A.ablation_rows(s, "base", params, claims, reps=200)
     assert row["normalised_by"] == "same-budget experts" and row["difference"]["point"] == pytest.approx(-0.4)
-    assert A.ablation_rows(s, "missing", Path("x"), claims) == []
+    assert A.ablation_rows(s, "missing", params, claims) == []
+
+
+def test_the_benchmark_counts_each_variants_parameters():
+    """The costs column's counts: the models of each method's own config (shapes only)."""
+    bench = _bench()
+    args = bench.parse_args([])
+    assert bench.parameters(args, bench.ABLATED) == bench.parameters(args, "ablation_centroid") == 330_551
+    assert bench.parameters(args, "ablation_resnet") == 487_287
+    assert bench.parameters(args, "ablation_shared_decoder") == 297_655
+    assert bench.parameters(args, "ablation_one_hot") == 331_831  # + 5 one-hot inputs x 256
