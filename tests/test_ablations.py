@@ -124,3 +124,14 @@ def test_the_benchmark_counts_each_variants_parameters():
     assert bench.parameters(args, "ablation_resnet") == 487_287
     assert bench.parameters(args, "ablation_shared_decoder") == 297_655
     assert bench.parameters(args, "ablation_one_hot") == 331_831  # + 5 one-hot inputs x 256
+
+
+def test_the_benchmarks_ablations_block_has_a_row_per_ablation_method_asked():
+    bench = _bench()
+    base = np.tile(np.array([[10.0, 12.0, 14.0, 16.0, 18.0]]), (3, 1))
+    s = _summary({bench.ABLATED: base, "ablation_resnet": base + 1.0}, fixed=True)
+    block = bench.ablations(s, bench.parse_args(["--methods", bench.ABLATED, "ablation_resnet"]))
+    assert block["base"] == bench.ABLATED and block["rule"] == A.RULE and block["margin"] == A.MARGIN
+    (row,) = block["rows"]
+    assert row["variant"] == "ablation_resnet" and row["difference"]["point"] == pytest.approx(0.05)
+    assert row["parameters"] == {"ablation_resnet": 487_287, bench.ABLATED: 330_551, "ratio": 487_287 / 330_551}
