@@ -1031,8 +1031,8 @@ def anchors_table(summary: dict, fixed: dict | None, published: dict, methods: t
 
 
 # The Atari Table I PPO values configs/minatar5.yaml carried before MinAtar's PPO was tuned: units
-# trained with all four as overrides are the earlier (untuned) record, not screens on the tuned PPO.
-TABLE_I_PPO = ("finetune.lr=2.5e-4", "ppo.clip=0.1", "ppo.gamma=0.99", "ppo.minibatches=4")
+# trained with all five as overrides are the earlier (untuned) record, not screens on the tuned PPO.
+TABLE_I_PPO = ("finetune.lr=2.5e-4", "ppo.clip=0.1", "ppo.gamma=0.99", "ppo.minibatches=4", "ppo.gae_lambda=0.95")
 FAMILIES = {"byot": "BYOT", "multitask_ppo": "multi-task PPO", "pcgrad": "PCGrad"}
 
 

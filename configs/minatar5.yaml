@@ -8,7 +8,8 @@
 # * Observations: 10x10 grids padded to 10 channels; MinAtar's full 6-action set.
 # * PPO tuned for MinAtar on dev seeds 0-2, not Atari's Table I (lr 2.5e-4, clip 0.1,
 #   gamma 0.99, 4 minibatches): gymnax-blines' MinAtar PPO values (clip 0.2, gamma 0.999,
-#   8 minibatches) with lr 1e-3, which learn every game faster here (docs/ppo_minatar.md).
+#   8 minibatches) with lr 1e-3, which learn every game faster here, and GAE lambda 0.8
+#   (gymnax-blines: 0.95; MinAtar's AC baseline: 0.8), chosen after them (docs/ppo_minatar.md).
 #   Every PPO learner uses them: BYOT's teachers, the experts and the baselines.
 algo: byot
 suite: minatar5
@@ -33,7 +34,7 @@ ppo:
   ent_coef: 0.01
   vf_coef: 0.5
   gamma: 0.999
-  gae_lambda: 0.95
+  gae_lambda: 0.8
 finetune:
   updates: 10
   lr: 1.0e-3

@@ -46,8 +46,8 @@ def _is_minatar5(c):
     """BYOT on the 5 MinAtar games with the PPO tuned for MinAtar (docs/ppo_minatar.md), not Table I's."""
     assert (c.suite, c.model.kind, c.env_steps_per_game) == ("minatar5", "minatar_cnn", 2_000_000)
     assert resolve_games(c.suite, c.games) == _reference_suite("minatar5") == MINATAR5
-    assert (c.ppo.clip, c.ppo.gamma, c.ppo.minibatches, c.finetune.lr) == (0.2, 0.999, 8, 1e-3)  # tuned
-    assert (c.ppo.horizon, c.ppo.epochs, c.ppo.ent_coef, c.ppo.vf_coef, c.ppo.gae_lambda) == (128, 4, 0.01, 0.5, 0.95)
+    assert (c.ppo.clip, c.ppo.gamma, c.ppo.minibatches, c.finetune.lr, c.ppo.gae_lambda) == (0.2, 0.999, 8, 1e-3, 0.8)  # tuned
+    assert (c.ppo.horizon, c.ppo.epochs, c.ppo.ent_coef, c.ppo.vf_coef) == (128, 4, 0.01, 0.5)
     assert (c.envs.num_envs, c.envs.eval_num_envs, c.finetune.updates) == (64, 16, 10)
     assert _iteration_steps(c) == 81_920
     assert (c.distill.steps, c.distill.minibatches, c.distill.lr) == (100, 64, 5e-4)  # Table I's N_D
@@ -58,7 +58,7 @@ def _is_minatar5(c):
 def _is_default(c):
     """What ``make run`` trains: minatar5 for 6 iterations, N_D 300, Adam kept across spawns."""
     assert (c.suite, c.model.kind) == ("minatar5", "minatar_cnn") and resolve_games(c.suite, c.games) == MINATAR5
-    assert (c.ppo.clip, c.ppo.gamma, c.ppo.minibatches, c.finetune.lr) == (0.2, 0.999, 8, 1e-3)  # minatar5's PPO
+    assert (c.ppo.clip, c.ppo.gamma, c.ppo.minibatches, c.finetune.lr, c.ppo.gae_lambda) == (0.2, 0.999, 8, 1e-3, 0.8)  # minatar5's PPO
     assert c.env_steps_per_game == 6 * _iteration_steps(c) == 491_520
     assert c.distill.steps == 300 and c.finetune.keep_optimizer_state
     assert (c.eval.every_iterations, c.eval.episodes) == (3, 32)

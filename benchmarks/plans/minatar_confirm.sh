@@ -19,10 +19,12 @@ confirm() {  # confirm NAME METHOD [OVERRIDES...]
   "$PY" benchmarks/learning_minatar.py --methods "$method" --seeds 0 1 2 --budget 983040 --no-progress \
     --write-snapshot --out "/tmp/confirm_$name.json" --plot "/tmp/confirm_$name.png" ${*:+--set "$@"}
 }
+# The single-game PPO's GAE lambda was confirmed first, since a better single-game PPO changes
+# the experts, the fixed reference and every method's default: 0.8 (today's default) won
+# against 0.9 and the earlier default 0.95 (docs/ppo_minatar.md)
 confirm experts ppo_experts
-# GAE lambda 0.9 led the single-game PPO's screen on every game as well: confirmed first, since
-# a better single-game PPO changes the experts, the fixed reference and every method's default
 confirm experts_lambda0.9 ppo_experts ppo.gae_lambda=0.9
+confirm experts_lambda0.95 ppo_experts ppo.gae_lambda=0.95
 picks=$("$PY" benchmarks/learning_minatar.py --budget 327680 --best-screens 2 | grep -v '^\[')
 echo "[minatar_confirm] the picks:"; echo "$picks"
 n=0

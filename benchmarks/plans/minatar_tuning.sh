@@ -7,6 +7,10 @@
 #
 #     bash benchmarks/plans/minatar_tuning.sh            # from the repository root
 #
+# Every screen here ran before GAE lambda 0.8 became configs/minatar5.yaml's default, so each
+# line without a lambda of its own says the lambda of that time (0.95): the plan re-runs
+# (or finds cached) exactly the units it trained.
+#
 # Then re-render the committed JSON and its ledger with --from-cache (docs/results/learning.md).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -16,6 +20,8 @@ screen() {  # screen NAME METHODS... [-- OVERRIDES...]
   local methods=() sets=()
   while [[ $# -gt 0 && $1 != -- ]]; do methods+=("$1"); shift; done
   [[ $# -gt 0 ]] && shift && sets=("$@")
+  # the screens ran on the PPO's earlier GAE lambda, 0.95, unless a line sets its own
+  [[ " ${sets[*]:-} " == *" ppo.gae_lambda="* ]] || sets+=(ppo.gae_lambda=0.95)
   "$PY" benchmarks/learning_minatar.py --methods "${methods[@]}" --seeds 0 --budget 327680 --no-progress \
     --write-snapshot --out "/tmp/screen_$name.json" --plot "/tmp/screen_$name.png" \
     ${sets[@]:+--set "${sets[@]}"}
