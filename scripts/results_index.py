@@ -30,8 +30,9 @@ PAGE = ROOT / "docs" / "results" / "files.md"
 # where a benchmark reads it), quoted only on the history page.
 STATUS: dict[str, tuple[str, str]] = {
     "default_run.json": ("current", "make run: time, scores, ENS aggregates, where the time went"),
-    "default_run_983k.json": ("supporting", "make run's config at 983,040 steps per game (12 iterations) on the tuned PPO"),
     "history/default_run_2026-12-21.json": ("superseded", "make run at 12 iterations on Atari's Table I PPO"),
+    "history/default_run_2026-12-22.json": ("superseded", "make run on the tuned PPO with GAE lambda 0.95"),
+    "history/default_run_983k_2026-12-22.json": ("superseded", "the same config at 983,040 steps per game (12 iterations)"),
     "learning_minatar.json": ("current", "learning benchmark at 983,040 steps per game: dev-seed table, ledger"),
     "learning_minatar.png": ("current", "learning curves of the dev-seed table"),
     "learning_minatar.cache.json": ("supporting", "every finished (method, seed) unit of the learning benchmark"),
