@@ -28,7 +28,9 @@ has the test table and the dev table (labelled), each from its own seeds only, a
 keyed by its effective config), with its budget, seeds and dev score. Where the fixed
 reference table exists (``benchmarks/minatar_reference.py``), every method also gets its
 scores normalised by it, with intervals that carry the reference's own uncertainty: the
-primary reading; the same-budget experts' ENS below is the second.
+primary reading; the same-budget experts' ENS below is the second. The tuning's own steps
+print and exit: ``--best-screens 2`` the screens to confirm on every dev seed
+(benchmarks/plans/minatar_confirm.sh), ``--choose`` each family's setting for the test seeds.
 
 The default budget is 983,040 steps/game (12 minatar5 iterations, ~1M: where single-game
 experts are meaningful); one (method, seed) takes ~10 min on 2 cores, so 3 seeds of
@@ -242,6 +244,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="print each family's K best dev-seed screens at --budget on the tuned PPO, one "
                         "'METHOD [OVERRIDE ...]' line each (the confirmation plan's input), and exit: trains "
                         "and writes nothing")
+    p.add_argument("--choose", action="store_true",
+                   help="print each family's setting for the test seeds, one 'FAMILY METHOD [OVERRIDE ...]' "
+                        f"line each: of its {CONFIRMED} best screens at {SCREEN_BUDGET:,} steps, the one whose "
+                        "confirmation at --budget on every dev seed scores higher against the fixed reference; "
+                        "trains and writes nothing")
     p.add_argument("--anchors-markdown", action="store_true",
                    help="also print our raw scores beside the published MinAtar anchors as a markdown table")
     p.add_argument("--ablations-markdown", action="store_true",
@@ -1066,6 +1073,34 @@ def best_screens(rows: list[dict], budget: int, config: str, k: int) -> list[dic
     return out
 
 
+#: The confirmation step (benchmarks/plans/minatar_confirm.sh): each family's CONFIRMED best
+#: screens at SCREEN_BUDGET on dev seed 0 train on every dev seed at the full budget.
+SCREEN_BUDGET = 327_680
+CONFIRMED = 2
+
+
+def choose(screen_rows: list[dict], rows: list[dict], budget: int, config: str) -> tuple[list[dict], list[dict]]:
+    """Each family's setting for the test seeds, by the rule written before the confirmations
+    ran (docs/results/learning.md): of its :data:`CONFIRMED` best screens at
+    :data:`SCREEN_BUDGET` (ranked in ``screen_rows``, the ledger against the stored experts, as
+    they were screened), the one whose confirmation at ``budget`` on every dev seed has the
+    higher dev score in ``rows`` (the ledger against the fixed reference); a tie goes to the
+    better screen. Returns (the choices, the picks not yet confirmed on every dev seed)."""
+    confirmed = {(r["method"], tuple(own_overrides(r))): r for r in rows
+                 if r["source"] == "cache" and r["budget_per_game"] == budget and r["config"] == config
+                 and sorted(r["dev_seeds"]) == sorted(DEV_SEEDS)}
+    out: dict[str, dict] = {}
+    missing = []
+    for pick in best_screens(screen_rows, SCREEN_BUDGET, config, CONFIRMED):
+        r = confirmed.get((pick["method"], tuple(pick["overrides"])))
+        if r is None:
+            missing.append(pick)
+        elif pick["family"] not in out or r["dev_score"]["iqm"] > out[pick["family"]]["iqm"]:
+            out[pick["family"]] = {**pick, "screen_iqm": pick["iqm"], "iqm": r["dev_score"]["iqm"],
+                                   "normalised_by": r["dev_score"]["normalised_by"], "budget_per_game": budget}
+    return ([] if missing else list(out.values())), missing
+
+
 def ledger_table(rows: list[dict], budget: int, config: str) -> str:
     """The ledger's dev-seed screens at ``budget`` on the tuned PPO of ``config``: one row per
     setting (method and the overrides it ran with), best IQM first within each family."""
@@ -1171,11 +1206,26 @@ def main(argv: list[str] | None = None) -> dict:
         if args.write_snapshot:
             save_snapshot(snapshot, cache)
 
-    if args.best_screens:
-        picks = best_screens(ledger(cache, _path(args.reference)), args.budget, args.config, args.best_screens)
+    if args.best_screens:  # ranked as the screens were: against the stored experts, whatever exists now
+        picks = best_screens(ledger(cache), args.budget, args.config, args.best_screens)
         for b in picks:
             print(" ".join([b["method"], *b["overrides"]]))
         return {"best_screens": picks}
+    if args.choose:
+        from byot_ray.reporting.references import minatar_ppo_reference
+
+        if minatar_ppo_reference(_path(args.reference)) is None:
+            raise SystemExit(f"--choose scores the confirmations against the fixed reference, and "
+                             f"{args.reference} does not exist: train it first (benchmarks/minatar_reference.py)")
+        picks, missing = choose(ledger(cache), ledger(cache, _path(args.reference)), args.budget, args.config)
+        if missing:
+            raise SystemExit("--choose: not every pick is confirmed on every dev seed "
+                             f"{list(DEV_SEEDS)} at {args.budget:,} steps; missing: "
+                             + "; ".join(" ".join([m["method"], *m["overrides"]]) for m in missing)
+                             + " (bash benchmarks/plans/minatar_confirm.sh)")
+        for c in picks:
+            print(" ".join([c["family"], c["method"], *c["overrides"]]))
+        return {"choose": picks}
 
     if not args.from_cache:
         from byot_ray.algorithms import steps_per_iteration

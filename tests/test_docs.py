@@ -37,15 +37,16 @@ TOP = ("configs", "benchmarks", "byot_ray", "docs", "scripts", "cluster", "tests
 TOP_FILES = ("Makefile", "pyproject.toml", "mkdocs.yml", "README.md")
 COMMAND_START = re.compile(r"^(\.venv/bin/|python3? |make |bash |scripts/)")
 
-# The files each program writes: (argparse dest, written unless this dest is true / only if it is).
-WRITES: dict[str, list[tuple[str, str | None, str | None]]] = {
-    "benchmarks/learning_minatar.py": [("out", "best_screens", None), ("plot", "best_screens", None),
-                                       ("snapshot", "best_screens", "write_snapshot")],
-    "benchmarks/minatar_experts.py": [("reference", "no_write", None)],
-    "benchmarks/minatar_random.py": [("out", "dry_run", None)],
-    "benchmarks/determinism.py": [("record", None, None)],
+# The files each program writes: (argparse dest, written unless any of these dests is true / only if this one is).
+PRINTS_ONLY = ("best_screens", "choose")  # the learning benchmark's modes that print and exit
+WRITES: dict[str, list[tuple[str, tuple[str, ...], str | None]]] = {
+    "benchmarks/learning_minatar.py": [("out", PRINTS_ONLY, None), ("plot", PRINTS_ONLY, None),
+                                       ("snapshot", PRINTS_ONLY, "write_snapshot")],
+    "benchmarks/minatar_experts.py": [("reference", ("no_write",), None)],
+    "benchmarks/minatar_random.py": [("out", ("dry_run",), None)],
+    "benchmarks/determinism.py": [("record", (), None)],
 }
-DEFAULT_WRITES = [("out", None, None), ("plot", None, None)]
+DEFAULT_WRITES = [("out", (), None), ("plot", (), None)]
 
 
 def _rel(page: Path) -> str:
@@ -293,7 +294,7 @@ def test_no_documented_command_overwrites_a_committed_file_unmarked(cmds=None):
             continue  # a command that does not parse fails the flags test
         for dest, unless, only in WRITES.get(target, DEFAULT_WRITES):
             value = getattr(ns, dest, None)
-            if value is None or (unless and getattr(ns, unless)) or (only and not getattr(ns, only)):
+            if value is None or any(getattr(ns, u) for u in unless) or (only and not getattr(ns, only)):
                 continue
             path = Path(str(value)).expanduser()
             rel = str(path.resolve().relative_to(ROOT)) if path.resolve().is_relative_to(ROOT) else None

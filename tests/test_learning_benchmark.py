@@ -355,6 +355,55 @@ def test_best_screens_picks_each_familys_k_best_known_answer(tmp_path, monkeypat
         bench.parse_args(["--best-screens", "0"])
 
 
+def test_choose_takes_each_familys_better_confirmation_known_answer(tmp_path, monkeypatch, capsys):
+    """--choose: of each family's two best screens (ranked in the ledger against the stored
+    experts), the one whose confirmation on every dev seed at --budget scores higher in the
+    ledger against the fixed reference, even where the screens ranked the two the other way;
+    a confirmation on fewer dev seeds does not count; it refuses without the fixed reference
+    and names what is not yet confirmed."""
+    bench = _load_script()
+    cfg = "configs/minatar5.yaml"
+
+    def row(method, iqm, own=(), budget=bench.SCREEN_BUDGET, seeds=(0,)):
+        spec = bench.METHOD_SPECS[method]
+        return {"method": method, "algo": spec.algo, "overrides": [*spec.overrides, *own], "budget_per_game": budget,
+                "config": cfg, "source": "cache", "dev_seeds": list(seeds),
+                "dev_score": {"iqm": iqm, "per_game": {"breakout": iqm}, "normalised_by": "fixed"}}
+
+    full = dict(budget=983040, seeds=(0, 1, 2))
+    screens = [row("multitask_ppo", 2.0, ["finetune.lr=2e-3"]), row("multitask_ppo", 1.4),
+               row("multitask_ppo", 1.0, ["ppo.clip=0.1"]), row("byot_stop_kl", 1.6), row("byot", 0.4),
+               row("pcgrad", 2.1, ["finetune.lr=2e-3"]), row("pcgrad", 1.9, ["ppo.gae_lambda=0.9"])]
+    confirmations = [row("multitask_ppo", 0.7, ["finetune.lr=2e-3"], **full), row("multitask_ppo", 0.9, **full),
+                     row("multitask_ppo", 5.0, ["ppo.clip=0.1"], **full),  # not a pick: never chosen
+                     row("byot_stop_kl", 0.8, **full), row("byot", 0.6, **full),
+                     row("pcgrad", 0.8, ["finetune.lr=2e-3"], **full), row("pcgrad", 0.8, ["ppo.gae_lambda=0.9"], **full),
+                     row("pcgrad", 9.0, ["ppo.gae_lambda=0.9"], budget=983040, seeds=(0, 1))]  # two dev seeds only
+    got, missing = bench.choose(screens, confirmations, 983040, cfg)
+    assert missing == []
+    assert [(c["family"], c["method"], c["overrides"], c["iqm"]) for c in got] == [
+        ("byot", "byot_stop_kl", [], 0.8),  # 0.8 against byot's 0.6
+        ("multitask_ppo", "multitask_ppo", [], 0.9),  # the second screen wins its confirmation
+        ("pcgrad", "pcgrad", ["finetune.lr=2e-3"], 0.8)]  # a tie goes to the better screen
+    got, missing = bench.choose(screens, confirmations[:-3], 983040, cfg)
+    assert got == [] and [(m["method"], m["overrides"]) for m in missing] == [
+        ("pcgrad", ["finetune.lr=2e-3"]), ("pcgrad", ["ppo.gae_lambda=0.9"])]
+
+    args = ["--choose", "--work", str(tmp_path / "w"), "--snapshot", str(tmp_path / "none.json")]
+    with pytest.raises(SystemExit, match="fixed reference"):
+        bench.main([*args, "--reference", str(tmp_path / "missing.json")])
+    monkeypatch.setattr(bench, "ledger", lambda cache, reference=None: confirmations if reference else screens)
+    monkeypatch.setattr("byot_ray.reporting.references.minatar_ppo_reference", lambda path=None: {"seeds": [1000]})
+    out = bench.main(args)
+    assert [c["method"] for c in out["choose"]] == ["byot_stop_kl", "multitask_ppo", "pcgrad"]
+    assert capsys.readouterr().out.splitlines() == ["byot byot_stop_kl", "multitask_ppo multitask_ppo",
+                                                    "pcgrad pcgrad finetune.lr=2e-3"]
+    monkeypatch.setattr(bench, "ledger", lambda cache, reference=None: confirmations[:-3] if reference else screens)
+    with pytest.raises(SystemExit, match="missing: pcgrad finetune.lr=2e-3; pcgrad ppo.gae_lambda=0.9"):
+        bench.main(args)
+    assert not (tmp_path / "w" / "partial.json").exists() and not (tmp_path / "none.json").exists()
+
+
 def test_anchors_table_known_answer():
     """Our raw scores (the experts greedy and sampled, a chosen method, the fixed reference in
     both modes) beside the published anchors at 1M and 5M, a missing published game shown

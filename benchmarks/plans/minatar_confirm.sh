@@ -33,3 +33,7 @@ while read -r method rest; do
   # shellcheck disable=SC2086  # the overrides are words
   confirm "${n}_$method" "$method" $rest < /dev/null  # nothing in a run reads the picks
 done <<< "$picks"
+# each family's setting for the test seeds, by the rule written before these ran
+# (docs/results/learning.md): needs the fixed reference (benchmarks/minatar_reference.py)
+echo "[minatar_confirm] each family's choice:"
+"$PY" benchmarks/learning_minatar.py --choose
