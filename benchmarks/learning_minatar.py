@@ -1086,13 +1086,13 @@ def choose(screen_rows: list[dict], rows: list[dict], budget: int, config: str) 
     they were screened), the one whose confirmation at ``budget`` on every dev seed has the
     higher dev score in ``rows`` (the ledger against the fixed reference); a tie goes to the
     better screen. Returns (the choices, the picks not yet confirmed on every dev seed)."""
-    confirmed = {(r["method"], tuple(own_overrides(r))): r for r in rows
+    confirmed = {(r["method"], tuple(sorted(own_overrides(r)))): r for r in rows  # overrides in any order
                  if r["source"] == "cache" and r["budget_per_game"] == budget and r["config"] == config
                  and sorted(r["dev_seeds"]) == sorted(DEV_SEEDS)}
     out: dict[str, dict] = {}
     missing = []
     for pick in best_screens(screen_rows, SCREEN_BUDGET, config, CONFIRMED):
-        r = confirmed.get((pick["method"], tuple(pick["overrides"])))
+        r = confirmed.get((pick["method"], tuple(sorted(pick["overrides"]))))
         if r is None:
             missing.append(pick)
         elif pick["family"] not in out or r["dev_score"]["iqm"] > out[pick["family"]]["iqm"]:
