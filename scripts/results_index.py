@@ -36,6 +36,7 @@ STATUS: dict[str, tuple[str, str]] = {
     "learning_minatar.json": ("current", "learning benchmark at 983,040 steps per game: dev-seed table, ledger"),
     "learning_minatar.png": ("current", "learning curves of the dev-seed table"),
     "learning_minatar.cache.json": ("supporting", "every finished (method, seed) unit of the learning benchmark"),
+    "minatar_reference.cache.json": ("supporting", "the fixed reference's finished seeds (its table is written once every seed is done)"),
     "learning_minatar_327k_old_protocol.json": (
         "superseded", "327,680-step study under the earlier evaluation protocol (kept in place: the "
                       "learning benchmark's ledger reads it)"),
