@@ -201,9 +201,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help=f"run seeds (a list). Dev seeds {list(DEV_SEEDS)} are for choosing settings; test "
                         f"seeds {list(TEST_SEEDS)} are for the reported table, and only the methods "
                         f"{list(TEST_METHODS)} (each family's choice) may run on them")
-    p.add_argument("--methods", nargs="+", default=[m for m in METHODS if not METHOD_SPECS[m].ablates], choices=METHODS,
-                   help="default: every method but the ablations (ablation_<factor>: the paper's, each with "
-                        f"{ABLATED} and ppo_experts on test seeds; --ablations-markdown)")
+    p.add_argument("--methods", nargs="+", choices=METHODS,
+                   help="default: on test seeds TEST_METHODS, else every method but the ablations "
+                        f"(ablation_<factor>: the paper's, each with {ABLATED} and ppo_experts on test seeds; "
+                        "--ablations-markdown)")
     p.add_argument("--config", default="configs/minatar5.yaml")
     p.add_argument("--eval-every", type=int, default=2, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per game")
@@ -270,6 +271,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--best-screens must be > 0")
     if a.final_episodes < 0:
         p.error("--final-episodes must be >= 0 (0: the run's last evaluation)")
+    if a.methods is None:
+        test = any(seed_role(s) == "test" for s in a.seeds)
+        a.methods = list(TEST_METHODS) if test else [m for m in METHODS if not METHOD_SPECS[m].ablates]
     a.methods = list(dict.fromkeys(a.methods))  # unique, in the given order
     if any(seed_role(s) == "test" for s in a.seeds):
         unchosen = [m for m in a.methods if m not in TEST_METHODS and METHOD_SPECS[m].ablates not in TEST_METHODS]

@@ -258,6 +258,9 @@ def test_seeds_are_a_list_with_dev_and_test_roles(tmp_path):
     assert bench.parse_args(["--seeds", "2", "0", "2"]).seeds == [2, 0]  # unique, in order
     a = bench.parse_args(["--seeds", "100", "101", "102", "--methods", "byot", "ppo_experts"])
     assert [bench.seed_role(s) for s in a.seeds] == ["test"] * 3
+    assert bench.parse_args(["--seeds", "100"]).methods == list(bench.TEST_METHODS)  # the chosen, by default
+    assert "byot_nd300" in bench.parse_args(["--seeds", "0"]).methods  # every non-ablation setting on dev seeds
+    assert not any(m.startswith("ablation_") for m in bench.parse_args([]).methods)
     with pytest.raises(SystemExit):
         bench.parse_args(["--seeds", "7"])  # neither dev nor test
     with pytest.raises(SystemExit):
