@@ -271,14 +271,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--best-screens must be > 0")
     if a.final_episodes < 0:
         p.error("--final-episodes must be >= 0 (0: the run's last evaluation)")
+    test_seeds = [s for s in a.seeds if seed_role(s) == "test"]
     if a.methods is None:
-        test = any(seed_role(s) == "test" for s in a.seeds)
-        a.methods = list(TEST_METHODS) if test else [m for m in METHODS if not METHOD_SPECS[m].ablates]
+        a.methods = list(TEST_METHODS) if test_seeds else [m for m in METHODS if not METHOD_SPECS[m].ablates]
     a.methods = list(dict.fromkeys(a.methods))  # unique, in the given order
-    if any(seed_role(s) == "test" for s in a.seeds):
+    if test_seeds:
         unchosen = [m for m in a.methods if m not in TEST_METHODS and METHOD_SPECS[m].ablates not in TEST_METHODS]
         if unchosen:
-            p.error(f"--methods {unchosen} on test seeds {[s for s in a.seeds if seed_role(s) == 'test']}: "
+            p.error(f"--methods {unchosen} on test seeds {test_seeds}: "
                     f"test seeds are for the settings chosen on dev seeds only ({list(TEST_METHODS)}; "
                     "benchmarks/learning_minatar.py's TEST_METHODS says why each was chosen) and their "
                     "ablations (configs/ablations/)")
