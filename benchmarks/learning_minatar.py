@@ -1149,7 +1149,8 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
     """The report of every finished unit of ``args.methods`` whose MLflow run is in this
     machine's store, normalised as the JSON's primary reading is: by the fixed reference where
     it exists (the report's own default, ``references.minatar_expert``), else against the
-    benchmark's ppo_experts runs (the JSON's same-budget ENS)."""
+    benchmark's ppo_experts runs. It reads what MLflow holds, each run's own evaluations
+    (``--eval-episodes`` games per game), not the ``--final-episodes`` replay the JSON scores."""
     from mlflow.tracking import MlflowClient
 
     from byot_ray.reporting.references import MINATAR_PPO_REFERENCE_JSON

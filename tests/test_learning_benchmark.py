@@ -145,17 +145,23 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
     assert (tmp_path / "out.png").read_bytes()[:8] == PNG_MAGIC
     assert third["methods"]["byot"]["iqm"] == first["methods"]["byot"]["iqm"]
 
-    # --report: the report of the benchmark's runs, ENS against its own ppo_experts runs,
-    # equal to the JSON's same-run ENS
+    # --report: the report of the benchmark's runs from their MLflow store, ENS against its own
+    # ppo_experts runs. MLflow holds each run's own last evaluation (--eval-episodes games), not
+    # the --final-episodes replay, so the known answer is the ENS of the logged finals
     import csv
+
+    from byot_ray.reporting.references import minatar_reference_scores
 
     bench.main(_argv(tmp_path, "--from-cache", "--report", str(tmp_path / "report")))
     with open(tmp_path / "report" / "per_game.csv", newline="") as f:
         rows = {r["game"]: r for r in csv.DictReader(f)}
-    if third["expert_reference"] == "same_run":
-        for g in set(games) - set(third["expert_reference_fallback_games"]):
-            assert float(rows[g][f"byot-seed0-{dg} ens"]) == pytest.approx(third["methods"]["byot"]["per_game_ens"][g])
-            assert float(rows[g]["PPO expert (ours)"]) == pytest.approx(third["expert_scores"][g])
+    random = minatar_reference_scores("random")
+    logged = {m: cache["entries"][f"{m}/seed0@{dg}"]["final"] for m in ("byot", "ppo_experts")}
+    for g in games:
+        assert float(rows[g]["PPO expert (ours)"]) == pytest.approx(logged["ppo_experts"][g])
+        if logged["ppo_experts"][g] != random[g]:
+            want = (logged["byot"][g] - random[g]) / (logged["ppo_experts"][g] - random[g])
+            assert float(rows[g][f"byot-seed0-{dg} ens"]) == pytest.approx(want)
     assert (tmp_path / "report" / "aggregates.png").read_bytes()[:8] == PNG_MAGIC
 
     table = bench.markdown_table(third)
