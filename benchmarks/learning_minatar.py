@@ -787,6 +787,13 @@ def final_evaluation(entry: dict, episodes: int) -> dict:
     return {"episodes": episodes, "per_game": played, "sampled": sampled}
 
 
+def log_final(entry: dict) -> None:
+    """The unit's final replay into its MLflow run (``analysis.log_final_evaluation``), so the
+    report of the runs (``--report``, ``python -m byot_ray.report``) scores them as the JSON does."""
+    analysis.log_final_evaluation(entry["tracking_uri"], entry["mlflow_run_id"], entry["final_eval"],
+                                  entry["env_steps_per_game"])
+
+
 def reevaluate_finals(cache: dict, args: argparse.Namespace, cache_path: Path, snapshot: Path | None) -> None:
     """Give every finished unit of ``args.methods`` its ``--final-episodes`` evaluation
     (kept in the cache: done once per unit)."""
@@ -797,6 +804,7 @@ def reevaluate_finals(cache: dict, args: argparse.Namespace, cache_path: Path, s
             continue
         t = time.perf_counter()
         e["final_eval"] = final_evaluation(e, args.final_episodes)
+        log_final(e)
         save_cache(cache_path, cache)
         if snapshot is not None:
             save_snapshot(snapshot, cache)
@@ -1149,8 +1157,9 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
     """The report of every finished unit of ``args.methods`` whose MLflow run is in this
     machine's store, normalised as the JSON's primary reading is: by the fixed reference where
     it exists (the report's own default, ``references.minatar_expert``), else against the
-    benchmark's ppo_experts runs. It reads what MLflow holds, each run's own evaluations
-    (``--eval-episodes`` games per game), not the ``--final-episodes`` replay the JSON scores."""
+    benchmark's ppo_experts runs. It scores each run by its ``--final-episodes`` replay, as
+    the JSON does (logged into the run where it is not yet); with ``--final-episodes 0`` the
+    JSON scores the runs' last evaluations, and so does the report of runs never replayed."""
     from mlflow.tracking import MlflowClient
 
     from byot_ray.reporting.references import MINATAR_PPO_REFERENCE_JSON
@@ -1168,10 +1177,14 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
     here = []
     for e in units:
         try:
-            MlflowClient(tracking_uri=e["tracking_uri"]).get_run(e["mlflow_run_id"])
-            here.append(e)
+            run = MlflowClient(tracking_uri=e["tracking_uri"]).get_run(e["mlflow_run_id"])
         except Exception:  # noqa: BLE001 - imported from a snapshot: its run is on another machine
             continue
+        here.append(e)
+        replayed = e.get("final_eval", {}).get("episodes")
+        if args.final_episodes and replayed == args.final_episodes \
+                and run.data.metrics.get(f"{analysis.FINAL_PREFIX}/episodes") != replayed:
+            log_final(e)  # replayed before the replay went into MLflow
     if len(stores) > 1 or not here:
         raise SystemExit(f"--report: the finished units' runs are not in one MLflow store here ({sorted(stores)})")
     order = {m: i for i, m in enumerate(args.methods)}
@@ -1257,6 +1270,7 @@ def main(argv: list[str] | None = None) -> dict:
                 cache["entries"][key] = run_one(args, method, seed, work)
                 if args.final_episodes:  # played now, so a snapshot never holds a unit that needs this run folder
                     cache["entries"][key]["final_eval"] = final_evaluation(cache["entries"][key], args.final_episodes)
+                    log_final(cache["entries"][key])
                 save_cache(cache_path, cache)
                 if args.write_snapshot:
                     save_snapshot(snapshot, cache)

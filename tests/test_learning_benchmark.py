@@ -146,22 +146,31 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
     assert third["methods"]["byot"]["iqm"] == first["methods"]["byot"]["iqm"]
 
     # --report: the report of the benchmark's runs from their MLflow store, ENS against its own
-    # ppo_experts runs. MLflow holds each run's own last evaluation (--eval-episodes games), not
-    # the --final-episodes replay, so the known answer is the ENS of the logged finals
+    # ppo_experts runs, each run scored by its final replay (logged into the run when played):
+    # known answer, the ENS of the replays' scores, which is the JSON's same-run ENS on every
+    # game where the experts beat random (elsewhere the JSON falls back to the stored expert)
     import csv
 
+    from byot_ray.reporting import analysis
     from byot_ray.reporting.references import minatar_reference_scores
 
+    replay = {m: third["methods"][m]["per_game"] for m in ("byot", "ppo_experts")}
+    for e in cache["entries"].values():
+        run = analysis.load_run(e["tracking_uri"], e["mlflow_run_id"])
+        assert run.scored_by == "final" and run.metrics["final/episodes"] == 8
+        assert {g: run.score(g) for g in games} == pytest.approx(replay[e["method"]])
     bench.main(_argv(tmp_path, "--from-cache", "--report", str(tmp_path / "report")))
     with open(tmp_path / "report" / "per_game.csv", newline="") as f:
         rows = {r["game"]: r for r in csv.DictReader(f)}
     random = minatar_reference_scores("random")
-    logged = {m: cache["entries"][f"{m}/seed0@{dg}"]["final"] for m in ("byot", "ppo_experts")}
     for g in games:
-        assert float(rows[g]["PPO expert (ours)"]) == pytest.approx(logged["ppo_experts"][g])
-        if logged["ppo_experts"][g] != random[g]:
-            want = (logged["byot"][g] - random[g]) / (logged["ppo_experts"][g] - random[g])
+        assert float(rows[g]["PPO expert (ours)"]) == pytest.approx(replay["ppo_experts"][g])
+        assert float(rows[g][f"byot-seed0-{dg} score"]) == pytest.approx(replay["byot"][g])
+        if replay["ppo_experts"][g] != random[g]:
+            want = (replay["byot"][g] - random[g]) / (replay["ppo_experts"][g] - random[g])
             assert float(rows[g][f"byot-seed0-{dg} ens"]) == pytest.approx(want)
+        if g not in third["expert_reference_fallback_games"]:
+            assert float(rows[g][f"byot-seed0-{dg} ens"]) == pytest.approx(third["methods"]["byot"]["per_game_ens"][g])
     assert (tmp_path / "report" / "aggregates.png").read_bytes()[:8] == PNG_MAGIC
 
     table = bench.markdown_table(third)

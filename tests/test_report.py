@@ -5,6 +5,7 @@ import csv
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 import mlflow
@@ -297,6 +298,43 @@ def test_saved_view_merges_what_each_run_logs(tmp_path):
     assert [s["name"] for s in state["compareRunSections"]] == ["eval", "eval/hns", "train/return", "distill/kl",
                                                                  "ppo", "perf"]
     assert [c["metricKey"] for c in state["compareRunCharts"]] == ["eval/hns_iqm"]
+
+
+def _summary(score, half):
+    return {"score": score, "std": 2 * half, "ci_low": score - half, "ci_high": score + half}
+
+
+def test_a_run_replayed_after_training_is_scored_by_its_replay(tmp_path):
+    """Known answer: a run whose final policy was played again after training (the learning
+    benchmark's --final-episodes replay, logged by ``log_final_evaluation``) is scored by the
+    replay in the report's table and normalised scores, with the replay's interval; a run
+    without one by its last evaluation. Logged again, the later replay wins."""
+    from byot_ray.reporting import analysis
+
+    uri = sqlite_store(tmp_path / "mlflow.db")
+    last_eval = {"breakout": 4.0, "space_invaders": 10.0}
+    plain = _fake_run(uri, "replay", GAMES, "byot", last_eval, name="plain-byot-seed0")
+    replayed = _fake_run(uri, "replay", GAMES, "byot", last_eval, name="replayed-byot-seed0")
+    final = {"episodes": 256, "per_game": {"breakout": _summary(6.0, 0.5), "space_invaders": _summary(12.0, 1.0)},
+             "sampled": {"breakout": _summary(5.0, 0.5), "space_invaders": _summary(9.0, 1.0)}}
+    analysis.log_final_evaluation(uri, replayed, final, 512)
+    runs = analysis.load_runs(uri, [plain, replayed])
+    a, b = runs
+    assert a.scored_by == "eval" and {g: a.score(g) for g in GAMES} == last_eval
+    assert b.scored_by == "final" and {g: b.score(g) for g in GAMES} == {"breakout": 6.0, "space_invaders": 12.0}
+    assert b.score_ci("space_invaders") == (11.0, 13.0) and b.episodes is None
+    assert b.metrics["final/episodes"] == 256 and b.metrics["final/sampled_score/space_invaders"] == 9.0
+    norm = scoring.normalizer(GAMES)
+    rows = {r["game"]: r for r in report.per_game_table(runs)}
+    for g, want in (("breakout", 6.0), ("space_invaders", 12.0)):
+        assert rows[g][f"{b.label} score"] == want and rows[g][f"{a.label} score"] == last_eval[g]
+        assert rows[g][f"{b.label} ens"] == pytest.approx(norm(g, want))
+    assert (rows["breakout"][f"{b.label} ci_low"], rows["breakout"][f"{b.label} ci_high"]) == (5.5, 6.5)
+    time.sleep(0.01)  # MLflow's latest value: the highest step, then the latest time
+    analysis.log_final_evaluation(uri, replayed, {**final, "episodes": 512, "per_game": {
+        "breakout": _summary(5.0, 0.25), "space_invaders": _summary(11.0, 0.5)}}, 512)
+    again = analysis.load_run(uri, replayed)
+    assert again.metrics["final/episodes"] == 512 and again.score("breakout") == 5.0
 
 
 def test_report_switch_is_a_checked_config_key():

@@ -33,6 +33,7 @@ import os
 import re
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -82,9 +83,11 @@ def _client(tracking_uri: str):
 @dataclass
 class RunRecord:
     """One MLflow run as the report sees it: the last value of every metric, the games,
-    and (from the ``evaluation.json`` artifact) every episode of the last evaluation.
+    and (from the ``evaluation.json`` artifact) every episode of the last evaluation. A run
+    whose final policy was played again after training is scored by that replay
+    (:attr:`scored_by`), and then has no episodes here (the artifact is the last evaluation's).
 
-    Normalised scores are recomputed here from the raw ``eval/score/<game>`` with one
+    Normalised scores are recomputed here from the raw scores (:meth:`score`) with one
     normaliser for every run of a report (``normalize``; default: the stored references),
     never read from the ``eval/<norm>/*`` a run logged: a run logged its ENS against the
     reference of its day, and runs of different days must be compared on one reference."""
@@ -134,11 +137,24 @@ class RunRecord:
             self.normalize = normalizer(self.games)
         return self.normalize
 
+    @property
+    def scored_by(self) -> str:
+        """Which evaluation the run's result is: ``"final"`` where its final policy was played
+        again after training (:func:`log_final_evaluation`, more games than the last
+        evaluation and what the learning benchmark's JSON scores), else ``"eval"``."""
+        return FINAL_PREFIX if f"{FINAL_PREFIX}/episodes" in self.metrics else "eval"
+
     def score(self, game: str) -> float:
-        return self.metrics.get(f"eval/score/{game}", math.nan)
+        """The run's result on ``game`` (:attr:`scored_by`); NaN if not evaluated."""
+        return self.metrics.get(f"{self.scored_by}/score/{game}", math.nan)
+
+    def score_ci(self, game: str) -> tuple[float, float]:
+        """The 95% interval over episodes of :meth:`score` (Student-t, as logged)."""
+        return (self.metrics.get(f"{self.scored_by}/score_ci_low/{game}", math.nan),
+                self.metrics.get(f"{self.scored_by}/score_ci_high/{game}", math.nan))
 
     def normalised(self, game: str) -> float:
-        """The last evaluation's normalised score of ``game`` (NaN if not evaluated)."""
+        """The normalised :meth:`score` of ``game`` (NaN if not evaluated)."""
         score = self.score(game)
         return math.nan if math.isnan(score) else self.normalizer()(game, score)
 
@@ -225,10 +241,38 @@ def load_run(tracking_uri: str, run_id: str, require_eval: bool = True) -> RunRe
         raise ReportError(f"run {run_id} ({run.info.run_name}) is not a byot_ray run: it has no 'games' tag")
     if require_eval and not any(f"eval/score/{g}" in run.data.metrics for g in games):
         raise ReportError(f"run {run_id} ({run.info.run_name}) has no evaluation yet")
+    metrics_ = dict(run.data.metrics)
+    replayed = f"{FINAL_PREFIX}/episodes" in metrics_  # evaluation.json holds the last evaluation's, not the replay's
     return RunRecord(tracking_uri=tracking_uri, run_id=run_id, run_name=run.info.run_name or run_id,
                      algo=run.data.tags.get("algo", run.data.params.get("algo", "?")), games=games,
-                     metrics=dict(run.data.metrics), params=dict(run.data.params),
-                     episodes=_episodes(client, run_id))
+                     metrics=metrics_, params=dict(run.data.params),
+                     episodes=None if replayed else _episodes(client, run_id))
+
+
+#: A finished run's final policy played again after training (the learning benchmark's
+#: ``--final-episodes`` replay) is logged under this prefix (:func:`log_final_evaluation`);
+#: where a run has it, the report scores the run by it (:meth:`RunRecord.score`).
+FINAL_PREFIX = "final"
+
+
+def log_final_evaluation(uri: str, run_id: str, final_eval: dict, step: int) -> None:
+    """Log a finished run's final replay into its MLflow run at ``step`` (its last env step
+    per game): ``final/episodes``, per game ``final/score/<game>`` with
+    ``final/score_ci_low|high/<game>`` (greedy, the results' protocol) and
+    ``final/sampled_score/<game>``. ``final_eval``: ``{"episodes", "per_game": {game: score
+    summary}, "sampled": {game: score summary}}``. Logged again, the later values win."""
+    from mlflow.entities import Metric  # deferred with mlflow
+
+    values = {f"{FINAL_PREFIX}/episodes": final_eval["episodes"]}
+    for g, v in final_eval["per_game"].items():
+        for stat, key in (("score", "score"), ("ci_low", "score_ci_low"), ("ci_high", "score_ci_high")):
+            values[f"{FINAL_PREFIX}/{key}/{g}"] = v[stat]
+    for g, v in final_eval.get("sampled", {}).items():
+        values[f"{FINAL_PREFIX}/sampled_score/{g}"] = v["score"]
+    now = int(time.time() * 1000)
+    metrics = [Metric(k, float(v), now, int(step)) for k, v in values.items()
+               if v is not None and math.isfinite(float(v))]
+    _client(uri).log_batch(run_id, metrics=metrics)
 
 
 def experiment_run_ids(tracking_uri: str, experiment: str) -> list[str]:

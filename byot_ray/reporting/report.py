@@ -61,8 +61,8 @@ def _canonical(game: str) -> str:
 
 def per_game_table(runs) -> list[dict]:
     """Rows of the per-game table (one per game, then one per aggregate), in the layout
-    of the paper's Tables VI/VII: per run its last evaluation score, the 95% interval over
-    episodes as logged in MLflow, and the normalised score recomputed from the score with
+    of the paper's Tables VI/VII: per run its result (``RunRecord.score``: the final replay
+    where logged, else the last evaluation), the 95% interval over episodes as logged in MLflow, and the normalised score recomputed from the score with
     the report's one normaliser (``RunRecord.normalised``); then the reference columns.
     ``runs``: ``byot_ray.reporting.analysis.RunRecord`` of one suite (``analysis.load_runs``)."""
     games, name = runs[0].games, runs[0].norm
@@ -71,10 +71,8 @@ def per_game_table(runs) -> list[dict]:
     for g in games:
         row: dict = {"game": g}
         for r in runs:
-            m = r.metrics
-            row[f"{r.label} score"] = m.get(f"eval/score/{g}", math.nan)
-            row[f"{r.label} ci_low"] = m.get(f"eval/score_ci_low/{g}", math.nan)
-            row[f"{r.label} ci_high"] = m.get(f"eval/score_ci_high/{g}", math.nan)
+            row[f"{r.label} score"] = r.score(g)
+            row[f"{r.label} ci_low"], row[f"{r.label} ci_high"] = r.score_ci(g)
             row[f"{r.label} {name}"] = r.normalised(g)
         for col, values in refs.items():
             row[col] = values.get(g, math.nan)
