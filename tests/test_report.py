@@ -423,6 +423,12 @@ def test_aggregate_estimates_per_run_and_per_method():
     variant = dataclasses.replace(runs[0], run_id="run2", run_name="byot_nd300-seed0/1", label="byot_nd300-seed0")
     labels = [e["label"] for e in analysis.aggregate_estimates(runs + [variant], reps=100)]
     assert labels == ["byot-seed0", "byot-seed1", "byot_nd300-seed0", "byot (2 runs)"]
+    # the learning benchmark's names: <method>-seed<k>-<settings digest>; one setting's seeds group
+    bench = [dataclasses.replace(r, run_name=f"ablation_resnet-seed{100 + k}-df974871d5", label=f"r{k}")
+             for k, r in enumerate(runs)]
+    other = dataclasses.replace(runs[0], run_id="run3", run_name="ablation_resnet-seed100-0123456789", label="o")
+    labels = [e["label"] for e in analysis.aggregate_estimates(bench + [other], reps=100)]
+    assert labels == ["r0", "r1", "o", "ablation_resnet-df974871d5 (2 runs)"]
 
 
 def test_a_sqlite_store_keeps_its_artifacts_beside_it(tmp_path, monkeypatch):

@@ -113,8 +113,10 @@ class RunRecord:
     @property
     def setting(self) -> str:
         """What the seeds of one setting share: the run name without its ``-seed<k>`` (and
-        ``/<n>``) suffix, so two variants of one algo (e.g. N_D = 100 and 300) stay apart."""
-        return re.sub(r"-seed\d+$", "", self.run_name.split("/")[0])
+        ``/<n>``), so two variants of one algo (e.g. N_D = 100 and 300) stay apart. The
+        learning benchmark's names carry their settings' digest after the seed
+        (``<method>-seed<k>-<digest>``): it stays, and one setting's seeds group."""
+        return re.sub(r"-seed\d+(?=-[0-9a-f]+$|$)", "", self.run_name.split("/")[0])
 
     @property
     def suite(self) -> str:
