@@ -330,6 +330,9 @@ def test_a_run_replayed_after_training_is_scored_by_its_replay(tmp_path):
         assert rows[g][f"{b.label} score"] == want and rows[g][f"{a.label} score"] == last_eval[g]
         assert rows[g][f"{b.label} ens"] == pytest.approx(norm(g, want))
     assert (rows["breakout"][f"{b.label} ci_low"], rows["breakout"][f"{b.label} ci_high"]) == (5.5, 6.5)
+    assert "final policy played again for 256 games per game where it was, else its last evaluation" \
+        in report.per_game_markdown(runs, report.per_game_table(runs))
+    assert "each run's final policy played again for 256 games per game;" in report.per_game_markdown([b], report.per_game_table([b]))
     time.sleep(0.01)  # MLflow's latest value: the highest step, then the latest time
     analysis.log_final_evaluation(uri, replayed, {**final, "episodes": 512, "per_game": {
         "breakout": _summary(5.0, 0.25), "space_invaders": _summary(11.0, 0.5)}}, 512)

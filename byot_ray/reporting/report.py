@@ -106,7 +106,12 @@ def per_game_markdown(runs, rows: list[dict]) -> str:
     else:
         formula = ("ENS = (score - random) / (PPO expert - random), the PPO expert being "
                    + references.minatar_expert(runs[0].games)[1])
-    lines = [f"Per-game results ({runs[0].suite}; last evaluation of each run; {formula}; "
+    replays = sorted({int(r.metrics[f"{analysis.FINAL_PREFIX}/episodes"]) for r in runs if r.scored_by == "final"})
+    scored = ("last evaluation of each run" if not replays else
+              f"each run's final policy played again for {'/'.join(map(str, replays))} games per game"
+              + ("" if len(replays) == 1 and all(r.scored_by == "final" for r in runs)
+                 else " where it was, else its last evaluation"))
+    lines = [f"Per-game results ({runs[0].suite}; {scored}; {formula}; "
              "normalised scores recomputed from the raw scores with this one reference)",
              "", "| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
 
