@@ -986,19 +986,26 @@ def print_summary(summary: dict) -> None:
 
 
 def markdown_table(summary: dict) -> str:
-    """The README's results table: aggregates with CIs, then raw per-game scores."""
+    """The README's results table: aggregates with CIs, then raw per-game scores. Where the
+    fixed reference exists its IQM leads (the primary reading, with its median and mean),
+    and the same-budget experts' IQM ENS follows as the second."""
     games = summary["games"]
     pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
+    ci = lambda r: f"{pct(r['iqm'])} [{pct(r['iqm_ci'][0])}, {pct(r['iqm_ci'][1])}]"  # noqa: E731
     role = summary["seed_role"]
-    header = [f"method ({role} seeds {', '.join(map(str, summary['seeds']))})", "IQM ENS [95% CI]", "median", "mean",
+    fixed = all("reference_normalised" in r for r in summary["methods"].values())
+    header = [f"method ({role} seeds {', '.join(map(str, summary['seeds']))})",
+              *(["IQM, fixed reference [95% CI]"] if fixed else []),
+              "IQM ENS" + (", same-budget experts" if fixed else "") + " [95% CI]", "median", "mean",
               *games, "wall (all seeds)"]
     rows = []
     for m, r in summary["methods"].items():
-        lo, hi = r["iqm_ci"]
+        primary = r["reference_normalised"] if fixed else r
         seeds = f" ({len(r['seeds_done'])} seeds)" if len(r["seeds_done"]) != len(summary["seeds"]) else ""
-        rows.append([f"{METHOD_SPECS[m].label}{seeds}", f"{pct(r['iqm'])} [{pct(lo)}, {pct(hi)}]", pct(r["median"]),
-                     pct(r["mean"]), *(f"{r['per_game'][g]:.2f}" for g in games), f"{r['wall_s'] / 60:.1f} min"])
-    rows.append(["random (stored reference)", "0%", "0%", "0%",
+        rows.append([f"{METHOD_SPECS[m].label}{seeds}", *([ci(primary)] if fixed else []), ci(r),
+                     pct(primary["median"]), pct(primary["mean"]), *(f"{r['per_game'][g]:.2f}" for g in games),
+                     f"{r['wall_s'] / 60:.1f} min"])
+    rows.append(["random (stored reference)", *(["0%"] if fixed else []), "0%", "0%", "0%",
                  *(f"{summary['random_scores'][g]:.2f}" for g in games), ""])
     return analysis.markdown_table(header, rows)
 
@@ -1113,20 +1120,32 @@ def choose(screen_rows: list[dict], rows: list[dict], budget: int, config: str) 
     return ([] if missing else list(out.values())), missing
 
 
-def ledger_table(rows: list[dict], budget: int, config: str) -> str:
+def _iqm_header(row: dict) -> str:
+    return ("IQM, fixed reference" if row["dev_score"]["normalised_by"].startswith("the fixed reference")
+            else "IQM ENS, stored experts")
+
+
+def ledger_table(rows: list[dict], budget: int, config: str, second: list[dict] | None = None) -> str:
     """The ledger's dev-seed screens at ``budget`` on the tuned PPO of ``config``: one row per
-    setting (method and the overrides it ran with), best IQM first within each family."""
+    setting (method and the overrides it ran with), best IQM first within each family, each
+    column named by its normaliser. ``second``: the same ledger by another normaliser, its IQM
+    as a second column (the screens were ranked against the stored experts, the choice is
+    made against the fixed reference)."""
     picked = screens(rows, budget, config)
     if not picked:
         return ""
+    other = {(r["method"], r["setting"]): r for r in second or ()}
     games = sorted(picked[0]["dev_score"]["per_game"])
     table = []
     for r in picked:
         own = own_overrides(r)
         text = f"`{r['method']}`" + (f" (`{'`, `'.join(own)}`)" if own else "")
+        also = [f"{100 * other[(r['method'], r['setting'])]['dev_score']['iqm']:.1f}%"] if other else []
         table.append([FAMILIES[r["algo"]], text, ", ".join(map(str, r["dev_seeds"])),
-                      f"{100 * r['dev_score']['iqm']:.1f}%", *(f"{r['dev_score']['per_game'][g]:.2f}" for g in games)])
-    return analysis.markdown_table(["family", "setting (method + overrides)", "dev seeds", "IQM ENS", *games], table)
+                      f"{100 * r['dev_score']['iqm']:.1f}%", *also, *(f"{r['dev_score']['per_game'][g]:.2f}" for g in games)])
+    second_header = [_iqm_header(other[(picked[0]['method'], picked[0]['setting'])])] if other else []
+    return analysis.markdown_table(["family", "setting (method + overrides)", "dev seeds", _iqm_header(picked[0]),
+                                    *second_header, *games], table)
 
 
 def training_table(summary: dict) -> str:
@@ -1296,8 +1315,13 @@ def main(argv: list[str] | None = None) -> dict:
         print("\n" + markdown_table(summary))
         if summary.get("training_vs_experts"):
             print("\n" + training_table(summary))
-    if args.ledger_markdown:
-        print("\n" + ledger_table(data["ledger"], args.budget, args.config))
+    if args.ledger_markdown:  # screens in the order they were ranked (stored experts), confirmations by the choice's
+        from byot_ray.reporting.references import minatar_ppo_reference
+
+        rows, second = data["ledger"], None
+        if minatar_ppo_reference(_path(args.reference)) is not None:
+            rows, second = ((ledger(cache), rows) if args.budget == SCREEN_BUDGET else (rows, ledger(cache)))
+        print("\n" + ledger_table(rows, args.budget, args.config, second))
     if args.ablations_markdown:
         from byot_ray.reporting.ablations import markdown as ablations_markdown
 

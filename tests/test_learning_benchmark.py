@@ -522,6 +522,21 @@ def test_fixed_reference_is_the_primary_normaliser_known_answer(tmp_path, monkey
     assert block["iqm"] == pytest.approx(0.25) and block["iqm_ci"] == pytest.approx([0.25, 0.25])
     (row,) = bench.ledger(cache, path)
     assert row["dev_score"]["iqm"] == pytest.approx(0.25) and "fixed reference" in row["dev_score"]["normalised_by"]
+    # the ledger's table: the screens as ranked (stored experts) with the fixed reference's IQM beside
+    (stored,) = bench.ledger(cache)
+    lines = bench.ledger_table([stored], 512, a.config, [row]).splitlines()
+    assert lines[0] == ("| family | setting (method + overrides) | dev seeds | IQM ENS, stored experts | "
+                        "IQM, fixed reference | " + " | ".join(games) + " |")
+    cells = [c.strip() for c in lines[2].split("|")[1:-1]]
+    assert cells[:5] == ["BYOT", "`byot`", "0", f"{100 * stored['dev_score']['iqm']:.1f}%", "25.0%"]
+    assert bench.ledger_table([row], 512, a.config).splitlines()[0].count("IQM") == 1
+    # the results table leads with it: its IQM, median and mean, then the same-budget experts' IQM ENS
+    lines = bench.markdown_table(table).splitlines()
+    assert lines[0].startswith("| method (dev seeds 0) | IQM, fixed reference [95% CI] | IQM ENS, same-budget experts [95% CI] | median | mean |")
+    cells = [c.strip() for c in lines[2].split("|")[1:-1]]
+    assert cells[1] == "25.0% [25.0%, 25.0%]" and cells[3:5] == ["25.0%", "25.0%"]
+    r = table["methods"]["byot"]
+    assert cells[2] == f"{100 * r['iqm']:.1f}% [{100 * r['iqm_ci'][0]:.1f}%, {100 * r['iqm_ci'][1]:.1f}%]"
     # no table: the same-budget experts' reading only, said so
     b = bench.parse_args(["--budget", "512", "--seeds", "0", "--methods", "byot", "--reference", str(tmp_path / "none.json")])
     assert bench.summarize(cache, b, "cmd")["primary_normaliser"] == "same_budget_experts"
