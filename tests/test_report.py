@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import mlflow
+import numpy as np
 import pytest
 
 from byot_ray.algorithms.loop import train
@@ -432,6 +433,41 @@ def test_aggregate_estimates_per_run_and_per_method():
     other = dataclasses.replace(runs[0], run_id="run3", run_name="ablation_resnet-seed100-0123456789", label="o")
     labels = [e["label"] for e in analysis.aggregate_estimates(bench + [other], reps=100)]
     assert labels == ["r0", "r1", "o", "ablation_resnet-df974871d5 (2 runs)"]
+
+
+def test_settings_figure_known_answer():
+    """The paper's Figures 7/8 for settings side by side: one bar per setting (a method's
+    seeds, the learning benchmark's <method>-seed<k>-<digest> names grouped), its length the
+    IQM over its runs, an interval only where it has several; one curve per setting, the mean
+    over its runs of the IQM during training."""
+    from byot_ray.reporting import analysis, metrics
+    from byot_ray.reporting.scoring import normalizer
+
+    norm = normalizer(GAMES)
+    runs = []
+    for name, factors in (("byot-seed{}-00aa11bb22", (0.2, 0.4)), ("ablation_resnet-seed{}-00aa11bb22", (0.1, 0.3)),
+                          ("ablation_one_hot-seed{}-00aa11bb22", (0.5,))):
+        for k, f in enumerate(factors):
+            scores = {g: f * 10.0 + 0.5 for g in GAMES}
+            r = analysis.RunRecord("sqlite://", f"{name}{k}", name.format(100 + k), "byot", GAMES,
+                                   {f"eval/score/{g}": v for g, v in scores.items()}, {}, label=name.format(100 + k))
+            for g in GAMES:  # two evaluations during training: half the score, then the score
+                r._histories[f"eval/score/{g}"] = ([256, 512], [scores[g] / 2, scores[g]])
+            runs.append(r)
+    fig = analysis.settings_figure(runs, reps=200)
+    bars, curves = fig.axes
+    assert [t.get_text() for t in bars.get_yticklabels()] == [
+        "byot-00aa11bb22 (2 runs)", "ablation_resnet-00aa11bb22 (2 runs)", "ablation_one_hot-00aa11bb22 (1 run)"]
+    groups = analysis.setting_groups(runs)
+    want = [100 * metrics.aggregate({g: [r.normalised(g) for r in group] for g in GAMES})["iqm"]
+            for group in groups.values()]
+    assert [p.get_width() for p in bars.patches] == pytest.approx(want)
+    assert sum(1 for c in bars.containers if type(c).__name__ == "ErrorbarContainer") == 2  # none for 1 run
+    assert len(curves.lines) == 3
+    for line, group in zip(curves.lines, groups.values()):
+        mean = [np.mean([r.aggregate_history("iqm")[1][i] for r in group]) for i in range(2)]
+        assert list(line.get_xdata()) == [256, 512] and list(line.get_ydata()) == pytest.approx([100 * m for m in mean])
+    assert len({p.get_facecolor() for p in bars.patches}) == 3  # one algo: a colour per setting
 
 
 def test_a_sqlite_store_keeps_its_artifacts_beside_it(tmp_path, monkeypatch):

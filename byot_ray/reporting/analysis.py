@@ -56,6 +56,9 @@ _SPARE_COLORS = ["#e377c2", "#bcbd22", "#17becf", "#ff7f0e"]
 #: Runs of one method are told apart by these (bars) and line styles (curves).
 _HATCHES = ["", "//", "..", "xx", "\\\\", "++"]
 _LINESTYLES = ["-", "--", ":", "-."]
+#: Settings of one algo side by side (an ablation's variants) get these, one each.
+_SETTING_COLORS = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf",
+                   "#bcbd22", "#7f7f7f"]
 NORM_LABEL = {"hns": "human-normalised score (%)", "ens": "expert-normalised score (%)"}
 PERF_PARTS = (("perf/finetune_s", "fine-tuning"), ("perf/ship_s", "shipping"),
               ("perf/distill_s", "distillation"))
@@ -410,10 +413,8 @@ def markdown_table(header, rows) -> str:
 def _methods_with_several_runs(runs: list["RunRecord"]) -> list[tuple[str, list["RunRecord"]]]:
     """(setting, its runs) for every setting (``RunRecord.setting``: the same run name but for
     its seed) with two runs or more: those get a per-setting estimate over their seeds."""
-    by_method: dict[str, list[RunRecord]] = {}
-    for r in runs:
-        by_method.setdefault(r.setting, []).append(r)
-    return [(m, g) for m, g in by_method.items() if len(g) >= 2]
+    return [(m, g) for m, g in setting_groups(runs).items() if len(g) >= 2]
+
 
 def aggregate_estimates(runs: list[RunRecord], reps: int = 2000, seed: int = 0) -> list[dict]:
     """Per run, and per method with several runs (its seeds), each aggregate's point and
@@ -494,6 +495,66 @@ def aggregates_figure(runs: list[RunRecord], path: str | Path | None = None, rep
     fig.text(0.5, 0.01, "one run: its evaluation episodes resampled per game; a method's runs together: "
                         "runs resampled per game (rliable)", ha="center", fontsize=8, color="dimgray")
     fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return _finish(fig, path)
+
+
+def setting_groups(runs: list[RunRecord]) -> dict[str, list[RunRecord]]:
+    """{setting: its runs} (:attr:`RunRecord.setting`: a method, or an ablation's variant,
+    with its seeds), in the order the runs came."""
+    groups: dict[str, list[RunRecord]] = {}
+    for r in runs:
+        groups.setdefault(r.setting, []).append(r)
+    return groups
+
+
+def settings_figure(runs: list[RunRecord], path: str | Path | None = None, reps: int = 2000, seed: int = 0):
+    """The paper's Figures 7 and 8 for the settings the runs are (:func:`setting_groups`):
+    left, each setting's IQM over its runs with rliable's 95% interval (none for one run);
+    right, each setting's IQM during training, the mean over its runs with their min-max band."""
+    plt = _plt()
+    groups = setting_groups(runs)
+    norm = runs[0].norm
+    algos = [g[0].algo for g in groups.values()]
+    one_each = len(set(algos)) == len(algos)  # else settings of one algo (ablation variants) get colours of their own
+    fig, (bars, curves) = plt.subplots(1, 2, figsize=(13, max(3.2, 0.55 * len(groups) + 2.0)),
+                                       gridspec_kw={"width_ratios": [1, 1.3]})
+    y = np.arange(len(groups))[::-1]
+    labels = []
+    for k, (yi, (name, group)) in enumerate(zip(y, groups.items())):
+        color = method_color(group[0].algo) if one_each else _SETTING_COLORS[k % len(_SETTING_COLORS)]
+        scores = {g: [r.normalised(g) for r in group] for g in group[0].games}
+        finite = all(np.all(np.isfinite(v)) for v in scores.values())
+        lo = hi = math.nan
+        if finite and len(group) >= 2:
+            ci = metrics.aggregate_with_ci(scores, reps=reps, seed=seed)["iqm"]
+            point, (lo, hi) = ci["point"], ci["ci"]
+        else:
+            point = metrics.aggregate(scores)["iqm"] if finite else math.nan
+        bars.barh(yi, 100 * point, color=color, edgecolor="white")
+        if not math.isnan(lo):
+            bars.errorbar(100 * point, yi, xerr=[[100 * (point - lo)], [100 * (hi - point)]], color="black",
+                          capsize=4, lw=1.2)
+        label = f"{name} ({len(group)} run{'s' if len(group) > 1 else ''})"
+        labels.append(label)
+        band = seed_band([list(zip(*r.aggregate_history("iqm"))) for r in group])
+        if band["steps"]:
+            curves.plot(band["steps"], [100 * v for v in band["mean"]], color=color,
+                        ls=_LINESTYLES[k % len(_LINESTYLES)], label=label)
+            curves.fill_between(band["steps"], [100 * v for v in band["min"]], [100 * v for v in band["max"]],
+                                color=color, alpha=0.15)
+    bars.set_yticks(y, labels)
+    bars.set_xlabel(f"IQM {NORM_LABEL[norm]}")
+    bars.axvline(100, color="gray", lw=0.8, ls=":")
+    bars.grid(axis="x", alpha=0.3)
+    bars.set_title("IQM of each setting's runs, 95% interval over runs")
+    curves.set_xlabel("env steps per game")
+    curves.set_ylabel(f"IQM {NORM_LABEL[norm]}")
+    curves.set_title("during training: mean over runs, min-max band")
+    curves.grid(alpha=0.3)
+    if curves.lines:
+        curves.legend(fontsize=7, loc="best")
+    fig.suptitle(f"Settings side by side over {len(runs[0].games)} games ({runs[0].suite})")
+    fig.tight_layout()
     return _finish(fig, path)
 
 

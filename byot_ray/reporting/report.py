@@ -29,7 +29,7 @@ __all__ = ["per_game_table", "per_game_markdown", "results_table", "write_report
 #: The paper's methods beside ours (Table VII online, Table VI offline), then its PPO experts.
 PAPER_BASELINES = ("online_byot", "pcgrad_a2c", "mt_impala", "offline_byot", "mgdt", "scaled_ql")
 #: Files a report writes, in the order they are made.
-REPORT_FILES = ("per_game.md", "per_game.csv", "aggregates.png", "per_game.png", "curves.png",
+REPORT_FILES = ("per_game.md", "per_game.csv", "aggregates.png", "settings.png", "per_game.png", "curves.png",
                 "profile.png", "performance_profile.png")
 
 
@@ -157,6 +157,7 @@ def write_report(tracking_uri: str, run_ids: list[str] | None = None, out: str |
     paths = {"per_game.md": out / "per_game.md", "per_game.csv": write_csv(out / "per_game.csv", rows)}
     paths["per_game.md"].write_text(per_game_markdown(runs, rows))
     figures = {"aggregates.png": lambda p: analysis.aggregates_figure(runs, p, reps=reps),
+               "settings.png": lambda p: analysis.settings_figure(runs, p, reps=reps),
                "per_game.png": lambda p: analysis.per_game_figure(runs, p),
                "curves.png": lambda p: analysis.curves_figure(runs, p),
                "profile.png": lambda p: analysis.time_profile_figure(runs, p),
