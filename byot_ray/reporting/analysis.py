@@ -246,12 +246,12 @@ def load_run(tracking_uri: str, run_id: str, require_eval: bool = True) -> RunRe
         raise ReportError(f"run {run_id} ({run.info.run_name}) is not a byot_ray run: it has no 'games' tag")
     if require_eval and not any(f"eval/score/{g}" in run.data.metrics for g in games):
         raise ReportError(f"run {run_id} ({run.info.run_name}) has no evaluation yet")
-    metrics_ = dict(run.data.metrics)
-    replayed = f"{FINAL_PREFIX}/episodes" in metrics_  # evaluation.json holds the last evaluation's, not the replay's
-    return RunRecord(tracking_uri=tracking_uri, run_id=run_id, run_name=run.info.run_name or run_id,
-                     algo=run.data.tags.get("algo", run.data.params.get("algo", "?")), games=games,
-                     metrics=metrics_, params=dict(run.data.params),
-                     episodes=None if replayed else _episodes(client, run_id))
+    record = RunRecord(tracking_uri=tracking_uri, run_id=run_id, run_name=run.info.run_name or run_id,
+                       algo=run.data.tags.get("algo", run.data.params.get("algo", "?")), games=games,
+                       metrics=dict(run.data.metrics), params=dict(run.data.params))
+    if record.scored_by == "eval":  # evaluation.json holds the last evaluation's episodes, not a replay's
+        record.episodes = _episodes(client, run_id)
+    return record
 
 
 #: A finished run's final policy played again after training (the learning benchmark's
