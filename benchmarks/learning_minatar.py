@@ -150,8 +150,10 @@ def load_methods(folder: Path = METHODS_DIR, ablations: Path | None = None,
 
 
 #: The ablations (``configs/ablations/<factor>.yaml``, the paper's Appendices E-G) change one
-#: factor of BYOT's setting chosen on dev seeds.
-ABLATED = "byot_stop_kl_keep_adam"
+#: factor of BYOT's setting chosen on dev seeds (``CHOSEN``). ``ablation_centroid`` is also
+#: the paper's parameter-centroid row: the centroid distils nothing, so BYOT's distillation
+#: settings change nothing in it, and it is run once, as the ablation.
+ABLATED = "byot_stop_kl"
 ABLATIONS_DIR = ROOT / "configs" / "ablations"
 METHOD_SPECS = load_methods(ablations=ABLATIONS_DIR, ablated=ABLATED)
 METHODS = tuple(METHOD_SPECS)
@@ -161,12 +163,17 @@ METHODS = tuple(METHOD_SPECS)
 # only (the tuning ledger in the JSON lists each one tried, with its budget, seeds and
 # score); the reported table is on TEST_SEEDS, which nothing was chosen by, and only the
 # methods below run there: the fixed rows, and each family's setting chosen on dev seeds.
-TEST_METHODS = {
+FIXED_ROWS = {
     "byot": "fixed row: the paper's setting",
     "ppo_experts": "fixed row: the same-budget single-game experts",
-    "centroid": "fixed row: the paper's parameter-centroid ablation",
-    "byot_stop_kl_keep_adam": "BYOT's best on dev seeds 0-2 at 983,040 steps (ledger)",
 }
+#: Each family's setting as ``--choose`` prints it from the committed snapshot (the rule in
+#: ``choose``), written as a method overlay in configs/methods/: a test holds the two equal,
+#: and a family is added only once every one of its picks is confirmed on every dev seed.
+CHOSEN = {
+    "byot_stop_kl": "BYOT's choice on dev seeds 0-2 at 983,040 steps (--choose)",
+}
+TEST_METHODS = {**FIXED_ROWS, **CHOSEN}
 
 
 #: Keys ``--set`` may give on test seeds: where a run runs and logs, not what it learns.
@@ -1104,7 +1111,8 @@ def choose(screen_rows: list[dict], rows: list[dict], budget: int, config: str) 
     :data:`SCREEN_BUDGET` (ranked in ``screen_rows``, the ledger against the stored experts, as
     they were screened), the one whose confirmation at ``budget`` on every dev seed has the
     higher dev score in ``rows`` (the ledger against the fixed reference); a tie goes to the
-    better screen. Returns (the choices, the picks not yet confirmed on every dev seed)."""
+    better screen. Returns (the choices of the families whose picks are all confirmed on every
+    dev seed, the picks not yet confirmed): a family is decided once its own picks are in."""
     confirmed = {(r["method"], tuple(sorted(own_overrides(r)))): r for r in rows  # overrides in any order
                  if r["source"] == "cache" and r["budget_per_game"] == budget and r["config"] == config
                  and sorted(r["dev_seeds"]) == sorted(DEV_SEEDS)}
@@ -1117,7 +1125,8 @@ def choose(screen_rows: list[dict], rows: list[dict], budget: int, config: str) 
         elif pick["family"] not in out or r["dev_score"]["iqm"] > out[pick["family"]]["iqm"]:
             out[pick["family"]] = {**pick, "screen_iqm": pick["iqm"], "iqm": r["dev_score"]["iqm"],
                                    "normalised_by": r["dev_score"]["normalised_by"], "budget_per_game": budget}
-    return ([] if missing else list(out.values())), missing
+    undecided = {m["family"] for m in missing}
+    return [c for f, c in out.items() if f not in undecided], missing
 
 
 def _iqm_header(row: dict) -> str:
@@ -1255,13 +1264,13 @@ def main(argv: list[str] | None = None) -> dict:
             raise SystemExit(f"--choose scores the confirmations against the fixed reference, and "
                              f"{args.reference} does not exist: train it first (benchmarks/minatar_reference.py)")
         picks, missing = choose(ledger(cache), ledger(cache, _path(args.reference)), args.budget, args.config)
+        for c in picks:
+            print(" ".join([c["family"], c["method"], *c["overrides"]]), flush=True)
         if missing:
-            raise SystemExit("--choose: not every pick is confirmed on every dev seed "
-                             f"{list(DEV_SEEDS)} at {args.budget:,} steps; missing: "
+            raise SystemExit(f"--choose: {sorted({m['family'] for m in missing})} undecided: not every pick is "
+                             f"confirmed on every dev seed {list(DEV_SEEDS)} at {args.budget:,} steps; missing: "
                              + "; ".join(" ".join([m["method"], *m["overrides"]]) for m in missing)
                              + " (bash benchmarks/plans/minatar_confirm.sh)")
-        for c in picks:
-            print(" ".join([c["family"], c["method"], *c["overrides"]]))
         return {"choose": picks}
 
     if not args.from_cache:

@@ -403,8 +403,9 @@ def test_choose_takes_each_familys_better_confirmation_known_answer(tmp_path, mo
         ("byot", "byot_stop_kl", [], 0.8),  # 0.8 against byot's 0.6
         ("multitask_ppo", "multitask_ppo", [], 0.9),  # the second screen wins its confirmation
         ("pcgrad", "pcgrad", ["finetune.lr=2e-3"], 0.8)]  # a tie goes to the better screen
-    got, missing = bench.choose(screens, confirmations[:-3], 983040, cfg)
-    assert got == [] and [(m["method"], m["overrides"]) for m in missing] == [
+    got, missing = bench.choose(screens, confirmations[:-3], 983040, cfg)  # a family is decided on its own picks
+    assert [c["family"] for c in got] == ["byot", "multitask_ppo"]
+    assert [(m["method"], m["overrides"]) for m in missing] == [
         ("pcgrad", ["finetune.lr=2e-3"]), ("pcgrad", ["ppo.gae_lambda=0.9"])]
 
     args = ["--choose", "--work", str(tmp_path / "w"), "--snapshot", str(tmp_path / "none.json")]
@@ -417,9 +418,39 @@ def test_choose_takes_each_familys_better_confirmation_known_answer(tmp_path, mo
     assert capsys.readouterr().out.splitlines() == ["byot byot_stop_kl", "multitask_ppo multitask_ppo",
                                                     "pcgrad pcgrad finetune.lr=2e-3"]
     monkeypatch.setattr(bench, "ledger", lambda cache, reference=None: confirmations[:-3] if reference else screens)
-    with pytest.raises(SystemExit, match="missing: pcgrad finetune.lr=2e-3; pcgrad ppo.gae_lambda=0.9"):
+    with pytest.raises(SystemExit, match=r"\['pcgrad'\] undecided.*missing: pcgrad finetune.lr=2e-3; pcgrad ppo.gae_lambda=0.9"):
         bench.main(args)
+    assert capsys.readouterr().out.splitlines() == ["byot byot_stop_kl", "multitask_ppo multitask_ppo"]
     assert not (tmp_path / "w" / "partial.json").exists() and not (tmp_path / "none.json").exists()
+
+
+def test_chosen_overlays_are_the_committed_choices(tmp_path, capsys):
+    """CHOSEN (what may run on test seeds beside the fixed rows) is exactly what --choose decides
+    from the committed snapshot: one method overlay per decided family, whose effective config
+    is its pick's (the pick's method with its overrides), and no family that is not decided
+    yet; the ablations change BYOT's choice."""
+    from byot_ray.config import load_config, setting_digest
+
+    bench = _load_script()
+    assert bench.TEST_METHODS == {**bench.FIXED_ROWS, **bench.CHOSEN}
+    try:
+        bench.main(["--choose", "--work", str(tmp_path / "w")])
+    except SystemExit as exc:
+        assert "undecided" in str(exc), exc  # nothing else may stop it: the reference is committed
+    decided = [line.split() for line in capsys.readouterr().out.splitlines() if not line.startswith("[")]
+    assert decided, "BYOT's confirmations are committed, so at least BYOT is decided"
+
+    def effective(method, extra=()):
+        spec = bench.METHOD_SPECS[method]
+        return setting_digest(load_config(bench.ROOT / "configs/minatar5.yaml",
+                                          [*spec.overrides, *extra], overlays=list(spec.overlays)))
+
+    by_family = {bench.METHOD_SPECS[m].algo: m for m in bench.CHOSEN}
+    assert len(by_family) == len(bench.CHOSEN), "one chosen setting per family"
+    assert sorted(by_family) == sorted(f for f, *_ in decided)
+    for family, method, *extra in decided:
+        assert effective(by_family[family]) == effective(method, extra), (family, by_family[family], method, extra)
+    assert bench.ABLATED == by_family["byot"]
 
 
 def test_anchors_table_known_answer():
