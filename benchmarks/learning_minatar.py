@@ -102,6 +102,7 @@ METHOD_STYLE = {
     "byot_nd300_bf16": ("BYOT, N_D = 300, bf16 learners", "saddlebrown"),
     "multitask_ppo": ("multi-task PPO", "tab:orange"),
     "multitask_ppo_sum": ("multi-task PPO, sum clipped", "navajowhite"),
+    "multitask_ppo_lr2e3": ("multi-task PPO, lr 2e-3", "darkorange"),
     "pcgrad": ("PCGrad", "tab:green"),
     "pcgrad_sum": ("PCGrad, sum clipped", "palegreen"),
     "centroid": ("centroid (ablation)", "tab:purple"),
@@ -172,6 +173,7 @@ FIXED_ROWS = {
 #: and a family is added only once every one of its picks is confirmed on every dev seed.
 CHOSEN = {
     "byot_stop_kl": "BYOT's choice on dev seeds 0-2 at 983,040 steps (--choose)",
+    "multitask_ppo_lr2e3": "multi-task PPO's choice on dev seeds 0-2 at 983,040 steps (--choose)",
 }
 TEST_METHODS = {**FIXED_ROWS, **CHOSEN}
 
