@@ -105,6 +105,7 @@ METHOD_STYLE = {
     "multitask_ppo_lr2e3": ("multi-task PPO, lr 2e-3", "darkorange"),
     "pcgrad": ("PCGrad", "tab:green"),
     "pcgrad_sum": ("PCGrad, sum clipped", "palegreen"),
+    "pcgrad_lr2e3": ("PCGrad, lr 2e-3", "darkgreen"),
     "centroid": ("centroid (ablation)", "tab:purple"),
     "ppo_experts": ("PPO experts", "tab:gray"),
 }
@@ -174,6 +175,7 @@ FIXED_ROWS = {
 CHOSEN = {
     "byot_stop_kl": "BYOT's choice on dev seeds 0-2 at 983,040 steps (--choose)",
     "multitask_ppo_lr2e3": "multi-task PPO's choice on dev seeds 0-2 at 983,040 steps (--choose)",
+    "pcgrad_lr2e3": "PCGrad's choice on dev seeds 0-2 at 983,040 steps (--choose)",
 }
 TEST_METHODS = {**FIXED_ROWS, **CHOSEN}
 

@@ -221,6 +221,7 @@ RAN_AS = {
     "byot_nd300_bf16": ("byot", ("distill.steps=300", "model.precision=bf16")),
     "multitask_ppo": ("multitask_ppo", ()), "multitask_ppo_sum": ("multitask_ppo", ("finetune.multigame_clip=sum",)),
     "multitask_ppo_lr2e3": ("multitask_ppo", ("finetune.lr=0.002",)),  # its dev units ran as multitask_ppo + this
+    "pcgrad_lr2e3": ("pcgrad", ("finetune.lr=0.002",)),  # its dev units ran as pcgrad + this
     "pcgrad": ("pcgrad", ()), "pcgrad_sum": ("pcgrad", ("finetune.multigame_clip=sum",)),
     "centroid": ("centroid", ()), "ppo_experts": ("ppo_experts", ()),
 }
