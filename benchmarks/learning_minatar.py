@@ -244,8 +244,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--report", metavar="DIR",
                    help="also write the report (python -m byot_ray.report) of the finished units' "
-                        "MLflow runs into DIR, ENS against this benchmark's own ppo_experts runs "
-                        "(needs the work folder's MLflow store: units imported from a snapshot "
+                        "MLflow runs into DIR, normalised as the JSON's primary reading: by the fixed "
+                        "reference (--reference) where it exists, else by this benchmark's own ppo_experts "
+                        "runs (needs the work folder's MLflow store: units imported from a snapshot "
                         "have no runs here and are left out)")
     p.add_argument("--reference", default="byot_ray/data/reference/minatar_ppo_reference.json",
                    help="the fixed reference table (benchmarks/minatar_reference.py): the primary normalised "
@@ -741,7 +742,8 @@ def summarize(cache: dict, args: argparse.Namespace, command: str, seeds: list[i
         "primary_normaliser": "fixed_reference" if fixed is not None else "same_budget_experts",
         "fixed_reference": None if fixed is None else {
             "path": _config_id(_path(args.reference)), "scores": fixed_scores,
-            "seeds": fixed["seeds"], "budget_per_game": fixed["budget_per_game"], "episodes": fixed["episodes"],
+            "seeds": fixed["seeds"], "budget_per_game": fixed["budget_per_game"],
+            "env_steps_per_game": fixed.get("env_steps_per_game", fixed["budget_per_game"]), "episodes": fixed["episodes"],
             "sub_point_games": [g for g in games if fixed_scores[g] - random[g] < MIN_REFERENCE_RANGE]},
         "same_budget_sub_point_games": [g for g in games if expert[g] - random[g] < MIN_REFERENCE_RANGE],
         "complete": all(len(done.get(m, [])) == len(seeds_asked) for m in args.methods),
@@ -845,19 +847,28 @@ def _scored(entries: dict, final_episodes: int) -> tuple[dict, list[str]]:
 
 
 def plot(summary: dict, path: Path) -> None:
-    """The results figure (``byot_ray.reporting.analysis.bars_and_curves_figure``): each method's IQM ENS
-    with its 95% interval, and every game's evaluation curves."""
+    """The results figure (``byot_ray.reporting.analysis.bars_and_curves_figure``): each method's IQM
+    with its 95% interval by the primary normaliser (the fixed reference where it exists, else
+    the same-budget experts), and every game's evaluation curves beside that reference's scores."""
     import matplotlib.pyplot as plt
 
-    methods = [analysis.MethodBars(METHOD_SPECS[m].label, METHOD_SPECS[m].color, r["iqm"], tuple(r["iqm_ci"]),
+    fixed = summary.get("fixed_reference")
+    if fixed is not None:
+        bar = lambda r: r["reference_normalised"]  # noqa: E731
+        ref, lines = (f"fixed reference ({fixed.get('env_steps_per_game', fixed['budget_per_game']):,} steps/game, seeds "
+                      f"{', '.join(map(str, fixed['seeds']))})"), fixed["scores"]
+        ylabel, line_label = "IQM normalised score, fixed reference (95% CI)", "fixed reference"
+    else:
+        bar = lambda r: r  # noqa: E731
+        ref = "same-run experts" if summary["expert_reference"] == "same_run" else "stored experts"
+        lines, ylabel, line_label = summary["expert_scores"], "IQM expert-normalised score (95% CI)", "expert reference"
+    methods = [analysis.MethodBars(METHOD_SPECS[m].label, METHOD_SPECS[m].color, bar(r)["iqm"], tuple(bar(r)["iqm_ci"]),
                                    r["curves"]["eval_score"]) for m, r in summary["methods"].items()]
-    ref = "same-run experts" if summary["expert_reference"] == "same_run" else "stored experts"
     title = (f"MinAtar-{len(summary['games'])}, {summary['env_steps_per_game']:,} steps/game\n"
-             f"{summary['seed_role']} seeds {summary['seeds']}, ENS vs {ref}\n"
+             f"{summary['seed_role']} seeds {summary['seeds']}, normalised by\n{ref}\n"
              f"final policies over {summary.get('final_eval_episodes', summary['eval_episodes'])} games per game")
     fig = analysis.bars_and_curves_figure(methods, summary["games"], summary["random_scores"],
-                                          summary["expert_scores"], title,
-                                          "IQM expert-normalised score (95% CI)", path)
+                                          lines, title, ylabel, path, reference_label=line_label)
     plt.close(fig)
 
 
@@ -990,10 +1001,14 @@ def render(cache: dict, args: argparse.Namespace, command: str) -> dict:
 
 
 def print_summary(summary: dict) -> None:
-    print(f"\n{'method':<16} {'IQM ENS':>9} {'95% CI':>17} {'median':>8} {'mean':>8} {'wall s':>9}")
+    """The console table, by the primary normaliser (the fixed reference where it exists)."""
+    fixed = summary.get("fixed_reference") is not None
+    name = "IQM, fixed ref." if fixed else "IQM ENS"
+    print(f"\n{'method':<20} {name:>15} {'95% CI':>17} {'median':>8} {'mean':>8} {'wall s':>9}")
     for m, r in summary["methods"].items():
-        print(f"{m:<16} {r['iqm']:>9.3f} [{r['iqm_ci'][0]:>7.3f}, {r['iqm_ci'][1]:>7.3f}] "
-              f"{r['median']:>8.3f} {r['mean']:>8.3f} {r['wall_s']:>9.1f}")
+        p = r["reference_normalised"] if fixed else r
+        print(f"{m:<20} {p['iqm']:>15.3f} [{p['iqm_ci'][0]:>7.3f}, {p['iqm_ci'][1]:>7.3f}] "
+              f"{p['median']:>8.3f} {p['mean']:>8.3f} {r['wall_s']:>9.1f}")
 
 
 def markdown_table(summary: dict) -> str:

@@ -530,7 +530,7 @@ def _reference_file(path, scores, stderr=0.0, seeds=(1000,)):
     return path
 
 
-def test_fixed_reference_is_the_primary_normaliser_known_answer(tmp_path, monkeypatch):
+def test_fixed_reference_is_the_primary_normaliser_known_answer(tmp_path, monkeypatch, capsys):
     """With a reference table, every method gets its scores normalised by it (point and
     interval; an exact reference gives a zero-width interval on one seed), the ledger scores by
     it, and a game whose reference is less than a point above random is named."""
@@ -570,6 +570,19 @@ def test_fixed_reference_is_the_primary_normaliser_known_answer(tmp_path, monkey
     assert cells[1] == "25.0% [25.0%, 25.0%]" and cells[3:5] == ["25.0%", "25.0%"]
     r = table["methods"]["byot"]
     assert cells[2] == f"{100 * r['iqm']:.1f}% [{100 * r['iqm_ci'][0]:.1f}%, {100 * r['iqm_ci'][1]:.1f}%]"
+    # the figure's bars and reference lines and the console table read it too
+    drawn = {}
+    monkeypatch.setattr(bench.analysis, "bars_and_curves_figure",
+                        lambda methods, games, random, expert, title, ylabel, path, **kw: drawn.update(
+                            bars=[(m.point, m.ci) for m in methods], lines=expert, title=title, **kw))
+    monkeypatch.setattr("matplotlib.pyplot.close", lambda fig: None)
+    bench.plot(table, tmp_path / "fig.png")
+    assert drawn["bars"] == [(pytest.approx(0.25), pytest.approx((0.25, 0.25)))]
+    assert drawn["lines"] == pytest.approx(ref) and drawn["reference_label"] == "fixed reference"
+    assert "fixed reference" in drawn["title"]
+    bench.print_summary(table)
+    head, line = capsys.readouterr().out.strip().splitlines()
+    assert "IQM, fixed ref." in head and line.split()[:5] == ["byot", "0.250", "[", "0.250,", "0.250]"]
     # no table: the same-budget experts' reading only, said so
     b = bench.parse_args(["--budget", "512", "--seeds", "0", "--methods", "byot", "--reference", str(tmp_path / "none.json")])
     assert bench.summarize(cache, b, "cmd")["primary_normaliser"] == "same_budget_experts"

@@ -743,10 +743,10 @@ class MethodBars:
 
 def bars_and_curves_figure(methods: list[MethodBars], games: list[str], random: dict[str, float],
                            expert: dict[str, float], title: str, ylabel: str,
-                           path: str | Path | None = None):
-    """Left: each method's aggregate as a bar with its 95% interval (1 = the experts, 0 =
+                           path: str | Path | None = None, reference_label: str = "expert reference"):
+    """Left: each method's aggregate as a bar with its 95% interval (1 = the reference, 0 =
     random). Right: each game's evaluation score over env steps, per method the mean over
-    seeds shaded from min to max, with the random and expert scores as lines."""
+    seeds shaded from min to max, with the random and reference (``expert``) scores as lines."""
     from matplotlib.gridspec import GridSpec
 
     plt = _plt()
@@ -783,7 +783,7 @@ def bars_and_curves_figure(methods: list[MethodBars], games: list[str], random: 
         leg.axis("off")
         handles = [plt.Line2D([], [], color=m.color, label=m.label) for m in methods]
         handles.append(plt.Line2D([], [], color="k", ls=":", label="random"))
-        handles.append(plt.Line2D([], [], color="k", ls="--", label="expert reference"))
+        handles.append(plt.Line2D([], [], color="k", ls="--", label=reference_label))
         leg.legend(handles=handles, loc="center", frameon=False, title="mean over seeds,\nshaded: min-max")
     else:
         fig.axes[1].legend(fontsize=7)
