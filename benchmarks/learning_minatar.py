@@ -846,6 +846,12 @@ def _scored(entries: dict, final_episodes: int) -> tuple[dict, list[str]]:
 # --------------------------------------------------------------------------- plot
 
 
+def primary(summary: dict, r: dict) -> dict:
+    """A method's aggregates by the summary's primary normaliser: the fixed reference where the
+    table exists (``reference_normalised``), else the same-budget experts' ENS (``r`` itself)."""
+    return r["reference_normalised"] if summary.get("fixed_reference") is not None else r
+
+
 def plot(summary: dict, path: Path) -> None:
     """The results figure (``byot_ray.reporting.analysis.bars_and_curves_figure``): each method's IQM
     with its 95% interval by the primary normaliser (the fixed reference where it exists, else
@@ -854,15 +860,14 @@ def plot(summary: dict, path: Path) -> None:
 
     fixed = summary.get("fixed_reference")
     if fixed is not None:
-        bar = lambda r: r["reference_normalised"]  # noqa: E731
-        ref, lines = (f"fixed reference ({fixed.get('env_steps_per_game', fixed['budget_per_game']):,} steps/game, seeds "
+        ref, lines = (f"fixed reference ({fixed['env_steps_per_game']:,} steps/game, seeds "
                       f"{', '.join(map(str, fixed['seeds']))})"), fixed["scores"]
         ylabel, line_label = "IQM normalised score, fixed reference (95% CI)", "fixed reference"
     else:
-        bar = lambda r: r  # noqa: E731
         ref = "same-run experts" if summary["expert_reference"] == "same_run" else "stored experts"
         lines, ylabel, line_label = summary["expert_scores"], "IQM expert-normalised score (95% CI)", "expert reference"
-    methods = [analysis.MethodBars(METHOD_SPECS[m].label, METHOD_SPECS[m].color, bar(r)["iqm"], tuple(bar(r)["iqm_ci"]),
+    methods = [analysis.MethodBars(METHOD_SPECS[m].label, METHOD_SPECS[m].color, primary(summary, r)["iqm"],
+                                   tuple(primary(summary, r)["iqm_ci"]),
                                    r["curves"]["eval_score"]) for m, r in summary["methods"].items()]
     title = (f"MinAtar-{len(summary['games'])}, {summary['env_steps_per_game']:,} steps/game\n"
              f"{summary['seed_role']} seeds {summary['seeds']}, normalised by\n{ref}\n"
@@ -1006,7 +1011,7 @@ def print_summary(summary: dict) -> None:
     name = "IQM, fixed ref." if fixed else "IQM ENS"
     print(f"\n{'method':<20} {name:>15} {'95% CI':>17} {'median':>8} {'mean':>8} {'wall s':>9}")
     for m, r in summary["methods"].items():
-        p = r["reference_normalised"] if fixed else r
+        p = primary(summary, r)
         print(f"{m:<20} {p['iqm']:>15.3f} [{p['iqm_ci'][0]:>7.3f}, {p['iqm_ci'][1]:>7.3f}] "
               f"{p['median']:>8.3f} {p['mean']:>8.3f} {r['wall_s']:>9.1f}")
 
@@ -1019,17 +1024,17 @@ def markdown_table(summary: dict) -> str:
     pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
     ci = lambda r: f"{pct(r['iqm'])} [{pct(r['iqm_ci'][0])}, {pct(r['iqm_ci'][1])}]"  # noqa: E731
     role = summary["seed_role"]
-    fixed = all("reference_normalised" in r for r in summary["methods"].values())
+    fixed = summary.get("fixed_reference") is not None
     header = [f"method ({role} seeds {', '.join(map(str, summary['seeds']))})",
               *(["IQM, fixed reference [95% CI]"] if fixed else []),
               "IQM ENS" + (", same-budget experts" if fixed else "") + " [95% CI]", "median", "mean",
               *games, "wall (all seeds)"]
     rows = []
     for m, r in summary["methods"].items():
-        primary = r["reference_normalised"] if fixed else r
+        p = primary(summary, r)
         seeds = f" ({len(r['seeds_done'])} seeds)" if len(r["seeds_done"]) != len(summary["seeds"]) else ""
-        rows.append([f"{METHOD_SPECS[m].label}{seeds}", *([ci(primary)] if fixed else []), ci(r),
-                     pct(primary["median"]), pct(primary["mean"]), *(f"{r['per_game'][g]:.2f}" for g in games),
+        rows.append([f"{METHOD_SPECS[m].label}{seeds}", *([ci(p)] if fixed else []), ci(r),
+                     pct(p["median"]), pct(p["mean"]), *(f"{r['per_game'][g]:.2f}" for g in games),
                      f"{r['wall_s'] / 60:.1f} min"])
     rows.append(["random (stored reference)", *(["0%"] if fixed else []), "0%", "0%", "0%",
                  *(f"{summary['random_scores'][g]:.2f}" for g in games), ""])
