@@ -252,7 +252,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="the fixed reference table (benchmarks/minatar_reference.py): the primary normalised "
                         "score where it exists; the same-budget experts' ENS is the second reading")
     p.add_argument("--markdown", action="store_true",
-                   help="also print the results as a markdown table (the README's)")
+                   help="also print the results as a markdown table (the README's), the training table and the targets")
     p.add_argument("--best-screens", type=int, metavar="K",
                    help="print each family's K best dev-seed screens at --budget on the tuned PPO, one "
                         "'METHOD [OVERRIDE ...]' line each (the confirmation plan's input), and exit: trains "
@@ -947,6 +947,13 @@ def ledger(cache: dict, reference: Path | None = None) -> list[dict]:
     return rows
 
 
+def published_anchors() -> dict:
+    """The published MinAtar scores (``byot_ray/data/reference/minatar_published.json``)."""
+    from byot_ray.reporting.references import REFERENCE_DIR
+
+    return json.loads((REFERENCE_DIR / "minatar_published.json").read_text())
+
+
 def _role_of(seeds: list[int]) -> str:
     roles = {seed_role(s) for s in seeds}
     return roles.pop() if len(roles) == 1 else "mixed"
@@ -970,6 +977,7 @@ def results(cache: dict, args: argparse.Namespace, command: str) -> dict:
                                  "seeds', which nothing was chosen by"},
             "seeds": {"dev": dev, "test": test}, "reported": "test" if tables["test"] else "dev",
             "test": tables["test"], "dev": tables["dev"], "ledger": ledger(cache, _path(args.reference)),
+            "targets": {role: targets(t, published_anchors()) for role, t in tables.items() if t is not None},
             **({"ablations": ablations(lead, args)} if any(METHOD_SPECS[m].ablates for m in args.methods) else {})}
 
 
@@ -1085,6 +1093,64 @@ def anchors_table(summary: dict, fixed: dict | None, published: dict, methods: t
             scores = published["scores"][source][agent][at]
             rows.append([label, at, "", *(num(scores.get(g)) for g in games), how])
     return analysis.markdown_table(["agent", "env steps per game", "our play", *games, "how it was measured"], rows)
+
+
+def targets(summary: dict, published: dict) -> dict:
+    """The benchmark's targets read on one table (the test seeds' is the one that counts),
+    each with the numbers that decide it, by the table's primary normaliser: BYOT's choice at
+    least the same-budget experts' IQM, and its interval's low end above each baseline choice's
+    high end; each method's raw per-game scores at or above the MinAtar paper's DQN at 1M frames
+    on all games but one (4 of MinAtar's 5); no game normalised by a reference less than a
+    point above random. A target whose rows are not in the table is left out."""
+    ms = summary["methods"]
+    p = {m: primary(summary, r) for m, r in ms.items()}
+    byot = next((m for m in CHOSEN if METHOD_SPECS[m].algo == "byot" and m in ms), None)
+    baselines = [m for m in CHOSEN if m != byot and m in ms]
+    out = {"normaliser": summary["primary_normaliser"], "seed_role": summary["seed_role"], "seeds": summary["seeds"]}
+    if byot and "ppo_experts" in ms:
+        out["byot_at_least_experts"] = {
+            "byot": byot, "byot_iqm": p[byot]["iqm"], "experts_iqm": p["ppo_experts"]["iqm"],
+            "met": p[byot]["iqm"] >= p["ppo_experts"]["iqm"]}
+    if byot and baselines:
+        low, highs = p[byot]["iqm_ci"][0], {m: p[m]["iqm_ci"][1] for m in baselines}
+        out["byot_ci_above_baselines"] = {"byot": byot, "byot_ci_low": low, "baselines_ci_high": highs,
+                                          "met": all(low > h for h in highs.values())}
+    dqn = published["scores"]["minatar_paper"]["DQN"]["1M"]
+    games = [g for g in summary["games"] if dqn.get(g) is not None]
+    above = {m: [g for g in games if r["per_game"][g] >= dqn[g]] for m, r in ms.items()}
+    needed = max(len(games) - 1, 1)
+    out["dqn_1m"] = {"dqn_1m": {g: dqn[g] for g in games}, "needed": needed, "games_at_or_above": above,
+                     "met": {m: len(v) >= needed for m, v in above.items()}}
+    fixed = summary.get("fixed_reference")
+    sub = fixed["sub_point_games"] if fixed is not None else summary["same_budget_sub_point_games"]
+    out["no_sub_point_reference"] = {"sub_point_games": sub, "met": not sub}
+    return out
+
+
+def targets_markdown(t: dict) -> str:
+    """The targets as a table: each, its numbers, met or missed."""
+    pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
+    yes = lambda b: "met" if b else "**missed**"  # noqa: E731
+    label = lambda m: METHOD_SPECS[m].label  # noqa: E731
+    rows = []
+    if "byot_at_least_experts" in t:
+        r = t["byot_at_least_experts"]
+        rows.append([f"{label(r['byot'])}: IQM at least the same-budget experts'",
+                     f"{pct(r['byot_iqm'])} against {pct(r['experts_iqm'])}", yes(r["met"])])
+    if "byot_ci_above_baselines" in t:
+        r = t["byot_ci_above_baselines"]
+        rows.append([f"{label(r['byot'])}: its interval's low end above each baseline choice's high end",
+                     f"{pct(r['byot_ci_low'])} against " + ", ".join(
+                         f"{pct(h)} ({label(m)})" for m, h in r["baselines_ci_high"].items()), yes(r["met"])])
+    d = t["dqn_1m"]
+    for m, gs in d["games_at_or_above"].items():
+        rows.append([f"{label(m)}: raw score at or above the MinAtar paper's DQN at 1M on {d['needed']} "
+                     f"of {len(d['dqn_1m'])} games", f"{len(gs)}: " + (", ".join(gs) or "none"), yes(d["met"][m])])
+    s = t["no_sub_point_reference"]
+    rows.append(["no game normalised by a reference under a point above random",
+                 ", ".join(s["sub_point_games"]) or "none", yes(s["met"])])
+    return analysis.markdown_table([f"target ({t['seed_role']} seeds {', '.join(map(str, t['seeds']))})",
+                                    "measured", "verdict"], rows)
 
 
 # The Atari Table I PPO values configs/minatar5.yaml carried before MinAtar's PPO was tuned: units
@@ -1348,6 +1414,7 @@ def main(argv: list[str] | None = None) -> dict:
         print("\n" + markdown_table(summary))
         if summary.get("training_vs_experts"):
             print("\n" + training_table(summary))
+        print("\n" + targets_markdown(data["targets"][data["reported"]]))
     if args.ledger_markdown:  # screens in the order they were ranked (stored experts), confirmations by the choice's
         from byot_ray.reporting.references import minatar_ppo_reference
 
@@ -1360,11 +1427,10 @@ def main(argv: list[str] | None = None) -> dict:
 
         print("\n" + ablations_markdown(data.get("ablations", {}).get("rows", [])))
     if args.anchors_markdown:
-        from byot_ray.reporting.references import REFERENCE_DIR, minatar_ppo_reference
+        from byot_ray.reporting.references import minatar_ppo_reference
 
-        published = json.loads((REFERENCE_DIR / "minatar_published.json").read_text())
         chosen = tuple(m for m in TEST_METHODS if m != "ppo_experts")
-        print("\n" + anchors_table(summary, minatar_ppo_reference(_path(args.reference)), published, chosen))
+        print("\n" + anchors_table(summary, minatar_ppo_reference(_path(args.reference)), published_anchors(), chosen))
     print(f"[learning_minatar] wrote {_path(args.out)} and {_path(args.plot)}"
           + ("" if summary["complete"] else " (incomplete: some (method, seed) pairs are missing)"))
     return data

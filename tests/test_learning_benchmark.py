@@ -723,3 +723,48 @@ def test_a_changed_default_is_written_into_the_units_that_ran_with_the_old_one(t
         st = entries[k]["settings"]
         assert bench._effective_digest(config, 512, 1, 4, st["extra"]) == st["config_digest"], k
     assert tool.explicit(entries, "ppo.gae_lambda=0.95", str(config)) == {}  # once only
+
+
+def test_targets_known_answer():
+    """The targets on a made-up table whose answers are known: BYOT's choice at 0.6 against
+    experts at 0.5 (met), its low end 0.45 under PCGrad's high end 0.5 (missed); raw scores
+    against the DQN anchor, 4 of 5 needed; a sub-point reference game named."""
+    bench = _load_script()
+    games = ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]
+    dqn = {"asterix": 7.0, "breakout": 9.0, "freeway": 47.0, "seaquest": 1.0, "space_invaders": 33.0}
+    agg = lambda iqm, lo, hi: {"iqm": iqm, "iqm_ci": [lo, hi]}  # noqa: E731
+    row = lambda iqm, lo, hi, raw: {"per_game": raw, "reference_normalised": agg(iqm, lo, hi),  # noqa: E731
+                                    **agg(9.0, 9.0, 9.0)}  # the second reading: never read here
+    above = dict(zip(games, (8.0, 9.0, 48.0, 2.0, 34.0)))  # at or above on all 5 (breakout equal)
+    short = {**above, "breakout": 8.9, "freeway": 46.0}  # 3 of 5
+    summary = {"games": games, "seed_role": "test", "seeds": [100, 101, 102],
+               "primary_normaliser": "fixed_reference", "same_budget_sub_point_games": [],
+               "fixed_reference": {"sub_point_games": ["seaquest"]},
+               "methods": {"byot": row(0.2, 0.1, 0.3, short), "ppo_experts": row(0.5, 0.4, 0.6, above),
+                           "byot_stop_kl": row(0.6, 0.45, 0.7, {**above, "seaquest": 0.5}),
+                           "multitask_ppo_lr2e3": row(0.4, 0.3, 0.44, above),
+                           "pcgrad_lr2e3": row(0.45, 0.4, 0.5, above)}}
+    published = {"scores": {"minatar_paper": {"DQN": {"1M": dqn}}}}
+    t = bench.targets(summary, published)
+    assert t["byot_at_least_experts"] == {"byot": "byot_stop_kl", "byot_iqm": 0.6, "experts_iqm": 0.5, "met": True}
+    assert t["byot_ci_above_baselines"]["baselines_ci_high"] == {"multitask_ppo_lr2e3": 0.44, "pcgrad_lr2e3": 0.5}
+    assert t["byot_ci_above_baselines"]["met"] is False  # 0.45 is above 0.44 but not above 0.5
+    assert t["dqn_1m"]["needed"] == 4
+    assert t["dqn_1m"]["games_at_or_above"]["byot"] == ["asterix", "seaquest", "space_invaders"]
+    assert t["dqn_1m"]["met"] == {"byot": False, "ppo_experts": True, "byot_stop_kl": True,
+                                  "multitask_ppo_lr2e3": True, "pcgrad_lr2e3": True}
+    assert t["no_sub_point_reference"] == {"sub_point_games": ["seaquest"], "met": False}
+    # the same table without the fixed reference: the same-budget reading decides, and only it
+    summary2 = {**summary, "fixed_reference": None, "primary_normaliser": "same_budget_experts"}
+    t2 = bench.targets(summary2, published)
+    assert t2["byot_at_least_experts"]["byot_iqm"] == 9.0 and t2["no_sub_point_reference"]["met"] is True
+    lines = bench.targets_markdown(t).splitlines()
+    assert lines[0] == "| target (test seeds 100, 101, 102) | measured | verdict |"
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert cells[0][1:] == ["60.0% against 50.0%", "met"]
+    assert cells[1][1:] == ["45.0% against 44.0% (multi-task PPO, lr 2e-3), 50.0% (PCGrad, lr 2e-3)", "**missed**"]
+    assert cells[2][1:] == ["3: asterix, seaquest, space_invaders", "**missed**"]
+    assert cells[-1][1:] == ["seaquest", "**missed**"]
+    # a table without BYOT's choice or the baselines keeps only what it can decide
+    only = {**summary, "methods": {"ppo_experts": summary["methods"]["ppo_experts"]}}
+    assert set(bench.targets(only, published)) == {"normaliser", "seed_role", "seeds", "dqn_1m", "no_sub_point_reference"}
