@@ -1429,8 +1429,8 @@ def main(argv: list[str] | None = None) -> dict:
     if args.anchors_markdown:
         from byot_ray.reporting.references import minatar_ppo_reference
 
-        chosen = tuple(m for m in TEST_METHODS if m != "ppo_experts")
-        print("\n" + anchors_table(summary, minatar_ppo_reference(_path(args.reference)), published_anchors(), chosen))
+        # the experts and the reference beside the anchors (every method's raw scores are in the results table)
+        print("\n" + anchors_table(summary, minatar_ppo_reference(_path(args.reference)), published_anchors()))
     print(f"[learning_minatar] wrote {_path(args.out)} and {_path(args.plot)}"
           + ("" if summary["complete"] else " (incomplete: some (method, seed) pairs are missing)"))
     return data
