@@ -582,6 +582,12 @@ def diagnostics(entries: list[dict], games: list[str], expert: dict, random: dic
             "per_game": {g: {"before": b["mean"], "after": a["mean"]} for g, b, a in zip(games, kl_b, kl_a)},
         }
 
+    # how long each phase distilled (a KL-bounded distillation that never stops early runs to its cap)
+    logged = [v for e in entries for _, v in e["history"].get("distill/steps", [])]
+    if logged:
+        out["distill_steps"] = {**_curve(entries, "distill/steps"), "phases": len(logged),
+                                "fewest": min(logged), "most": max(logged)}
+
     def ens_delta(g: str, d: float) -> float:
         return d / (expert[g] - random[g])
 

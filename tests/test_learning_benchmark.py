@@ -73,6 +73,8 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
     assert set(data["training_vs_experts"]["methods"]["byot"]) == set(games)
     kl = data["diagnostics"]["byot"]["kl"]
     assert kl["steps"] == [256, 512] and len(kl["before_mean"]) == len(kl["after_mean"]) == 2
+    ds = data["diagnostics"]["byot"]["distill_steps"]  # a fixed N_D (smoke: 4): every phase distils as long
+    assert ds["steps"] == [256, 512] and ds["phases"] == 2 and ds["fewest"] == ds["most"] == ds["mean"][0]
 
     png = (tmp_path / "out.png").read_bytes()
     assert png[:8] == PNG_MAGIC and len(png) > 10_000
