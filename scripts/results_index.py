@@ -33,8 +33,11 @@ STATUS: dict[str, tuple[str, str]] = {
     "history/default_run_2026-12-21.json": ("superseded", "make run at 12 iterations on Atari's Table I PPO"),
     "history/default_run_2026-12-22.json": ("superseded", "make run on the tuned PPO with GAE lambda 0.95"),
     "history/default_run_983k_2026-12-22.json": ("superseded", "the same config at 983,040 steps per game (12 iterations)"),
-    "learning_minatar.json": ("current", "learning benchmark at 983,040 steps per game: dev-seed table, ledger"),
-    "learning_minatar.png": ("current", "learning curves of the dev-seed table"),
+    "learning_minatar.json": ("current", "learning benchmark at 983,040 steps per game: the test-seed table, its targets, the tuning ledger"),
+    "learning_minatar.png": ("current", "the test-seed table's IQM and learning curves"),
+    "history/learning_minatar_table_i_ppo_2026-12-21.json": (
+        "superseded", "the dev-seed table of every method on Atari's Table I PPO (before the MinAtar PPO was tuned)"),
+    "history/learning_minatar_table_i_ppo_2026-12-21.png": ("superseded", "its figure"),
     "learning_minatar.cache.json": ("supporting", "every finished (method, seed) unit of the learning benchmark"),
     "minatar_reference.cache.json": ("supporting", "the fixed reference's finished seeds (its table is written once every seed is done)"),
     "learning_minatar_327k_old_protocol.json": (
