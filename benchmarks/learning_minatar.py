@@ -229,6 +229,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="run folders, MLflow store and partial.json (outside the work tree)")
     p.add_argument("--snapshot", default="benchmarks/results/learning_minatar.cache.json",
                    help="committed copy of the finished units: imported where the work cache lacks them")
+    p.add_argument("--runs", default="benchmarks/results/learning_minatar.runs.json", metavar="PATH",
+                   help="the finished units' MLflow runs as bundles (byot_ray.reporting.run_bundle), committed "
+                        "beside the snapshot: --write-snapshot adds each unit's run, --report imports those "
+                        "this machine's store lacks")
+    p.add_argument("--export-runs", action="store_true",
+                   help="add to --runs the MLflow run of every finished unit whose run is in this machine's "
+                        "store and not yet there, and exit (trains nothing)")
     p.add_argument("--write-snapshot", action="store_true",
                    help="write --snapshot after every finished unit")
     p.add_argument("--import", nargs="+", default=[], metavar="CACHE", dest="imports",
@@ -413,6 +420,37 @@ def save_snapshot(path: Path, cache: dict) -> None:
     """The committed copy: every finished unit, of every setting (the ledger is made from it)."""
     old = load_cache(path)["entries"] if path.exists() else {}
     save_cache(path, {"version": CACHE_VERSION, "entries": {**old, **cache["entries"]}})
+
+
+def save_run_bundle(path: Path, key: str, entry: dict) -> None:
+    """Add the unit's MLflow run (its final replay logged) to the committed bundle file, so a
+    report on another machine has it (``write_report`` imports it there)."""
+    from byot_ray.reporting.run_bundle import export_run, read_bundles, write_bundles
+
+    runs = read_bundles(path)
+    runs[key] = export_run(entry["tracking_uri"], entry["mlflow_run_id"])
+    write_bundles(path, runs)
+
+
+def export_runs(cache: dict, path: Path) -> list[str]:
+    """``--export-runs``: the bundles of the units trained here that ``path`` lacks."""
+    from byot_ray.reporting.run_bundle import export_run, read_bundles, write_bundles
+    from mlflow.tracking import MlflowClient
+
+    runs, added = read_bundles(path), []
+    for key, e in sorted(cache["entries"].items()):
+        if key in runs:
+            continue
+        try:
+            MlflowClient(tracking_uri=e["tracking_uri"]).get_run(e["mlflow_run_id"])
+        except Exception:  # noqa: BLE001 - trained on another machine
+            continue
+        runs[key] = export_run(e["tracking_uri"], e["mlflow_run_id"])
+        added.append(key)
+    if added:
+        write_bundles(path, runs)
+    print(f"[learning_minatar] {len(added)} run(s) added to {path}: {', '.join(added) or 'none'}", flush=True)
+    return added
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -1279,7 +1317,7 @@ def training_table(summary: dict) -> str:
 
 def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
     """The report of every finished unit of ``args.methods`` whose MLflow run is in this
-    machine's store, normalised as the JSON's primary reading is: by the fixed reference where
+    machine's store or in ``--runs``' bundles (imported into it), normalised as the JSON's primary reading is: by the fixed reference where
     it exists (the report's own default, ``references.minatar_expert``), else against the
     benchmark's ppo_experts runs. It scores each run by its ``--final-episodes`` replay, as
     the JSON does (logged into the run where it is not yet); with ``--final-episodes 0`` the
@@ -1288,6 +1326,7 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
 
     from byot_ray.reporting.references import MINATAR_PPO_REFERENCE_JSON
     from byot_ray.reporting.report import write_report as report
+    from byot_ray.reporting.run_bundle import import_run, read_bundles
 
     fixed = _path(args.reference)
     if fixed.exists() and fixed.resolve() != MINATAR_PPO_REFERENCE_JSON.resolve():
@@ -1295,20 +1334,29 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
                          f"--reference {args.reference} is another table")
 
     want = settings(args)
-    units = [e for e in cache["entries"].values()
-             if same_setting(e["settings"], want) and e["method"] in args.methods and e["seed"] in args.seeds]
-    stores = {e["tracking_uri"] for e in units}
+    units = {k: e for k, e in cache["entries"].items()
+             if same_setting(e["settings"], want) and e["method"] in args.methods and e["seed"] in args.seeds}
+    # a unit trained on another machine: its run, from the committed bundles, into this machine's store
+    local = f"sqlite:///{_path(args.work).resolve() / 'mlflow.db'}"
+    bundles = read_bundles(_path(args.runs))
+    for k, e in list(units.items()):
+        try:
+            MlflowClient(tracking_uri=e["tracking_uri"]).get_run(e["mlflow_run_id"])
+        except Exception:  # noqa: BLE001 - its run is on another machine
+            if k in bundles:
+                units[k] = {**e, "tracking_uri": local, "mlflow_run_id": import_run(local, bundles[k])}
     here = []
-    for e in units:
+    for e in units.values():
         try:
             run = MlflowClient(tracking_uri=e["tracking_uri"]).get_run(e["mlflow_run_id"])
-        except Exception:  # noqa: BLE001 - imported from a snapshot: its run is on another machine
+        except Exception:  # noqa: BLE001 - imported from a snapshot without its run's bundle
             continue
         here.append(e)
         replayed = e.get("final_eval", {}).get("episodes")
         if args.final_episodes and replayed == args.final_episodes \
                 and run.data.metrics.get(f"{analysis.FINAL_PREFIX}/episodes") != replayed:
             log_final(e)  # replayed before the replay went into MLflow
+    stores = {e["tracking_uri"] for e in here}
     if len(stores) > 1 or not here:
         raise SystemExit(f"--report: the finished units' runs are not in one MLflow store here ({sorted(stores)})")
     order = {m: i for i, m in enumerate(args.methods)}
@@ -1348,6 +1396,8 @@ def main(argv: list[str] | None = None) -> dict:
         if args.write_snapshot:
             save_snapshot(snapshot, cache)
 
+    if args.export_runs:
+        return {"exported": export_runs(cache, _path(args.runs))}
     if args.best_screens:  # ranked as the screens were: against the stored experts, whatever exists now
         picks = best_screens(ledger(cache), args.budget, args.config, args.best_screens)
         for b in picks:
@@ -1398,6 +1448,7 @@ def main(argv: list[str] | None = None) -> dict:
                 save_cache(cache_path, cache)
                 if args.write_snapshot:
                     save_snapshot(snapshot, cache)
+                    save_run_bundle(_path(args.runs), key, cache["entries"][key])
                 print(f"[learning_minatar] {key}: done in {cache['entries'][key]['wall_s']:.0f} s", flush=True)
                 try:  # the partial results so far, so a long run can be looked at
                     render(cache, args, command)

@@ -51,3 +51,12 @@ def write_json(path: str | Path, data, indent: int | None = 1, sort_keys: bool =
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_atomic(path, json.dumps(data, indent=indent, sort_keys=sort_keys) + "\n")
+
+
+def sqlite_artifact_location(tracking_uri: str) -> str | None:
+    """Where an MLflow experiment of a SQLite store keeps its artifacts: beside the store,
+    however it was named (MLflow's default is ./mlruns of whatever folder the first run
+    started in, and a report loses them when that folder goes); None for other stores."""
+    if not tracking_uri.startswith("sqlite:///"):
+        return None
+    return (Path(tracking_uri[len("sqlite:///"):]).resolve().parent / "artifacts").as_uri()

@@ -26,6 +26,7 @@ def _argv(tmp_path, *extra):
             "--budget", "512", "--eval-every", "1", "--eval-episodes", "4", "--final-episodes", "8", "--no-progress",
             "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out.json"),
             "--plot", str(tmp_path / "out.png"), "--snapshot", str(tmp_path / "snapshot.json"),
+            "--runs", str(tmp_path / "runs.json"),
             "--reference", str(tmp_path / "no_fixed_reference.json"),  # the same-budget experts normalise
             "--set", "runtime.num_cpus=2", GAMES, *extra]
 
@@ -174,6 +175,13 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
         if g not in third["expert_reference_fallback_games"]:
             assert float(rows[g][f"byot-seed0-{dg} ens"]) == pytest.approx(third["methods"]["byot"]["per_game_ens"][g])
     assert (tmp_path / "report" / "aggregates.png").read_bytes()[:8] == PNG_MAGIC
+    # another machine: its MLflow store lacks the runs; --write-snapshot committed each unit's run
+    # as a bundle beside the snapshot, and --report imports them into this store: the same report
+    assert set(json.loads((tmp_path / "runs.json").read_text())["runs"]) == set(cache["entries"])
+    (tmp_path / "work" / "mlflow.db").rename(tmp_path / "elsewhere.db")
+    bench.main(_argv(tmp_path, "--from-cache", "--report", str(tmp_path / "report2")))
+    for name in ("per_game.csv", "per_game.md"):
+        assert (tmp_path / "report2" / name).read_text() == (tmp_path / "report" / name).read_text(), name
 
     table = bench.markdown_table(third)
     rows = table.splitlines()

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from byot_ray.config import Config, ConfigError, flatten, to_dict
+from byot_ray.files import sqlite_artifact_location
 from byot_ray.redaction import redact
 
 DEFAULT_STORE = Path("mlruns")
@@ -74,13 +75,8 @@ class Tracker:
         mlflow.set_tracking_uri(self.uri)
         exp = mlflow.get_experiment_by_name(cfg.mlflow.experiment)
         if exp is None:
-            # A SQLite store keeps its artifacts beside it, however the store was named (in the
-            # config or $MLFLOW_TRACKING_URI): MLflow's default is ./mlruns of whatever folder the
-            # first run started in, and a report then loses them when that folder goes.
-            artifact_location = None
-            if self.uri.startswith("sqlite:///"):
-                artifact_location = (Path(self.uri[len("sqlite:///"):]).resolve().parent / "artifacts").as_uri()
-            exp_id = mlflow.create_experiment(cfg.mlflow.experiment, artifact_location=artifact_location,
+            # a SQLite store keeps its artifacts beside it (in the config or $MLFLOW_TRACKING_URI)
+            exp_id = mlflow.create_experiment(cfg.mlflow.experiment, artifact_location=sqlite_artifact_location(self.uri),
                                               tags=EXPERIMENT_TAGS)
         else:
             exp_id = exp.experiment_id
