@@ -434,16 +434,11 @@ def save_run_bundle(path: Path, key: str, entry: dict) -> None:
 
 def export_runs(cache: dict, path: Path) -> list[str]:
     """``--export-runs``: the bundles of the units trained here that ``path`` lacks."""
-    from byot_ray.reporting.run_bundle import export_run, read_bundles, write_bundles
-    from mlflow.tracking import MlflowClient
+    from byot_ray.reporting.run_bundle import export_run, has_run, read_bundles, write_bundles
 
     runs, added = read_bundles(path), []
     for key, e in sorted(cache["entries"].items()):
-        if key in runs:
-            continue
-        try:
-            MlflowClient(tracking_uri=e["tracking_uri"]).get_run(e["mlflow_run_id"])
-        except Exception:  # noqa: BLE001 - trained on another machine
+        if key in runs or not has_run(e["tracking_uri"], e["mlflow_run_id"]):  # not here: another machine's
             continue
         runs[key] = export_run(e["tracking_uri"], e["mlflow_run_id"])
         added.append(key)
@@ -1014,6 +1009,7 @@ def results(cache: dict, args: argparse.Namespace, command: str) -> dict:
     if not any(tables.values()):
         raise SystemExit("no finished (method, seed) with these settings in the cache")
     lead = tables["test"] or tables["dev"]
+    published = published_anchors()
     return {"command": command, "machine": machine(), "date": lead["date"],
             "protocol": {"dev_seeds": list(DEV_SEEDS), "test_seeds": list(TEST_SEEDS),
                          "test_methods": TEST_METHODS,
@@ -1021,7 +1017,7 @@ def results(cache: dict, args: argparse.Namespace, command: str) -> dict:
                                  "seeds', which nothing was chosen by"},
             "seeds": {"dev": dev, "test": test}, "reported": "test" if tables["test"] else "dev",
             "test": tables["test"], "dev": tables["dev"], "ledger": ledger(cache, _path(args.reference)),
-            "targets": {role: targets(t, published_anchors()) for role, t in tables.items() if t is not None},
+            "targets": {role: targets(t, published) for role, t in tables.items() if t is not None},
             **({"ablations": ablations(lead, args)} if any(METHOD_SPECS[m].ablates for m in args.methods) else {})}
 
 
@@ -1326,7 +1322,7 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
 
     from byot_ray.reporting.references import MINATAR_PPO_REFERENCE_JSON
     from byot_ray.reporting.report import write_report as report
-    from byot_ray.reporting.run_bundle import import_run, read_bundles
+    from byot_ray.reporting.run_bundle import has_run, import_run, read_bundles
 
     fixed = _path(args.reference)
     if fixed.exists() and fixed.resolve() != MINATAR_PPO_REFERENCE_JSON.resolve():
@@ -1340,11 +1336,8 @@ def write_report(cache: dict, args: argparse.Namespace, out: Path) -> dict:
     local = f"sqlite:///{_path(args.work).resolve() / 'mlflow.db'}"
     bundles = read_bundles(_path(args.runs))
     for k, e in list(units.items()):
-        try:
-            MlflowClient(tracking_uri=e["tracking_uri"]).get_run(e["mlflow_run_id"])
-        except Exception:  # noqa: BLE001 - its run is on another machine
-            if k in bundles:
-                units[k] = {**e, "tracking_uri": local, "mlflow_run_id": import_run(local, bundles[k])}
+        if not has_run(e["tracking_uri"], e["mlflow_run_id"]) and k in bundles:  # its run is on another machine
+            units[k] = {**e, "tracking_uri": local, "mlflow_run_id": import_run(local, bundles[k])}
     here = []
     for e in units.values():
         try:

@@ -53,16 +53,23 @@ def export_run(tracking_uri: str, run_id: str, artifacts: tuple[str, ...] = TEXT
     }
 
 
+def has_run(tracking_uri: str, run_id: str) -> bool:
+    """Whether the store at ``tracking_uri`` holds run ``run_id``."""
+    try:
+        _client(tracking_uri).get_run(run_id)
+    except Exception:  # noqa: BLE001 - MLflow raises its own error for an unknown run
+        return False
+    return True
+
+
 def imported_run_id(tracking_uri: str, bundle: dict) -> str | None:
     """The id of ``bundle``'s run in this store, if it was imported (or made) here."""
     client = _client(tracking_uri)
     exp = client.get_experiment_by_name(bundle["experiment"])
     if exp is None:
         return None
-    try:
-        return client.get_run(bundle["run_id"]).info.run_id  # this very store made it
-    except Exception:  # noqa: BLE001 - not this store's run
-        pass
+    if has_run(tracking_uri, bundle["run_id"]):  # this very store made it
+        return bundle["run_id"]
     hits = client.search_runs([exp.experiment_id], f"tags.`{IMPORTED_FROM}` = '{bundle['run_id']}'", max_results=1)
     return hits[0].info.run_id if hits else None
 
