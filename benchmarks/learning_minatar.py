@@ -238,6 +238,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "store and not yet there, and exit (trains nothing)")
     p.add_argument("--write-snapshot", action="store_true",
                    help="write --snapshot after every finished unit")
+    p.add_argument("--reproduce", action="store_true",
+                   help="train every finished unit of --methods x --seeds again (in <work>/reproduce) and check "
+                        "that it reproduces the stored unit bit for bit: scores, final replay and every metric "
+                        "history but timings. A match is recorded in the unit (with --write-snapshot, in the "
+                        "snapshot, and the re-run's MLflow run joins --runs: a unit trained on a machine now "
+                        "gone gets its run back); a difference stops, naming the fields, and keeps the stored "
+                        "unit. Bit-identical needs the machine the unit trained on: same CPU model, packages")
     p.add_argument("--import", nargs="+", default=[], metavar="CACHE", dest="imports",
                    help="other caches (e.g. the partial.json of a screen run in its own --work) whose units "
                         "join this one's, and the snapshot's with --write-snapshot: every setting tried "
@@ -290,6 +297,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--best-screens must be > 0")
     if a.final_episodes < 0:
         p.error("--final-episodes must be >= 0 (0: the run's last evaluation)")
+    if a.reproduce and a.from_cache:
+        p.error("--reproduce trains the units again; --from-cache trains nothing")
     test_seeds = [s for s in a.seeds if seed_role(s) == "test"]
     if a.methods is None:
         a.methods = list(TEST_METHODS) if test_seeds else [m for m in METHODS if not METHOD_SPECS[m].ablates]
@@ -523,6 +532,65 @@ def run_one(args: argparse.Namespace, method: str, seed: int, work: Path) -> dic
         "tracking_uri": out["tracking_uri"], "history": hist,
         "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"), "machine": machine(),
     }
+
+
+#: What a re-run must reproduce bit for bit (``differences``); timings and where it ran may differ.
+REPRODUCED = ("games", "final", "final_train_return", "iterations", "env_steps_per_game", "steps_per_iteration",
+              "method_overrides", "final_eval", "history")
+TIMING_HISTORIES = ("perf/iteration_s",)
+
+
+def differences(stored: dict, rerun: dict) -> list[str]:
+    """The fields of ``REPRODUCED`` that ``stored`` has and in which ``rerun`` differs from it
+    (both as the cache holds them: JSON values), each named with the first value that differs;
+    empty when the re-run reproduced the unit bit for bit."""
+    def walk(a, b, where: str) -> list[str]:
+        if isinstance(a, dict) and isinstance(b, dict):
+            out = [f"{where}.{k}: only in the {'stored unit' if k in a else 're-run'}" for k in sorted(set(a) ^ set(b))]
+            return out + [d for k in sorted(set(a) & set(b)) for d in walk(a[k], b[k], f"{where}.{k}")]
+        if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+            for i, (x, y) in enumerate(zip(a, b)):
+                d = walk(x, y, f"{where}[{i}]")
+                if d:
+                    return d[:1]  # the first point of a history that differs says enough
+            return []
+        return [] if a == b and type(a) is type(b) else [f"{where}: stored {a!r}, re-run {b!r}"]
+
+    def drop_timings(e: dict) -> dict:
+        return {**e, "history": {k: v for k, v in e.get("history", {}).items() if k not in TIMING_HISTORIES}}
+
+    a, b = drop_timings(stored), drop_timings(json.loads(json.dumps(rerun)))
+    return [d for f in REPRODUCED if f in a for d in walk(a[f], b.get(f), f)]
+
+
+def reproduce(args: argparse.Namespace, cache: dict, key: str, work: Path, cache_path: Path,
+              snapshot: Path) -> dict:
+    """``--reproduce`` of the stored unit ``key``: train it again in ``<work>/reproduce`` (its own
+    run folders and MLflow store), play its final policy as the stored unit's was, and compare.
+    On a match the unit records the re-run (``reproduced``) and, with ``--write-snapshot``, the
+    snapshot does too and the re-run's MLflow run becomes the unit's bundle in ``--runs``; on a
+    difference the re-run is written beside it and the run stops, the stored unit unchanged."""
+    stored = cache["entries"][key]
+    rerun = run_one(args, stored["method"], stored["seed"], work / "reproduce")
+    episodes = stored.get("final_eval", {}).get("episodes", 0)
+    if episodes:  # played as the stored unit was, so the replays compare
+        rerun["final_eval"] = final_evaluation(rerun, episodes)
+        log_final(rerun)
+    diff = differences(stored, rerun)
+    if diff:
+        kept = write_json(work / "reproduce" / f"{stored['method']}-seed{stored['seed']}.json", rerun, indent=1)
+        raise SystemExit(f"--reproduce: {key} (trained on {stored.get('machine', 'an unrecorded machine')}) did "
+                         f"not reproduce on {rerun['machine']}; {len(diff)} difference(s), first: "
+                         + "; ".join(diff[:5]) + f". The re-run is in {kept}; the stored unit is unchanged")
+    stored.setdefault("reproduced", []).append(
+        {k: rerun[k] for k in ("machine", "finished_at", "wall_s", "mlflow_run_id", "tracking_uri")})
+    save_cache(cache_path, cache)
+    if args.write_snapshot:
+        save_snapshot(snapshot, cache)
+        save_run_bundle(_path(args.runs), key, rerun)
+    print(f"[learning_minatar] {key}: reproduced bit for bit on {rerun['machine']} ({rerun['wall_s']:.0f} s)",
+          flush=True)
+    return rerun
 
 
 # --------------------------------------------------------------------------- summarising
@@ -1428,6 +1496,12 @@ def main(argv: list[str] | None = None) -> dict:
             for method in args.methods:
                 key = cache_key(method, seed, want)
                 old = cache["entries"].get(key)
+                if args.reproduce:
+                    if old is None:
+                        raise SystemExit(f"--reproduce: {key} is not a finished unit here or in {snapshot}")
+                    print(f"[learning_minatar] {key}: training again to reproduce it", flush=True)
+                    reproduce(args, cache, key, work, cache_path, snapshot)
+                    continue
                 if old is not None:
                     check_method(old)
                     print(f"[learning_minatar] {key}: cached ({old['wall_s']:.0f} s, "

@@ -183,6 +183,25 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
     for name in ("per_game.csv", "per_game.md"):
         assert (tmp_path / "report2" / name).read_text() == (tmp_path / "report" / name).read_text(), name
 
+    # --reproduce on a machine that lost the runs: byot trained again reproduces its stored unit bit
+    # for bit, and its re-run's MLflow run becomes the unit's bundle; a stored unit that differs
+    # (one score changed by hand) is refused, naming the field, and the snapshot is left as it was
+    key = f"byot/seed0@{dg}"
+    monkeypatch.undo()  # training allowed again
+    bench.main(_argv(tmp_path, "--reproduce", "--write-snapshot", "--methods", "byot"))
+    snap = json.loads((tmp_path / "snapshot.json").read_text())["entries"]
+    (rerun,) = snap[key]["reproduced"]
+    assert {k: v for k, v in snap[key].items() if k != "reproduced"} == cache["entries"][key]
+    bundle = json.loads((tmp_path / "runs.json").read_text())["runs"][key]
+    assert bundle["run_id"] == rerun["mlflow_run_id"] != cache["entries"][key]["mlflow_run_id"]
+    snap[key]["final"]["breakout"] += 1.0
+    (tmp_path / "snapshot.json").write_text(json.dumps({"version": bench.CACHE_VERSION, "entries": snap}))
+    (tmp_path / "work" / "partial.json").unlink()
+    before = (tmp_path / "snapshot.json").read_text()
+    with pytest.raises(SystemExit, match=r"did not reproduce.*final\.breakout: stored"):
+        bench.main(_argv(tmp_path, "--reproduce", "--write-snapshot", "--methods", "byot"))
+    assert (tmp_path / "snapshot.json").read_text() == before
+
     table = bench.markdown_table(third)
     rows = table.splitlines()
     assert rows[0].startswith("| method (dev seeds 0) | IQM ENS") and "breakout" in rows[0]
@@ -733,6 +752,28 @@ def test_a_changed_default_is_written_into_the_units_that_ran_with_the_old_one(t
         st = entries[k]["settings"]
         assert bench._effective_digest(config, 512, 1, 4, st["extra"]) == st["config_digest"], k
     assert tool.explicit(entries, "ppo.gae_lambda=0.95", str(config)) == {}  # once only
+
+
+def test_differences_known_answer():
+    """What --reproduce compares: every learning field and history, not the timings."""
+    bench = _load_script()
+    unit = {"games": ["breakout"], "final": {"breakout": 5.5}, "final_train_return": {"breakout": 4.0},
+            "iterations": 2, "env_steps_per_game": 512, "steps_per_iteration": 256,
+            "final_eval": {"episodes": 8, "per_game": {"breakout": {"score": 5.5, "episodes": 8}}},
+            "history": {"eval/score/breakout": [[256, 1.0], [512, 5.5]], "perf/iteration_s": [[256, 3.1]]},
+            "wall_s": 10.0, "machine": "A", "mlflow_run_id": "a", "finished_at": "t0"}
+    rerun = {**unit, "wall_s": 12.0, "machine": "B", "mlflow_run_id": "b", "finished_at": "t1",
+             "history": {**unit["history"], "perf/iteration_s": [[256, 9.9]]}}
+    assert bench.differences(unit, rerun) == []
+    assert bench.differences(unit, {**rerun, "final": {"breakout": 5.5000001}}) == [
+        "final.breakout: stored 5.5, re-run 5.5000001"]
+    late = {**rerun["history"], "eval/score/breakout": [[256, 1.0], [512, 5.0]]}
+    assert bench.differences(unit, {**rerun, "history": late}) == [
+        "history.eval/score/breakout[1][1]: stored 5.5, re-run 5.0"]
+    assert bench.differences(unit, {**rerun, "iterations": 2.0}) == ["iterations: stored 2, re-run 2.0"]
+    fewer = {k: v for k, v in rerun["history"].items() if k != "eval/score/breakout"}
+    assert bench.differences(unit, {**rerun, "history": fewer}) == ["history.eval/score/breakout: only in the stored unit"]
+    assert bench.differences({k: v for k, v in unit.items() if k != "final_eval"}, rerun) == []  # not stored: not compared
 
 
 def test_targets_known_answer():
