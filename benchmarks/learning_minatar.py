@@ -281,6 +281,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--ablations-markdown", action="store_true",
                    help="also print the point-by-point table of the paper's ablations (the README's), from "
                         "the ablation methods and ABLATED in --methods")
+    p.add_argument("--time-iterations", type=int, metavar="ROUNDS",
+                   help="time one training iteration of each of --methods side by side (seed: the first of "
+                        "--seeds; ROUNDS rounds, the methods in order then reversed, each a fresh one-iteration "
+                        "run in a temporary folder), write --timing and exit: the ablations' cost column "
+                        "reads it. Trains no unit and scores nothing")
+    p.add_argument("--timing", default="benchmarks/results/ablations_iteration_s.json", metavar="PATH",
+                   help="the seconds per iteration --time-iterations writes and the ablations' costs read")
     p.add_argument("--ledger-markdown", action="store_true",
                    help="also print the ledger's rows at --budget on the tuned PPO (the dev-seed screens) as a "
                         "markdown table, best first within each family (docs/results/learning.md)")
@@ -297,6 +304,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--best-screens must be > 0")
     if a.final_episodes < 0:
         p.error("--final-episodes must be >= 0 (0: the run's last evaluation)")
+    if a.time_iterations is not None and a.time_iterations <= 0:
+        p.error("--time-iterations must be > 0")
     if a.reproduce and a.from_cache:
         p.error("--reproduce trains the units again; --from-cache trains nothing")
     test_seeds = [s for s in a.seeds if seed_role(s) == "test"]
@@ -591,6 +600,42 @@ def reproduce(args: argparse.Namespace, cache: dict, key: str, work: Path, cache
     print(f"[learning_minatar] {key}: reproduced bit for bit on {rerun['machine']} ({rerun['wall_s']:.0f} s)",
           flush=True)
     return rerun
+
+
+def time_iterations(args: argparse.Namespace, command: str) -> dict:
+    """``--time-iterations``: seconds per training iteration of each of ``--methods`` (its own
+    config: the network, N_F, the distillation), each a fresh one-iteration run, all in one
+    invocation on one machine, rounds alternating the order (a drift in the machine's speed
+    lands on every method), so their ratios compare. The JSON: each method's seconds per
+    round and their median, with the command and the machine."""
+    import statistics
+    import tempfile
+
+    from byot_ray.algorithms.loop import train
+    from byot_ray.config import load_config
+
+    seed, config = args.seeds[0], _config_path(args.config)
+    times: dict[str, list[float]] = {m: [] for m in args.methods}
+    order = []
+    for r in range(args.time_iterations):
+        for m in (args.methods if r % 2 == 0 else args.methods[::-1]):
+            with tempfile.TemporaryDirectory(prefix="byot_timing_") as tmp:
+                cfg = load_config(config, [*overrides(args, m, seed, Path(tmp)), "max_iterations=1",
+                                           "eval.every_iterations=1000000", "mlflow.report=false"],
+                                  overlays=list(METHOD_SPECS[m].overlays))
+                out = train(cfg, str(config), progress=False)
+                (_, s), = analysis.metric_histories(out["tracking_uri"], out["mlflow_run_id"], (),
+                                                    ("perf/iteration_s",))["perf/iteration_s"]
+            times[m].append(round(s, 2))
+            order.append(m)
+            print(f"[learning_minatar] round {r + 1}: one iteration of {m} in {s:.1f} s", flush=True)
+    data = {"what": "seconds per training iteration, each method a fresh one-iteration run, timed side by side",
+            "command": command, "machine": machine(), "date": datetime.now(timezone.utc).date().isoformat(),
+            "config": _config_id(config), "seed": seed, "extra": list(args.extra), "order": order,
+            "methods": {m: {"iteration_s": t, "median_s": statistics.median(t)} for m, t in times.items()}}
+    write_json(_path(args.timing), data, indent=2)
+    print(f"[learning_minatar] wrote {_path(args.timing)}", flush=True)
+    return data
 
 
 # --------------------------------------------------------------------------- summarising
@@ -1110,8 +1155,14 @@ def ablations(summary: dict, args: argparse.Namespace) -> dict:
 
     claims = [c for c in CLAIMS if c.method in args.methods]
     counts = {m: parameters(args, m) for m in [ABLATED, *(c.method for c in claims)]}
+    timing = _path(args.timing)
+    timed = json.loads(timing.read_text()) if timing.exists() else None
+    if timed is not None and timed["config"] != _config_id(_config_path(args.config)):
+        timed = None  # another config's iterations
     return {"rule": RULE, "margin": MARGIN, "base": ABLATED, "seed_role": summary["seed_role"],
-            "rows": ablation_rows(summary, ABLATED, counts, claims)}
+            "timing": None if timed is None else {k: timed[k] for k in ("command", "machine", "date")},
+            "rows": ablation_rows(summary, ABLATED, counts, claims,
+                                  iteration_s=timed and {m: t["median_s"] for m, t in timed["methods"].items()})}
 
 
 def render(cache: dict, args: argparse.Namespace, command: str) -> dict:
@@ -1459,6 +1510,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     if args.export_runs:
         return {"exported": export_runs(cache, _path(args.runs))}
+    if args.time_iterations:
+        return time_iterations(args, command)
     if args.best_screens:  # ranked as the screens were: against the stored experts, whatever exists now
         picks = best_screens(ledger(cache), args.budget, args.config, args.best_screens)
         for b in picks:

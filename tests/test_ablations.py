@@ -103,12 +103,18 @@ def test_ablation_rows_and_table_known_answers():
     assert resnet["iqm"]["base"]["point"] == pytest.approx(np.mean([12, 14, 16]) / 20)
     assert centroid["difference"]["point"] == pytest.approx(-0.2) and centroid["verdict"] == "agrees"
     assert resnet["parameters"] == {"ablation_resnet": 150, "base": 100, "ratio": 1.5}
-    assert resnet["iteration_s"] == {"ablation_resnet": 4.0, "base": 2.0, "ratio": 2.0}
+    assert resnet["iteration_s"] == {"ablation_resnet": 4.0, "base": 2.0, "ratio": 2.0, "source": "the units' mean"}
     md = A.markdown(rows).splitlines()
     assert md[0].startswith("| the paper's conclusion | variant vs setting, IQM (fixed reference)")
     assert md[2].split(" | ")[1:] == ["75.0% [75.0%, 75.0%] vs 70.0% [70.0%, 70.0%]", "+5.0 [+5.0, +5.0]",
                                       "agrees", "150 (1.50x)", "2.00x |"]
-    assert md[-1] == "(3 test seeds per row.)"
+    assert md[-1] == "(3 test seeds per row; seconds per iteration: the units' mean.)"
+    # seconds per iteration timed side by side win over the units' own, where both the variant and the setting have them
+    timed = A.ablation_rows(s, "base", params, claims, reps=200, iteration_s={"base": 3.0, "ablation_resnet": 7.5})
+    assert timed[0]["iteration_s"] == {"ablation_resnet": 7.5, "base": 3.0, "ratio": 2.5, "source": "timed side by side"}
+    assert timed[1]["iteration_s"]["source"] == "the units' mean"  # the centroid was not timed
+    assert A.markdown(timed).splitlines()[-1] == (
+        "(3 test seeds per row; seconds per iteration: the units' mean and timed side by side.)")
     # without the fixed reference, the same-budget experts normalise
     s = _summary({"base": base, "ablation_centroid": base - 4.0}, fixed=False)
     (row,) = A.ablation_rows(s, "base", params, claims, reps=200)

@@ -38,11 +38,12 @@ TOP_FILES = ("Makefile", "pyproject.toml", "mkdocs.yml", "README.md")
 COMMAND_START = re.compile(r"^(\.venv/bin/|python3? |make |bash |scripts/)")
 
 # The files each program writes: (argparse dest, written unless any of these dests is true / only if this one is).
-PRINTS_ONLY = ("best_screens", "choose", "export_runs")  # the learning benchmark's modes that print and exit
+PRINTS_ONLY = ("best_screens", "choose", "export_runs", "time_iterations")  # the learning benchmark's modes that exit early
 WRITES: dict[str, list[tuple[str, tuple[str, ...], str | None]]] = {
     "benchmarks/learning_minatar.py": [("out", PRINTS_ONLY, None), ("plot", PRINTS_ONLY, None),
                                        ("snapshot", PRINTS_ONLY, "write_snapshot"),
-                                       ("runs", PRINTS_ONLY, "write_snapshot"), ("runs", (), "export_runs")],
+                                       ("runs", PRINTS_ONLY, "write_snapshot"), ("runs", (), "export_runs"),
+                                       ("timing", (), "time_iterations")],
     "benchmarks/minatar_experts.py": [("reference", ("no_write",), None)],
     "benchmarks/minatar_random.py": [("out", ("dry_run",), None)],
     "benchmarks/determinism.py": [("record", (), None)],

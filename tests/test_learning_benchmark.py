@@ -754,6 +754,25 @@ def test_a_changed_default_is_written_into_the_units_that_ran_with_the_old_one(t
     assert tool.explicit(entries, "ppo.gae_lambda=0.95", str(config)) == {}  # once only
 
 
+def test_time_iterations_side_by_side(tmp_path, one_ray):
+    """--time-iterations: one fresh one-iteration run per method and round, the order reversed
+    every other round, each method's seconds and their median in --timing; nothing trained into
+    the cache."""
+    bench = _load_script()
+    timing = tmp_path / "timing.json"
+    argv = _argv(tmp_path, "--time-iterations", "2", "--timing", str(timing))
+    argv[argv.index(GAMES)] = "games=[breakout]"  # one game: the order and the medians are what is checked
+    data = bench.main(argv)
+    assert json.loads(timing.read_text()) == json.loads(json.dumps(data))
+    assert data["order"] == ["byot", "ppo_experts", "ppo_experts", "byot"] and data["seed"] == 0
+    assert data["config"] == "configs/smoke.yaml" and "cores" in data["machine"]
+    for m in ("byot", "ppo_experts"):
+        t = data["methods"][m]["iteration_s"]
+        assert len(t) == 2 and all(x > 0 for x in t)
+        assert data["methods"][m]["median_s"] == pytest.approx(sum(t) / 2)
+    assert not (tmp_path / "work" / "partial.json").exists() and not (tmp_path / "snapshot.json").exists()
+
+
 def test_differences_known_answer():
     """What --reproduce compares: every learning field and history, not the timings."""
     bench = _load_script()

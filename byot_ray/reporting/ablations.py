@@ -74,15 +74,24 @@ def normalised_runs(summary: dict, method: str) -> tuple[np.ndarray, str]:
 
 
 def ablation_rows(summary: dict, base: str, parameters: dict[str, int], claims=CLAIMS,
-                  reps: int = 2000) -> list[dict]:
+                  reps: int = 2000, iteration_s: dict[str, float] | None = None) -> list[dict]:
     """Per claim whose variant and ``base`` both have runs: the two IQMs, the difference with
     its interval, the verdict, and the costs against ``base`` (``parameters``: each method's
-    parameter count)."""
+    parameter count; ``iteration_s``: each method's seconds per iteration timed side by side
+    in one run, else the mean over the units' own iterations, which ran at different times)."""
     rows = []
     if base not in summary["methods"]:
         return rows
     b, norm = normalised_runs(summary, base)
-    b_params, b_iter = parameters[base], summary["methods"][base]["mean_iteration_s"]
+    timed = iteration_s or {}
+
+    def seconds(m: str) -> tuple[float | None, float | None, str]:
+        """The variant's and the setting's seconds per iteration, and where they come from."""
+        if base in timed and m in timed:
+            return timed[m], timed[base], "timed side by side"
+        return summary["methods"][m]["mean_iteration_s"], summary["methods"][base]["mean_iteration_s"], "the units' mean"
+
+    b_params = parameters[base]
     b_iqm = metrics.stratified_bootstrap_ci(b, "iqm", reps=reps, seed=0)  # one interval for the setting, every row
     for i, c in enumerate(claims):
         if c.method not in summary["methods"]:
@@ -90,7 +99,7 @@ def ablation_rows(summary: dict, base: str, parameters: dict[str, int], claims=C
         v, _ = normalised_runs(summary, c.method)
         point, lo, hi = metrics.difference_ci(v, b, "iqm", reps=reps, seed=i)
         iqm = {c.method: metrics.stratified_bootstrap_ci(v, "iqm", reps=reps, seed=i), base: b_iqm}
-        params, it = parameters[c.method], summary["methods"][c.method]["mean_iteration_s"]
+        params, (it, b_iter, source) = parameters[c.method], seconds(c.method)
         rows.append({
             "claim": c.name, "paper": c.paper, "expect": c.expect, "variant": c.method, "base": base,
             "normalised_by": norm, "seeds": {c.method: len(v), base: len(b)},
@@ -99,7 +108,7 @@ def ablation_rows(summary: dict, base: str, parameters: dict[str, int], claims=C
             "verdict": verdict(c.expect, lo, hi),
             "parameters": {c.method: params, base: b_params, "ratio": params / b_params},
             "iteration_s": {c.method: it, base: b_iter,
-                            "ratio": it / b_iter if it is not None and b_iter else None},
+                            "ratio": it / b_iter if it is not None and b_iter else None, "source": source},
         })
     return rows
 
@@ -124,4 +133,5 @@ def markdown(rows: list[dict]) -> str:
     return analysis.markdown_table(
         ["the paper's conclusion", f"variant vs setting, IQM ({norm}) [95% CI]",
          "difference, points [95% CI]", "on MinAtar-5", "parameters (x setting)", "s per iteration (x setting)"],
-        table) + (f"\n({'/'.join(map(str, seeds))} test seeds per row.)\n" if rows else "")
+        table) + (f"\n({'/'.join(map(str, seeds))} test seeds per row; seconds per iteration: "
+                  f"{' and '.join(sorted({r['iteration_s']['source'] for r in rows}))}.)\n" if rows else "")
