@@ -27,7 +27,13 @@ ablations() {  # ablations SEEDS...: each variant of BYOT's choice, beside it an
     ablation_resnet ablation_shared_decoder ablation_one_hot ablation_centroid ppo_experts \
     --out "/tmp/test_ablations_$1.json" --plot "/tmp/test_ablations_$1.png"
 }
+timing() {  # the ablations' cost column: one iteration of each variant and the setting, side by side
+  "$PY" benchmarks/learning_minatar.py --time-iterations 2 \
+    --methods "$("$PY" -c 'import runpy; print(runpy.run_path("benchmarks/learning_minatar.py")["ABLATED"])')" \
+    ablation_resnet ablation_shared_decoder ablation_one_hot ablation_centroid
+}
 table 100 101 102
 ablations 100 101 102
+timing
 table 100 101 102 103 104
 echo "[minatar_test] done"
