@@ -184,8 +184,9 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
         assert (tmp_path / "report2" / name).read_text() == (tmp_path / "report" / name).read_text(), name
 
     # --reproduce on a machine that lost the runs: byot trained again reproduces its stored unit bit
-    # for bit, and its re-run's MLflow run becomes the unit's bundle; a stored unit that differs
-    # (one score changed by hand) is refused, naming the field, and the snapshot is left as it was
+    # for bit, and its re-run's MLflow run becomes the unit's bundle
+    import copy
+
     key = f"byot/seed0@{dg}"
     monkeypatch.undo()  # training allowed again
     bench.main(_argv(tmp_path, "--reproduce", "--write-snapshot", "--methods", "byot"))
@@ -194,11 +195,14 @@ def test_learning_benchmark_layout_plot_and_resume_cache(tmp_path, monkeypatch, 
     assert {k: v for k, v in snap[key].items() if k != "reproduced"} == cache["entries"][key]
     bundle = json.loads((tmp_path / "runs.json").read_text())["runs"][key]
     assert bundle["run_id"] == rerun["mlflow_run_id"] != cache["entries"][key]["mlflow_run_id"]
-    snap[key]["final"]["breakout"] += 1.0
-    (tmp_path / "snapshot.json").write_text(json.dumps({"version": bench.CACHE_VERSION, "entries": snap}))
-    (tmp_path / "work" / "partial.json").unlink()
+    # a re-run that differs (in place of a second training: the stored unit with one training
+    # return changed) is refused, naming the field, and the snapshot is left as it was
+    differing = copy.deepcopy(cache["entries"][key])
+    differing["tracking_uri"] = f"sqlite:///{tmp_path / 'elsewhere.db'}"  # where its run went
+    differing["final_train_return"]["breakout"] += 1.0
+    monkeypatch.setattr(bench, "run_one", lambda *a, **k: copy.deepcopy(differing))
     before = (tmp_path / "snapshot.json").read_text()
-    with pytest.raises(SystemExit, match=r"did not reproduce.*final\.breakout: stored"):
+    with pytest.raises(SystemExit, match=r"did not reproduce.*final_train_return\.breakout: stored"):
         bench.main(_argv(tmp_path, "--reproduce", "--write-snapshot", "--methods", "byot"))
     assert (tmp_path / "snapshot.json").read_text() == before
 
