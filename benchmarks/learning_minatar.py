@@ -1552,6 +1552,7 @@ def main(argv: list[str] | None = None) -> dict:
                 if args.reproduce:
                     if old is None:
                         raise SystemExit(f"--reproduce: {key} is not a finished unit here or in {snapshot}")
+                    check_method(old)  # its method still means what it ran as
                     print(f"[learning_minatar] {key}: training again to reproduce it", flush=True)
                     reproduce(args, cache, key, work, cache_path, snapshot)
                     continue
