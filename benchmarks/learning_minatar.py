@@ -450,6 +450,16 @@ def save_run_bundle(path: Path, key: str, entry: dict) -> None:
     write_bundles(path, runs)
 
 
+def store_unit(args: argparse.Namespace, cache: dict, key: str, run: dict, cache_path: Path,
+               snapshot: Path) -> None:
+    """The cache after unit ``key`` finished (trained, or reproduced by ``run``); with
+    ``--write-snapshot`` the snapshot too, and ``run``'s MLflow run as the unit's bundle."""
+    save_cache(cache_path, cache)
+    if args.write_snapshot:
+        save_snapshot(snapshot, cache)
+        save_run_bundle(_path(args.runs), key, run)
+
+
 def export_runs(cache: dict, path: Path) -> list[str]:
     """``--export-runs``: the bundles of the units trained here that ``path`` lacks."""
     from byot_ray.reporting.run_bundle import export_run, has_run, read_bundles, write_bundles
@@ -583,8 +593,7 @@ def reproduce(args: argparse.Namespace, cache: dict, key: str, work: Path, cache
     rerun = run_one(args, stored["method"], stored["seed"], work / "reproduce")
     episodes = stored.get("final_eval", {}).get("episodes", 0)
     if episodes:  # played as the stored unit was, so the replays compare
-        rerun["final_eval"] = final_evaluation(rerun, episodes)
-        log_final(rerun)
+        play_final(rerun, episodes)
     diff = differences(stored, rerun)
     if diff:
         kept = write_json(work / "reproduce" / f"{stored['method']}-seed{stored['seed']}.json", rerun, indent=1)
@@ -593,10 +602,7 @@ def reproduce(args: argparse.Namespace, cache: dict, key: str, work: Path, cache
                          + "; ".join(diff[:5]) + f". The re-run is in {kept}; the stored unit is unchanged")
     stored.setdefault("reproduced", []).append(
         {k: rerun[k] for k in ("machine", "finished_at", "wall_s", "mlflow_run_id", "tracking_uri")})
-    save_cache(cache_path, cache)
-    if args.write_snapshot:
-        save_snapshot(snapshot, cache)
-        save_run_bundle(_path(args.runs), key, rerun)
+    store_unit(args, cache, key, rerun, cache_path, snapshot)
     print(f"[learning_minatar] {key}: reproduced bit for bit on {rerun['machine']} ({rerun['wall_s']:.0f} s)",
           flush=True)
     return rerun
@@ -959,6 +965,13 @@ def log_final(entry: dict) -> None:
                                   entry["env_steps_per_game"])
 
 
+def play_final(entry: dict, episodes: int) -> None:
+    """``entry``'s final policy played for ``episodes`` games per game, kept in the entry and
+    logged into its MLflow run."""
+    entry["final_eval"] = final_evaluation(entry, episodes)
+    log_final(entry)
+
+
 def reevaluate_finals(cache: dict, args: argparse.Namespace, cache_path: Path, snapshot: Path | None) -> None:
     """Give every finished unit of ``args.methods`` its ``--final-episodes`` evaluation
     (kept in the cache: done once per unit)."""
@@ -968,8 +981,7 @@ def reevaluate_finals(cache: dict, args: argparse.Namespace, cache_path: Path, s
                 or e.get("final_eval", {}).get("episodes") == args.final_episodes:
             continue
         t = time.perf_counter()
-        e["final_eval"] = final_evaluation(e, args.final_episodes)
-        log_final(e)
+        play_final(e, args.final_episodes)
         save_cache(cache_path, cache)
         if snapshot is not None:
             save_snapshot(snapshot, cache)
@@ -1564,12 +1576,8 @@ def main(argv: list[str] | None = None) -> dict:
                 print(f"[learning_minatar] {key}: training ({seed_role(seed)} seed)", flush=True)
                 cache["entries"][key] = run_one(args, method, seed, work)
                 if args.final_episodes:  # played now, so a snapshot never holds a unit that needs this run folder
-                    cache["entries"][key]["final_eval"] = final_evaluation(cache["entries"][key], args.final_episodes)
-                    log_final(cache["entries"][key])
-                save_cache(cache_path, cache)
-                if args.write_snapshot:
-                    save_snapshot(snapshot, cache)
-                    save_run_bundle(_path(args.runs), key, cache["entries"][key])
+                    play_final(cache["entries"][key], args.final_episodes)
+                store_unit(args, cache, key, cache["entries"][key], cache_path, snapshot)
                 print(f"[learning_minatar] {key}: done in {cache['entries'][key]['wall_s']:.0f} s", flush=True)
                 try:  # the partial results so far, so a long run can be looked at
                     render(cache, args, command)
