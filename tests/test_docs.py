@@ -12,8 +12,9 @@ checked without running anything:
   ``make``; bare ``python`` only inside ``ray job submit ... --`` (the cluster's interpreter);
 * ``make TARGET`` names a target of the Makefile;
 * every repository path a page names exists (``path::test`` names a test in that file);
-* a command that writes a file tracked by git (by a default ``--out``/``--plot``/... or an
-  explicit one) has a ``# reproduces: PATH ...`` line above it in its block naming it.
+* a command that writes a file tracked by git, or into a folder of them (by a default
+  ``--out``/``--plot``/``--report``/... or an explicit one), has a ``# reproduces: PATH ...``
+  line above it in its block naming it.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ WRITES: dict[str, list[tuple[str, tuple[str, ...], str | None]]] = {
     "benchmarks/learning_minatar.py": [("out", PRINTS_ONLY, None), ("plot", PRINTS_ONLY, None),
                                        ("snapshot", PRINTS_ONLY, "write_snapshot"),
                                        ("runs", PRINTS_ONLY, "write_snapshot"), ("runs", (), "export_runs"),
-                                       ("timing", (), "time_iterations")],
+                                       ("timing", (), "time_iterations"), ("report", PRINTS_ONLY, None)],
     "benchmarks/minatar_experts.py": [("reference", ("no_write",), None)],
     "benchmarks/minatar_random.py": [("out", ("dry_run",), None)],
     "benchmarks/determinism.py": [("record", (), None)],
@@ -300,10 +301,23 @@ def test_no_documented_command_overwrites_a_committed_file_unmarked(cmds=None):
                 continue
             path = Path(str(value)).expanduser()
             rel = str(path.resolve().relative_to(ROOT)) if path.resolve().is_relative_to(ROOT) else None
-            if rel in tracked and rel not in c.marked:
+            committed = rel in tracked or any(t.startswith(f"{rel}/") for t in tracked)  # a file, or a folder of them
+            if rel is not None and committed and rel not in c.marked:
                 how = "explicitly" if _given(args, parser, dest) else "by its default"
                 problems.append(f"{c!r}: writes the committed {rel} ({how}) without a '# reproduces: {rel}' line")
     _fail(problems)
+
+
+def test_the_committed_file_check_knows_folders_and_marks():
+    """Known answer: writing a report into a committed folder needs its mark; a /tmp one does not."""
+    cmd = (".venv/bin/python benchmarks/learning_minatar.py --from-cache --out /tmp/x.json --plot /tmp/x.png "
+           "--report docs/figures/learning_minatar_report")
+    with pytest.raises(AssertionError, match="writes the committed docs/figures/learning_minatar_report"):
+        test_no_documented_command_overwrites_a_committed_file_unmarked([Command(ROOT / "README.md", cmd, set(), True)])
+    marked = {"docs/figures/learning_minatar_report"}
+    test_no_documented_command_overwrites_a_committed_file_unmarked([Command(ROOT / "README.md", cmd, marked, True)])
+    to_tmp = cmd.replace("docs/figures/learning_minatar_report", "/tmp/report")
+    test_no_documented_command_overwrites_a_committed_file_unmarked([Command(ROOT / "README.md", to_tmp, set(), True)])
 
 
 def test_every_seeds_flag_is_a_list():
