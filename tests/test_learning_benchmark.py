@@ -717,6 +717,38 @@ def test_every_committed_unit_re_derives_its_setting():
         assert key == bench.cache_key(e["method"], e["seed"], st)
 
 
+def test_the_committed_results_and_the_pages_tables_are_the_snapshot_s(tmp_path, capsys):
+    """benchmarks/results/learning_minatar.json is what its own command renders from the
+    committed snapshot today (all but its date and command line), and the tables the README
+    and the learning page show are that JSON's: a number on a page comes from a unit."""
+    import shlex
+
+    bench = _load_script()
+    committed = json.loads((ROOT / "benchmarks/results/learning_minatar.json").read_text())
+    argv = shlex.split(committed["command"])
+    assert argv[:2] == ["python", "benchmarks/learning_minatar.py"] and "--from-cache" in argv
+    again = bench.main(argv[2:] + ["--work", str(tmp_path / "work"), "--out", str(tmp_path / "out.json"),
+                                   "--plot", str(tmp_path / "out.png")])
+    capsys.readouterr()
+
+    def strip(d):
+        return {k: (strip(v) if isinstance(v, dict) and k in ("dev", "test") else v)
+                for k, v in d.items() if k not in ("date", "command")}
+    assert strip(json.loads(json.dumps(again))) == strip(committed)
+
+    from byot_ray.reporting.references import minatar_ppo_reference
+
+    summary = committed[committed["reported"]]
+    fixed = minatar_ppo_reference(bench._path(bench.parse_args([]).reference))
+    results, anchors = bench.markdown_table(summary), bench.anchors_table(summary, fixed, bench.published_anchors())
+    for page in ("README.md", "docs/results/learning.md"):
+        text = (ROOT / page).read_text()
+        assert results in text, f"{page}: the results table is not the committed JSON's (--markdown)"
+        assert anchors in text, f"{page}: the anchors table is not the committed JSON's (--anchors-markdown)"
+    learning = (ROOT / "docs/results/learning.md").read_text()
+    assert bench.targets_markdown(committed["targets"][committed["reported"]]) in learning
+
+
 def test_a_changed_default_is_written_into_the_units_that_ran_with_the_old_one(tmp_path):
     """scripts/explicit_default.py: a unit that ran on the old default gets it as an override,
     one that ran with the new value as an override loses it, only where the digest proves it;
