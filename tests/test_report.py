@@ -440,6 +440,8 @@ def test_settings_figure_known_answer():
     seeds, the learning benchmark's <method>-seed<k>-<digest> names grouped), its length the
     IQM over its runs, an interval only where it has several; one curve per setting, the mean
     over its runs of the IQM during training."""
+    import dataclasses
+
     from byot_ray.reporting import analysis, metrics
     from byot_ray.reporting.scoring import normalizer
 
@@ -456,8 +458,10 @@ def test_settings_figure_known_answer():
             runs.append(r)
     fig = analysis.settings_figure(runs, reps=200)
     bars, curves = fig.axes
+    # one digest on every setting: said once, in the title, not on each label
     assert [t.get_text() for t in bars.get_yticklabels()] == [
-        "byot-00aa11bb22 (2 runs)", "ablation_resnet-00aa11bb22 (2 runs)", "ablation_one_hot-00aa11bb22 (1 run)"]
+        "byot (2 runs)", "ablation_resnet (2 runs)", "ablation_one_hot (1 run)"]
+    assert fig.texts[0].get_text().endswith("configs of digest 00aa11bb22")
     groups = analysis.setting_groups(runs)
     want = [100 * metrics.aggregate({g: [r.normalised(g) for r in group] for g in GAMES})["iqm"]
             for group in groups.values()]
@@ -468,6 +472,10 @@ def test_settings_figure_known_answer():
         mean = [np.mean([r.aggregate_history("iqm")[1][i] for r in group]) for i in range(2)]
         assert list(line.get_xdata()) == [256, 512] and list(line.get_ydata()) == pytest.approx([100 * m for m in mean])
     assert len({p.get_facecolor() for p in bars.patches}) == 3  # one algo: a colour per setting
+    # digests that differ stay on the labels, which are then the only thing telling the settings apart
+    runs[-1] = dataclasses.replace(runs[-1], run_name="ablation_one_hot-seed100-0123456789")
+    labels = [t.get_text() for t in analysis.settings_figure(runs, reps=200).axes[0].get_yticklabels()]
+    assert labels[0] == "byot-00aa11bb22 (2 runs)" and labels[2] == "ablation_one_hot-0123456789 (1 run)"
 
 
 def test_a_sqlite_store_keeps_its_artifacts_beside_it(tmp_path, monkeypatch):

@@ -520,7 +520,11 @@ def settings_figure(runs: list[RunRecord], path: str | Path | None = None, reps:
                                        gridspec_kw={"width_ratios": [1, 1.3]})
     y = np.arange(len(groups))[::-1]
     labels = []
+    # one config digest on every name (the learning benchmark's <method>-<digest>): said once, in the title
+    digests = {m.group(1) if (m := re.search(r"-([0-9a-f]{6,})$", name)) else None for name in groups}
+    digest = next(iter(digests)) if len(digests) == 1 else None
     for k, (yi, (name, group)) in enumerate(zip(y, groups.items())):
+        name = name[:-len(digest) - 1] if digest else name
         color = method_color(group[0].algo) if one_each else _SETTING_COLORS[k % len(_SETTING_COLORS)]
         scores = {g: [r.normalised(g) for r in group] for g in group[0].games}
         finite = all(np.all(np.isfinite(v)) for v in scores.values())
@@ -553,7 +557,8 @@ def settings_figure(runs: list[RunRecord], path: str | Path | None = None, reps:
     curves.grid(alpha=0.3)
     if curves.lines:
         curves.legend(fontsize=7, loc="best")
-    fig.suptitle(f"Settings side by side over {len(runs[0].games)} games ({runs[0].suite})")
+    fig.suptitle(f"Settings side by side over {len(runs[0].games)} games ({runs[0].suite})"
+                 + (f", configs of digest {digest}" if digest else ""))
     fig.tight_layout()
     return _finish(fig, path)
 
