@@ -717,24 +717,36 @@ def test_every_committed_unit_re_derives_its_setting():
         assert key == bench.cache_key(e["method"], e["seed"], st)
 
 
-def test_the_committed_results_and_the_pages_tables_are_the_snapshot_s(tmp_path, capsys):
-    """benchmarks/results/learning_minatar.json is what its own command renders from the
-    committed snapshot today (all but its date and command line), and the tables the README
-    and the learning page show are that JSON's: a number on a page comes from a unit."""
+def _assert_rerenders(bench, path: str, tmp_path: Path) -> dict:
+    """Run the committed JSON's own command (``--from-cache``: trains nothing) with its outputs
+    in ``tmp_path`` and without its report, and assert it renders that JSON again, all but its
+    date and command line. Returns the committed JSON."""
     import shlex
 
-    bench = _load_script()
-    committed = json.loads((ROOT / "benchmarks/results/learning_minatar.json").read_text())
+    committed = json.loads((ROOT / path).read_text())
     argv = shlex.split(committed["command"])
     assert argv[:2] == ["python", "benchmarks/learning_minatar.py"] and "--from-cache" in argv
-    again = bench.main(argv[2:] + ["--work", str(tmp_path / "work"), "--out", str(tmp_path / "out.json"),
-                                   "--plot", str(tmp_path / "out.png")])
-    capsys.readouterr()
+    argv = argv[2:]
+    if "--report" in argv:  # the figures are not compared: drawing them needs the runs' store
+        i = argv.index("--report")
+        del argv[i:i + 2]
+    again = bench.main(argv + ["--work", str(tmp_path / "work"), "--out", str(tmp_path / "out.json"),
+                               "--plot", str(tmp_path / "out.png")])
 
     def strip(d):
         return {k: (strip(v) if isinstance(v, dict) and k in ("dev", "test") else v)
                 for k, v in d.items() if k not in ("date", "command")}
-    assert strip(json.loads(json.dumps(again))) == strip(committed)
+    assert strip(json.loads(json.dumps(again))) == strip(committed), f"{path} is not what its command renders"
+    return committed
+
+
+def test_the_committed_results_and_the_pages_tables_are_the_snapshot_s(tmp_path, capsys):
+    """benchmarks/results/learning_minatar.json is what its own command renders from the
+    committed snapshot today (all but its date and command line), and the tables the README
+    and the learning page show are that JSON's: a number on a page comes from a unit."""
+    bench = _load_script()
+    committed = _assert_rerenders(bench, "benchmarks/results/learning_minatar.json", tmp_path)
+    capsys.readouterr()
 
     from byot_ray.reporting.references import minatar_ppo_reference
 
