@@ -39,6 +39,7 @@ STATUS: dict[str, tuple[str, str]] = {
         "superseded", "the dev-seed table of every method on Atari's Table I PPO (before the MinAtar PPO was tuned)"),
     "history/learning_minatar_table_i_ppo_2026-12-21.png": ("superseded", "its figure"),
     "learning_minatar.cache.json": ("supporting", "every finished (method, seed) unit of the learning benchmark"),
+    "ablations_iteration_s.json": ("current", "the ablations' cost column: one iteration of each variant and of the setting, timed side by side"),
     "learning_minatar.runs.json": ("supporting", "the MLflow runs of the learning benchmark's units, for reports on any machine"),
     "minatar_reference.cache.json": ("supporting", "the fixed reference's finished seeds (its table is written once every seed is done)"),
     "learning_minatar_327k_old_protocol.json": (
