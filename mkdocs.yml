@@ -69,5 +69,7 @@ nav:
   - Glossary: glossary.md
 not_in_nav: |
   figures/**/*.md
+hooks:
+  - scripts/mkdocs_hooks.py
 extra_css:
   - stylesheets/extra.css

@@ -109,6 +109,8 @@ METHOD_STYLE = {
     "centroid": ("centroid (ablation)", "tab:purple"),
     "ppo_experts": ("PPO experts", "tab:gray"),
 }
+#: The ablations' colours, one each in their (sorted) order, none of them the setting's or the experts'.
+ABLATION_COLORS = ("tab:brown", "tab:purple", "tab:cyan", "tab:olive", "tab:pink", "darkblue")
 
 
 def _override_text(key: str, value) -> str:
@@ -138,7 +140,7 @@ def load_methods(folder: Path = METHODS_DIR, ablations: Path | None = None,
     if ablated not in out:
         raise ConfigError(f"the ablated method {ablated!r} has no overlay in {str(folder)!r}")
     base = out[ablated]
-    for path in sorted(ablations.glob("*.yaml")):
+    for i, path in enumerate(sorted(ablations.glob("*.yaml"))):
         factor = read_overlay(path)
         algo = factor.pop("algo", base.algo)
         texts = [*base.overrides, *(_override_text(k, v) for k, v in flatten(factor).items()),
@@ -146,7 +148,7 @@ def load_methods(folder: Path = METHODS_DIR, ablations: Path | None = None,
         keys = dict(o.split("=", 1) for o in texts)  # the factor's own keys win (laid over last)
         name = f"ablation_{path.stem}"
         out[name] = Method(algo, tuple(f"{k}={v}" for k, v in keys.items()),
-                           f"ablation: {path.stem.replace('_', ' ')} (of {ablated})", analysis.method_color(name),
+                           f"ablation: {path.stem.replace('_', ' ')} (of {ablated})", ABLATION_COLORS[i % len(ABLATION_COLORS)],
                            (*base.overlays, path), ablated)
     return out
 

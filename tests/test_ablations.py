@@ -115,11 +115,23 @@ def test_ablation_rows_and_table_known_answers():
     assert timed[1]["iteration_s"]["source"] == "the units' mean"  # the centroid was not timed
     assert A.markdown(timed).splitlines()[-1] == (
         "(3 test seeds per row; seconds per iteration: the units' mean and timed side by side.)")
+    # one run of either leaves the resampled interval a point: no verdict is read from it
+    s1 = _summary({"base": base[:1], "ablation_resnet": base[:1] + 1.0, "ablation_centroid": base - 4.0}, fixed=True)
+    one = A.ablation_rows(s1, "base", params, claims, reps=200)
+    assert [r["verdict"] for r in one] == ["not resolved (one run: no interval over runs)"] * 2
+    assert one[0]["difference"]["ci"] == pytest.approx([0.05, 0.05])
     # without the fixed reference, the same-budget experts normalise
     s = _summary({"base": base, "ablation_centroid": base - 4.0}, fixed=False)
     (row,) = A.ablation_rows(s, "base", params, claims, reps=200)
     assert row["normalised_by"] == "same-budget experts" and row["difference"]["point"] == pytest.approx(-0.4)
     assert A.ablation_rows(s, "missing", params, claims) == []
+
+
+def test_each_ablation_is_drawn_in_a_colour_of_its_own():
+    bench = _bench()
+    shown = [bench.ABLATED, "ppo_experts", *(c.method for c in A.CLAIMS)]
+    colors = [bench.METHOD_SPECS[m].color for m in shown]
+    assert len(set(colors)) == len(colors), dict(zip(shown, colors))
 
 
 def test_the_benchmark_counts_each_variants_parameters():

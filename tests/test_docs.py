@@ -434,3 +434,20 @@ def test_the_site_builds_strictly(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, env={"NO_MKDOCS_2_WARNING": "1", "PATH": ""})
     assert out.returncode == 0, out.stderr[-4000:]
     assert (tmp_path / "site" / "reference" / "configuration" / "index.html").exists()
+    # the results pages show the committed figures: copied in, the page's link pointing at them
+    assert (tmp_path / "site" / "benchmarks" / "results" / "learning_minatar.png").exists()
+    page = (tmp_path / "site" / "results" / "learning" / "index.html").read_text()
+    assert 'src="../../benchmarks/results/learning_minatar.png"' in page
+
+
+def test_the_site_moves_result_figure_links_to_where_it_puts_them():
+    hooks = runpy.run_path(str(ROOT / "scripts" / "mkdocs_hooks.py"))
+    site_link = hooks["site_link"]
+    # on disk docs/results/x.md -> ../../benchmarks/results/..., on the site one level less
+    assert site_link("results/learning.md", "../../benchmarks/results/a.png") == "../benchmarks/results/a.png"
+    assert site_link("results/learning.md", "../../benchmarks/results/r/b.png") == "../benchmarks/results/r/b.png"
+    assert site_link("index.md", "../benchmarks/results/a.png") == "benchmarks/results/a.png"
+    assert site_link("results/learning.md", "../figures/c.png") == "../figures/c.png"  # inside docs/: as it is
+    md = "![x](../../benchmarks/results/a.png) and ![y](figures/c.png)"
+    page = type("P", (), {"file": type("F", (), {"src_uri": "results/learning.md"})()})()
+    assert hooks["on_page_markdown"](md, page, {}, None) == "![x](../benchmarks/results/a.png) and ![y](figures/c.png)"

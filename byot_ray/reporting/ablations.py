@@ -19,7 +19,8 @@ RULE = ("a conclusion that a factor hurts agrees where the whole interval of var
         "one that it is comparable agrees where the whole interval lies within +-MARGIN (10 points of the "
         "normalised IQM); an interval on the other side of 0 disagrees; anything else is not resolved at this "
         "many seeds. The reference divides the variant and the setting alike, so its own uncertainty scales "
-        "the difference without moving it across 0 on any game; the interval resamples the runs only.")
+        "the difference without moving it across 0 on any game; the interval resamples the runs only, so a row with "
+        "one run of the variant or of the setting has no interval and is not resolved.")
 
 
 class Claim(NamedTuple):
@@ -105,7 +106,8 @@ def ablation_rows(summary: dict, base: str, parameters: dict[str, int], claims=C
             "normalised_by": norm, "seeds": {c.method: len(v), base: len(b)},
             "iqm": {m: {"point": p, "ci": [l_, h_]} for m, (p, l_, h_) in iqm.items()},
             "difference": {"point": point, "ci": [lo, hi]},
-            "verdict": verdict(c.expect, lo, hi),
+            "verdict": (verdict(c.expect, lo, hi) if min(len(v), len(b)) > 1
+                        else "not resolved (one run: no interval over runs)"),
             "parameters": {c.method: params, base: b_params, "ratio": params / b_params},
             "iteration_s": {c.method: it, base: b_iter,
                             "ratio": it / b_iter if it is not None and b_iter else None, "source": source},
