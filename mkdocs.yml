@@ -59,6 +59,7 @@ nav:
       - results/index.md
       - The default run: results/default-run.md
       - Learning benchmark: results/learning.md
+      - The paper's ablations: results/ablations.md
       - Single-game PPO against published results: ppo_minatar.md
       - Published MinAtar anchors: minatar_published.md
       - Offline distillation: results/offline.md

@@ -262,8 +262,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="also write the report (python -m byot_ray.report) of the finished units' "
                         "MLflow runs into DIR, normalised as the JSON's primary reading: by the fixed "
                         "reference (--reference) where it exists, else by this benchmark's own ppo_experts "
-                        "runs (needs the work folder's MLflow store: units imported from a snapshot "
-                        "have no runs here and are left out)")
+                        "runs; a unit trained on another machine has its run imported from --runs' "
+                        "bundles, and one without a bundle is left out)")
     p.add_argument("--reference", default="byot_ray/data/reference/minatar_ppo_reference.json",
                    help="the fixed reference table (benchmarks/minatar_reference.py): the primary normalised "
                         "score where it exists; the same-budget experts' ENS is the second reading")

@@ -39,6 +39,14 @@ STATUS: dict[str, tuple[str, str]] = {
         "superseded", "the dev-seed table of every method on Atari's Table I PPO (before the MinAtar PPO was tuned)"),
     "history/learning_minatar_table_i_ppo_2026-12-21.png": ("superseded", "its figure"),
     "learning_minatar.cache.json": ("supporting", "every finished (method, seed) unit of the learning benchmark"),
+    "ablations_minatar.json": ("current", "the paper's ablations on MinAtar-5, test seeds: per conclusion, variant minus setting with its interval, verdict, costs"),
+    "ablations_minatar.png": ("current", "each variant's IQM and its learning curves beside the setting's"),
+    "ablations_minatar/settings.png": ("current", "the ablations' report: each variant's IQM with its interval, and during training (Figs 7/8)"),
+    "ablations_minatar/aggregates.png": ("supporting", "the ablations' report: four aggregates per run and per variant"),
+    "ablations_minatar/curves.png": ("supporting", "the ablations' report: per game, teachers' return and student's score during training"),
+    "ablations_minatar/per_game.png": ("supporting", "the ablations' report: normalised score per game"),
+    "ablations_minatar/profile.png": ("supporting", "the ablations' report: seconds per iteration by phase"),
+    "ablations_minatar/performance_profile.png": ("supporting", "the ablations' report: performance profiles"),
     "ablations_iteration_s.json": ("current", "the ablations' cost column: one iteration of each variant and of the setting, timed side by side"),
     "learning_minatar.runs.json": ("supporting", "the MLflow runs of the learning benchmark's units, for reports on any machine"),
     "minatar_reference.cache.json": ("supporting", "the fixed reference's finished seeds (its table is written once every seed is done)"),
@@ -152,6 +160,9 @@ def _machine(value) -> str:
 def metadata(name: str) -> dict[str, str]:
     path = RESULTS / name
     src = path if path.suffix == ".json" else path.with_suffix(".json")
+    if not src.exists() and _report_of(path):
+        return {"command": f"the report written with {_report_of(path).name}", "machine": "as that JSON",
+                "date": "as that JSON"}
     if not src.exists():
         return {"command": "not recorded", "machine": "not recorded", "date": "not recorded"}
     d = json.loads(src.read_text())
@@ -163,6 +174,13 @@ def metadata(name: str) -> dict[str, str]:
     if src != path:
         out = {"command": f"the figure of {src.name}", "machine": "as its JSON", "date": "as its JSON"}
     return out
+
+
+def _report_of(path: Path) -> Path | None:
+    """The JSON a report folder's figure was written beside (``x/`` by ``--out x.json --report x``)."""
+    if path.parent != RESULTS and path.parent.with_suffix(".json").exists():
+        return path.parent.with_suffix(".json")
+    return None
 
 
 def _cell(text: str) -> str:

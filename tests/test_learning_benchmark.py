@@ -761,6 +761,25 @@ def test_the_committed_results_and_the_pages_tables_are_the_snapshot_s(tmp_path,
     assert bench.targets_markdown(committed["targets"][committed["reported"]]) in learning
 
 
+def test_the_committed_ablations_and_their_pages_table_are_the_snapshot_s(tmp_path, capsys):
+    """benchmarks/results/ablations_minatar.json is what its own command renders from the
+    committed snapshot, and the point-by-point table of the README and the ablations page is
+    its rows' rendering (``--ablations-markdown``), with the rule it states."""
+    from byot_ray.reporting.ablations import RULE, markdown
+
+    bench = _load_script()
+    committed = _assert_rerenders(bench, "benchmarks/results/ablations_minatar.json", tmp_path)
+    capsys.readouterr()
+    block = committed["ablations"]
+    assert block["rule"] == RULE and {r["claim"] for r in block["rows"]} == {"resnet", "shared_decoder", "one_hot",
+                                                                              "centroid"}
+    assert all(n >= 3 for r in block["rows"] for n in r["seeds"].values()), "the ablations are read on 3+ test seeds"
+    table = markdown(block["rows"])
+    for page in ("README.md", "docs/results/ablations.md"):
+        assert table in (ROOT / page).read_text(), f"{page}: the ablations table is not the committed JSON's"
+    assert RULE in (ROOT / "docs/results/ablations.md").read_text()
+
+
 def test_a_changed_default_is_written_into_the_units_that_ran_with_the_old_one(tmp_path):
     """scripts/explicit_default.py: a unit that ran on the old default gets it as an override,
     one that ran with the new value as an override loses it, only where the digest proves it;
