@@ -108,7 +108,7 @@ def test_ablation_rows_and_table_known_answers():
     assert md[0].startswith("| the paper's conclusion | variant vs setting, IQM (fixed reference)")
     assert md[2].split(" | ")[1:] == ["75.0% [75.0%, 75.0%] vs 70.0% [70.0%, 70.0%]", "+5.0 [+5.0, +5.0]",
                                       "agrees", "150 (1.50x)", "2.00x |"]
-    assert md[-1] == "(3 test seeds per row; seconds per iteration: the units' mean.)"
+    assert md[-1] == "(3 test seeds per row; seconds per iteration: the units' mean.)" and md[-2] == ""  # not a table row
     # seconds per iteration timed side by side win over the units' own, where both the variant and the setting have them
     timed = A.ablation_rows(s, "base", params, claims, reps=200, iteration_s={"base": 3.0, "ablation_resnet": 7.5})
     assert timed[0]["iteration_s"] == {"ablation_resnet": 7.5, "base": 3.0, "ratio": 2.5, "source": "timed side by side"}

@@ -135,5 +135,5 @@ def markdown(rows: list[dict]) -> str:
     return analysis.markdown_table(
         ["the paper's conclusion", f"variant vs setting, IQM ({norm}) [95% CI]",
          "difference, points [95% CI]", "on MinAtar-5", "parameters (x setting)", "s per iteration (x setting)"],
-        table) + (f"\n({'/'.join(map(str, seeds))} test seeds per row; seconds per iteration: "
+        table) + (f"\n\n({'/'.join(map(str, seeds))} test seeds per row; seconds per iteration: "
                   f"{' and '.join(sorted({r['iteration_s']['source'] for r in rows}))}.)\n" if rows else "")
