@@ -160,8 +160,8 @@ def _machine(value) -> str:
 def metadata(name: str) -> dict[str, str]:
     path = RESULTS / name
     src = path if path.suffix == ".json" else path.with_suffix(".json")
-    if not src.exists() and _report_of(path):
-        return {"command": f"the report written with {_report_of(path).name}", "machine": "as that JSON",
+    if not src.exists() and (report := _report_of(path)):
+        return {"command": f"the report written with {report.name}", "machine": "as that JSON",
                 "date": "as that JSON"}
     if not src.exists():
         return {"command": "not recorded", "machine": "not recorded", "date": "not recorded"}
